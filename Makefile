@@ -1,0 +1,24 @@
+# make demo | test | build | bench [BENCH=name]; BPY=lts selects Blender 4.5 LTS (Python 3.11).
+BPY ?= latest
+VENV_DIR := $(if $(filter lts,$(BPY)),.venv-lts,.venv)
+PY = $(VENV_DIR)/bin/python
+
+.PHONY: venv demo test build bench clean
+
+venv:
+	@scripts/venv.sh $(BPY) >/dev/null
+
+demo: venv
+	$(PY) -m petct_fusion demo --out out/demo
+
+test: venv
+	$(PY) -m pytest tests -q -ra
+
+build: venv
+	$(PY) scripts/build.py --out dist
+
+bench: venv
+	$(PY) scripts/bench.py $(BENCH)
+
+clean:
+	rm -rf dist out wheels

@@ -1,0 +1,1 @@
+"""The Blender layer (properties, registration, study scene, CLI) and the bpy-free core/."""

@@ -1,0 +1,95 @@
+"""Command line: ``python -m petct_fusion <command>`` and ``blender -b -c petct <command>``.
+
+Both run ``main(argv)``. A bad argument or input prints one line on standard error and
+returns a non-zero code; set PETCT_DEBUG=1 to see tracebacks of unexpected errors.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+PROG = "petct_fusion"
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(f"{self.prog}: {message}")
+
+
+class _UsageError(Exception):
+    pass
+
+
+def _size(parser):
+    parser.add_argument("--size", nargs=2, type=int, metavar=("W", "H"), help="image size in pixels")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description="PET/CT Fusion: import, render and explore fused PET/CT studies.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    d = sub.add_parser("demo", help="digital NEMA phantom -> DICOM -> VDB -> Cycles and reference renders")
+    d.add_argument("--out", default="out/demo", help="output folder (default out/demo)")
+    _size(d)
+    d.add_argument("--samples", type=int, default=64, help="Cycles samples (default 64)")
+    d.add_argument("--ct-spacing", type=float, default=1.0, help="phantom CT voxel size in mm")
+    i = sub.add_parser("import", help="import a CT (and PET) study into a .blend with its VDB cache")
+    i.add_argument("--ct", required=True, help="CT DICOM folder or file")
+    i.add_argument("--pet", help="PET DICOM folder or file")
+    i.add_argument("--out", required=True, help="the .blend to write (the .vdb goes beside it)")
+    r = sub.add_parser("render", help="render a study .blend from its scene camera")
+    r.add_argument("blend", help="the study .blend")
+    r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
+    r.add_argument("--engine", choices=("cycles", "eevee", "reference"), default="cycles")
+    _size(r)
+    r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
+    return p
+
+
+def _check_positive(args):
+    if getattr(args, "size", None) and min(args.size) < 1:
+        raise _UsageError(f"{PROG}: --size must be positive")
+    if getattr(args, "samples", None) is not None and args.samples < 1:
+        raise _UsageError(f"{PROG}: --samples must be >= 1")
+
+
+def run(args) -> dict:
+    from . import commands
+    if args.command == "demo":
+        size = tuple(args.size) if args.size else (256, 256)
+        sp = args.ct_spacing
+        return commands.demo(args.out, size, args.samples, (sp, sp, sp),
+                             log=lambda m: print(m, file=sys.stderr))
+    if args.command == "import":
+        return commands.import_study(args.ct, args.pet, args.out, log=lambda m: print(m, file=sys.stderr))
+    if args.command == "render":
+        return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples)
+    raise _UsageError(f"{PROG}: unknown command {args.command}")
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = build_parser().parse_args(argv)
+        _check_positive(args)
+        result = run(args)
+    except SystemExit as e:  # --help
+        return int(e.code or 0)
+    except _UsageError as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    except Exception as e:  # noqa: BLE001 - one clear line, not a traceback
+        if os.environ.get("PETCT_DEBUG"):
+            raise
+        from .core.errors import InputError
+        kind = "error" if isinstance(e, (InputError, OSError)) else f"internal error ({type(e).__name__})"
+        print(f"{PROG}: {kind}: {e}".splitlines()[0], file=sys.stderr)
+        return 1
+    print(json.dumps(result), flush=True)
+    return 0
+
+
+def blender_cli_command(argv) -> int:
+    """Handler of ``blender -b -c petct ...`` (registered with bpy.utils.register_cli_command)."""
+    return main(argv)

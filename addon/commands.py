@@ -1,0 +1,139 @@
+"""The commands behind the CLI and the operators: demo, import, render.
+
+Each takes plain arguments, raises InputError for what the user must fix, and returns
+a dict that the CLI prints and the demo turns into its JSON record (SPEC 8).
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import bpy
+import numpy as np
+
+from . import bundled, study
+from .core import dicom_write, imageio, loaders, phantom
+from .core.errors import InputError
+
+ENGINES = ("cycles", "eevee", "reference")
+
+
+def clear_scene():
+    """An empty scene: no objects and no orphan data from the startup file."""
+    scene = bpy.context.scene
+    for obj in list(bpy.data.objects):
+        bpy.data.objects.remove(obj, do_unlink=True)
+    for coll in (bpy.data.meshes, bpy.data.lights, bpy.data.cameras, bpy.data.materials,
+                 bpy.data.volumes):
+        for item in list(coll):
+            if item.users == 0:
+                coll.remove(item)
+    return scene
+
+
+def vdb_path_for(blend_path: str) -> str:
+    stem, _ = os.path.splitext(os.path.abspath(blend_path))
+    return stem + ".vdb"
+
+
+def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print) -> dict:
+    """Read CT (and PET), write the VDB beside out_blend, build the scene and save it."""
+    if not out_blend.endswith(".blend"):
+        raise InputError(f"--out must name a .blend file: {out_blend}")
+    grids, notes = [], []
+    ct, n = loaders.load_volume(ct_path, "ct")
+    grids.append(ct)
+    notes += n
+    if pet_path:
+        pet, n = loaders.load_volume(pet_path, "pet")
+        grids.append(pet)
+        notes += n
+        if pet.metadata.get("frame_of_reference_hash") != ct.metadata.get("frame_of_reference_hash"):
+            notes.append("warning: CT and PET have different FrameOfReferenceUIDs; "
+                         "they are placed by their own headers - align by the object transform if needed")
+    for line in notes:
+        log(line)
+    scene = clear_scene()
+    obj = study.create_study_object(grids, vdb_path_for(out_blend))
+    lo, hi = study.study_bounds(grids)
+    study.setup_camera(scene, lo, hi)
+    study.setup_world_and_colour(scene)
+    study.configure_render(scene, "cycles", size=(256, 256), samples=64)
+    study.save_blend(out_blend)
+    return {"blend": os.path.abspath(out_blend), "vdb": vdb_path_for(out_blend),
+            "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
+
+
+def open_blend(path: str):
+    if not os.path.isfile(path):
+        raise InputError(f"no such .blend file: {path}")
+    with bundled.quiet_stdout():
+        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
+    return bpy.context.scene
+
+
+def render_image(scene, engine: str, size=None, samples=None) -> tuple[np.ndarray, float]:
+    """Render the scene's study with one engine; (linear RGB, seconds)."""
+    if engine not in ENGINES:
+        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    obj = study.find_study(scene)
+    t = time.perf_counter()
+    if engine == "reference":
+        image = study.render_reference(scene, obj, size=size or (scene.render.resolution_x,
+                                                                   scene.render.resolution_y))
+    else:
+        study.ensure_vdb_convention(obj)
+        image = study.render_array(scene, engine, size, samples)
+    return image, time.perf_counter() - t
+
+
+def write_image(image: np.ndarray, path: str):
+    if path.lower().endswith(".npy"):
+        np.save(path, image)
+    else:
+        bundled.write_png(image, path)
+
+
+def render_file(blend: str, out: str, engine: str = "cycles", size=None, samples=None) -> dict:
+    scene = open_blend(blend)
+    image, seconds = render_image(scene, engine, size, samples)
+    write_image(image, out)
+    return {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
+            "size": [image.shape[1], image.shape[0]]}
+
+
+def write_phantom_dicom(folder: str, **phantom_kw) -> tuple[str, str, phantom.Phantom]:
+    ph = phantom.make_phantom(**phantom_kw)
+    info = dicom_write.StudyInfo.new()
+    ct_dir, pet_dir = os.path.join(folder, "ct"), os.path.join(folder, "pet")
+    for d in (ct_dir, pet_dir):
+        if os.path.isdir(d):
+            for f in os.listdir(d):
+                os.remove(os.path.join(d, f))
+    dicom_write.write_ct_series(ph.ct, ct_dir, info)
+    dicom_write.write_pet_series(ph.pet, pet_dir, info)
+    return ct_dir, pet_dir, ph
+
+
+def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(1.0, 1.0, 1.0),
+         log=print) -> dict:
+    """Phantom -> DICOM -> import -> Cycles and reference renders -> RMSE record."""
+    t0 = time.perf_counter()
+    out_dir = os.path.abspath(out_dir)
+    ct_dir, pet_dir, _ = write_phantom_dicom(os.path.join(out_dir, "dicom"), ct_spacing_mm=ct_spacing_mm)
+    blend = os.path.join(out_dir, "phantom.blend")
+    imported = import_study(ct_dir, pet_dir, blend, log=log)
+    scene = bpy.context.scene
+    cycles, t_cycles = render_image(scene, "cycles", size, samples)
+    ref, t_ref = render_image(scene, "reference", size)
+    write_image(cycles, os.path.join(out_dir, "fused_cycles.png"))
+    write_image(ref, os.path.join(out_dir, "fused_reference.png"))
+    stats = imageio.compare(cycles, ref)
+    return {"bench": "demo", "case": "phantom fused, Cycles vs reference",
+            "blender": bpy.app.version_string, "size": list(size), "cycles_samples": samples,
+            "rmse": round(stats["rmse"], 5), "max_abs_error": round(stats["max_abs_error"], 4),
+            "psnr_db": round(stats["psnr_db"], 2), "cycles_seconds": round(t_cycles, 2),
+            "reference_seconds": round(t_ref, 2), "total_seconds": round(time.perf_counter() - t0, 1),
+            "ct_voxels": imported["grids"]["CT"], "pet_voxels": imported["grids"]["PT"],
+            "files": {"blend": blend, "cycles": os.path.join(out_dir, "fused_cycles.png"),
+                      "reference": os.path.join(out_dir, "fused_reference.png")}}

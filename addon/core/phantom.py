@@ -1,0 +1,156 @@
+"""Digital NEMA/IEC body phantom: CT in HU and PET in SUVbw, each on its own grid.
+
+Geometry after NEMA NU 2 / IEC 61675-1: the body outline (a half-circle of 147 mm
+radius over a 294 x 77 mm base with 77 mm rounded corners, 180 mm long inside, 3 mm
+PMMA walls), the lung insert (51 mm cylinder along the axis) and six spheres of inner
+diameter 10, 13, 17, 22, 28 and 37 mm on a 57.2 mm circle around it. All lengths in mm,
+world LPS (x left, y posterior, z superior); the anterior is the rounded side (y < 0).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid, scaled_affine
+
+SPHERE_DIAMETERS_MM = (10.0, 13.0, 17.0, 22.0, 28.0, 37.0)
+RING_RADIUS_MM = 57.2
+BODY_RADIUS_MM = 147.0
+BASE_DEPTH_MM = 77.0
+CORNER_RADIUS_MM = 77.0
+HALF_LENGTH_MM = 90.0
+WALL_MM = 3.0
+LUNG_RADIUS_MM = 25.5
+SPHERE_PLANE_Z_MM = 20.0
+SPHERE_WALL_MM = 1.0
+
+HU = {"air": -1000.0, "pmma": 120.0, "water": 0.0, "lung": -700.0, "glass": 400.0}
+PET_FWHM_MM = 6.5     # scanner-like resolution of a current clinical PET
+CT_NOISE_HU = 10.0
+PET_NOISE_FRACTION = 0.10  # standard deviation at background level
+
+
+@dataclass
+class Phantom:
+    ct: Grid
+    pet: Grid
+    sphere_centres_mm: np.ndarray   # (6, 3)
+    ratio: float
+
+
+def sphere_centres_mm() -> np.ndarray:
+    angles = np.deg2rad(np.arange(6) * 60.0 + 30.0)
+    return np.stack([RING_RADIUS_MM * np.cos(angles), RING_RADIUS_MM * np.sin(angles),
+                     np.full(6, SPHERE_PLANE_Z_MM)], axis=1)
+
+
+def body_inside_2d(x, y, grow_mm=0.0):
+    """Inside the body outline (optionally grown by grow_mm, for the outer wall)."""
+    r = BODY_RADIUS_MM + grow_mm
+    upper = (y <= 0) & (x ** 2 + y ** 2 <= r ** 2)
+    base_y = BASE_DEPTH_MM + grow_mm
+    cr = CORNER_RADIUS_MM + grow_mm
+    in_rect = (y > 0) & (y <= base_y) & (np.abs(x) <= r)
+    # Rounded base corners: outside the quarter circles of radius cr.
+    cx = BODY_RADIUS_MM - CORNER_RADIUS_MM
+    corner = (np.abs(x) > cx) & (y > BASE_DEPTH_MM - CORNER_RADIUS_MM)
+    in_corner = (np.abs(x) - cx) ** 2 + (y - (BASE_DEPTH_MM - CORNER_RADIUS_MM)) ** 2 <= cr ** 2
+    return upper | (in_rect & (~corner | in_corner))
+
+
+def bounding_box_mm(margin_mm=6.0):
+    r = BODY_RADIUS_MM + WALL_MM + margin_mm
+    lo = np.array([-r, -r, -(HALF_LENGTH_MM + WALL_MM + margin_mm)])
+    hi = np.array([r, BASE_DEPTH_MM + WALL_MM + margin_mm, HALF_LENGTH_MM + WALL_MM + margin_mm])
+    return lo, hi
+
+
+def _axes(lo, hi, spacing):
+    n = np.maximum(1, np.floor((hi - lo) / spacing).astype(int))
+    origin = lo + 0.5 * ((hi - lo) - (n - 1) * spacing)  # centre the grid in the box
+    return [origin[a] + np.arange(n[a]) * spacing[a] for a in range(3)], origin
+
+
+def label_volume(xs, ys, zs):
+    """Material label per voxel centre: 0 air, 1 pmma, 2 water, 3 lung, 4 glass, 5 sphere fill."""
+    x2, y2 = np.meshgrid(xs, ys, indexing="ij")
+    inner = body_inside_2d(x2, y2)
+    outer = body_inside_2d(x2, y2, WALL_MM)
+    lung = x2 ** 2 + y2 ** 2 <= LUNG_RADIUS_MM ** 2
+    lab = np.zeros((len(xs), len(ys), len(zs)), np.uint8)
+    z_in = np.abs(zs) <= HALF_LENGTH_MM
+    z_wall = np.abs(zs) <= HALF_LENGTH_MM + WALL_MM
+    lab[:, :, z_wall] = np.where(outer, 1, 0)[:, :, None]
+    slab = np.where(inner, 2, np.where(outer, 1, 0)).astype(np.uint8)
+    slab = np.where(lung & inner, 3, slab).astype(np.uint8)
+    lab[:, :, z_in] = slab[:, :, None]
+    for centre, d in zip(sphere_centres_mm(), SPHERE_DIAMETERS_MM):
+        r_out = d / 2 + SPHERE_WALL_MM
+        sel = [np.nonzero(np.abs(ax - c) <= r_out + 1e-9)[0] for ax, c in zip((xs, ys, zs), centre)]
+        if any(len(s) == 0 for s in sel):
+            continue
+        gx, gy, gz = np.meshgrid(xs[sel[0]] - centre[0], ys[sel[1]] - centre[1],
+                                 zs[sel[2]] - centre[2], indexing="ij")
+        dist = np.sqrt(gx ** 2 + gy ** 2 + gz ** 2)
+        block = lab[np.ix_(*sel)]
+        block = np.where(dist <= r_out, 4, block)
+        block = np.where(dist <= d / 2, 5, block)
+        lab[np.ix_(*sel)] = block
+    return lab
+
+
+def gaussian_blur(vol, sigma_vox):
+    """Separable Gaussian blur (numpy only, zero outside), sigma per axis in voxels."""
+    out = vol.astype(np.float32)
+    for axis, s in enumerate(sigma_vox):
+        if s <= 0:
+            continue
+        radius = int(np.ceil(3 * s))
+        k = np.exp(-0.5 * (np.arange(-radius, radius + 1) / s) ** 2)
+        k /= k.sum()
+        padded = np.pad(out, [(radius, radius) if a == axis else (0, 0) for a in range(3)])
+        acc = np.zeros_like(out)
+        n = out.shape[axis]
+        for t, w in enumerate(k):
+            acc += w * np.take(padded, np.arange(t, t + n), axis=axis)
+        out = acc
+    return out
+
+
+def make_phantom(ct_spacing_mm=(1.0, 1.0, 1.0), pet_spacing_mm=(4.0, 4.0, 4.0), ratio=4.0,
+                 seed=0, pet_offset_mm=(0.0, 0.0, 0.0), noise=True) -> Phantom:
+    """Build the phantom. pet_offset_mm moves the PET field (e.g. partly outside the CT)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = bounding_box_mm()
+    ct_sp = np.asarray(ct_spacing_mm, float)
+    (xs, ys, zs), ct_origin = _axes(lo, hi, ct_sp)
+    lab = label_volume(xs, ys, zs)
+    hu_of = np.array([HU["air"], HU["pmma"], HU["water"], HU["lung"], HU["glass"], HU["water"]],
+                     np.float32)
+    hu = hu_of[lab]
+    if noise:
+        hu += rng.normal(0.0, CT_NOISE_HU, hu.shape).astype(np.float32)
+    ct = Grid(hu, scaled_affine(ct_sp, ct_origin), "CT", "HU",
+              background=DEFAULT_BACKGROUND["CT"], empty_below=DEFAULT_EMPTY_BELOW["CT"])
+
+    # PET: activity on a grid twice as fine, blurred, then averaged to the PET voxels
+    # (partial volume as a scanner has it).
+    pet_sp = np.asarray(pet_spacing_mm, float)
+    off = np.asarray(pet_offset_mm, float)
+    (pxs, pys, pzs), pet_origin = _axes(lo + off, hi + off, pet_sp)
+    fine_sp = pet_sp / 2
+    fx = (pxs[:, None] + np.array([-0.25, 0.25]) * pet_sp[0]).ravel()
+    fy = (pys[:, None] + np.array([-0.25, 0.25]) * pet_sp[1]).ravel()
+    fz = (pzs[:, None] + np.array([-0.25, 0.25]) * pet_sp[2]).ravel()
+    flab = label_volume(fx, fy, fz)
+    suv_of = np.array([0.0, 0.0, 1.0, 0.0, 0.0, ratio], np.float32)
+    fine = gaussian_blur(suv_of[flab], (PET_FWHM_MM / 2.3548) / fine_sp)
+    n = fine.shape
+    suv = fine.reshape(n[0] // 2, 2, n[1] // 2, 2, n[2] // 2, 2).mean(axis=(1, 3, 5))
+    if noise:
+        sd = PET_NOISE_FRACTION * np.sqrt(np.maximum(suv, 0.0))
+        suv = np.maximum(suv + rng.normal(0.0, 1.0, suv.shape) * sd, 0.0).astype(np.float32)
+    pet = Grid(suv, scaled_affine(pet_sp, pet_origin), "PT", "SUVbw",
+               background=DEFAULT_BACKGROUND["PT"], empty_below=DEFAULT_EMPTY_BELOW["PT"])
+    return Phantom(ct, pet, sphere_centres_mm(), ratio)

@@ -1,0 +1,124 @@
+"""Reference ray marcher: the ground truth of SPEC.md sections 1-6.
+
+Each grid is sampled in its own index space with trilinear interpolation; outside the
+grid (and in inactive voxels) a grid holds its background value, exactly as OpenVDB and
+Blender sample it. Samples are fused per SPEC 5 and composited front to back with the
+opacity corrected for the step (SPEC 4, 6). Vectorized over all pixels: one numpy pass
+per step along the rays.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import CameraModel
+from .grid import Grid
+from .transfer import FusionParams, ModalityStyle, extinction_per_m, fuse, lut_colour, spike_alpha
+
+TRANSMITTANCE_CUTOFF = 1e-6  # rays this opaque are finished (error <= 1e-6 of the background)
+
+
+class GridSampler:
+    """Trilinear sampler of one grid in its own index space, background outside."""
+
+    def __init__(self, grid: Grid):
+        self.grid = grid
+        # One layer of background around the grid makes "outside" a plain clamp.
+        self.padded = np.pad(grid.sanitized(), 1, constant_values=grid.background)
+        self.inv = np.linalg.inv(grid.affine)
+
+    def index_of(self, points_m: np.ndarray) -> np.ndarray:
+        return points_m @ self.inv[:3, :3].T + self.inv[:3, 3]
+
+    def sample(self, points_m: np.ndarray) -> np.ndarray:
+        q = self.index_of(points_m) + 1.0  # index in the padded array
+        shape = np.array(self.padded.shape)
+        q = np.clip(q, 0.0, shape - 1.0)
+        i0 = np.minimum(np.floor(q).astype(np.int64), shape - 2)
+        f = q - i0
+        p = self.padded
+        out = np.zeros(len(q), dtype=np.float64)
+        for dx in (0, 1):
+            wx = f[:, 0] if dx else 1.0 - f[:, 0]
+            for dy in (0, 1):
+                wy = f[:, 1] if dy else 1.0 - f[:, 1]
+                for dz in (0, 1):
+                    wz = f[:, 2] if dz else 1.0 - f[:, 2]
+                    out += wx * wy * wz * p[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
+        return out
+
+    def ray_interval(self, origins, dirs):
+        """Per-ray [t0, t1] where the ray is within the grid's padded box (index -1 .. n)."""
+        o = self.index_of(origins)
+        d = dirs @ self.inv[:3, :3].T
+        lo = np.full(3, -1.0)
+        hi = np.array(self.grid.shape, float)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta = (lo - o) / d
+            tb = (hi - o) / d
+        t_small = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
+        t_large = np.where(np.isnan(tb), np.inf, np.maximum(ta, tb))
+        # Rays parallel to a slab: inside it for all t, or never.
+        parallel = d == 0
+        inside = (o >= lo) & (o <= hi)
+        t_small = np.where(parallel, np.where(inside, -np.inf, np.inf), t_small)
+        t_large = np.where(parallel, np.where(inside, np.inf, -np.inf), t_large)
+        return t_small.max(axis=1), t_large.min(axis=1)
+
+
+def modality_alpha_colour(values: np.ndarray, grid: Grid, style: ModalityStyle):
+    """Spike opacity and LUT colour of samples; empty space and non-finite values get 0."""
+    alpha = spike_alpha(values, style.spike)
+    alpha = np.where(np.isfinite(values) & (values >= grid.empty_below), alpha, 0.0)
+    return alpha, lut_colour(values, style.lut, style.window_lo, style.window_hi)
+
+
+def default_step_m(grids: list[Grid]) -> float:
+    """SPEC 7: a quarter of the smallest voxel spacing of any grid."""
+    return 0.25 * min(float(g.spacing_mm.min()) for g in grids) * 1e-3
+
+
+def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: CameraModel,
+           step_m: float | None = None, background=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top."""
+    grids = [(g, s) for g, s in ((ct, params.ct), (pet, params.pet)) if g is not None]
+    if not grids:
+        raise ValueError("nothing to render: no CT and no PET grid")
+    step = step_m or default_step_m([g for g, _ in grids])
+    if not step > 0:
+        raise ValueError("ray-marching step must be > 0")
+    origins, dirs, near, far = camera.rays()
+    samplers = [GridSampler(g) for g, _ in grids]
+    t0 = np.full(len(origins), np.inf)
+    t1 = np.full(len(origins), -np.inf)
+    for s in samplers:
+        a, b = s.ray_interval(origins, dirs)
+        t0, t1 = np.minimum(t0, a), np.maximum(t1, b)
+    t0 = np.maximum(t0, near)
+    t1 = np.minimum(t1, far)
+
+    radiance = np.zeros((len(origins), 3))
+    transmittance = np.ones(len(origins))
+    live = np.nonzero(t1 > t0)[0]
+    n_steps = int(np.ceil(np.max(t1[live] - t0[live]) / step)) if len(live) else 0
+    for k in range(n_steps):
+        t = t0[live] + (k + 0.5) * step
+        inside = t < t1[live]
+        live, t = live[inside], t[inside]
+        if not len(live):
+            break
+        pts = origins[live] + dirs[live] * t[:, None]
+        per_mod = {}
+        for sampler, (g, style) in zip(samplers, grids):
+            per_mod[g.modality] = modality_alpha_colour(sampler.sample(pts), g, style)
+        zero = (np.zeros(len(live)), np.zeros((len(live), 3)))
+        a_ct, c_ct = per_mod.get("CT", zero)
+        a_pet, c_pet = per_mod.get("PT", zero)
+        alpha_f, colour = fuse(a_ct, c_ct, a_pet, c_pet, params.ratio)
+        sigma = extinction_per_m(alpha_f, params.unit_distance_mm)
+        alpha_d = -np.expm1(-sigma * step)
+        radiance[live] += (transmittance[live] * alpha_d)[:, None] * colour
+        transmittance[live] *= 1.0 - alpha_d
+        keep = transmittance[live] > TRANSMITTANCE_CUTOFF
+        live = live[keep]
+    radiance += transmittance[:, None] * np.asarray(background, float)
+    return radiance.reshape(camera.height, camera.width, 3)

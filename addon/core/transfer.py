@@ -1,0 +1,116 @@
+"""Transfer math of SPEC.md sections 2-5: alpha spike, lookup tables, extinction, fusion.
+
+Every renderer (reference, preview, node groups) implements exactly these formulas;
+this module is the executable form of the contract and the reference uses it directly.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, asdict
+
+import numpy as np
+
+ALPHA_CLAMP = 1.0 - 1e-6  # SPEC 4: opaque TFs give a large, finite extinction
+WIDTH_EPS = 1e-6          # node groups divide by max(width, WIDTH_EPS); see spike_alpha
+
+
+@dataclass
+class SpikeTF:
+    """SPEC 2 alpha spike, in the modality's units (HU for CT, SUVbw for PET)."""
+    centre: float
+    left_width: float
+    right_width: float
+    alpha_min: float = 0.0
+    alpha_max: float = 1.0
+
+    def warnings(self) -> list[str]:
+        out = []
+        if self.left_width < 0 or self.right_width < 0:
+            out.append("spike widths must be >= 0; negative widths are treated as 0")
+        if self.left_width <= 0 and self.right_width <= 0:
+            out.append("both spike widths are 0: a single value is selected, "
+                       "which no sampled renderer can show")
+        return out
+
+
+@dataclass
+class ModalityStyle:
+    """How one modality looks: its spike, lookup table and colour window."""
+    spike: SpikeTF
+    lut: str = "grayscale"
+    window_lo: float = 0.0
+    window_hi: float = 1.0
+
+
+@dataclass
+class FusionParams:
+    """Everything SPEC 2-6 needs besides the grids themselves."""
+    ct: ModalityStyle
+    pet: ModalityStyle
+    ratio: float = 0.5              # PET weight r (SPEC 5)
+    unit_distance_mm: float = 1.0   # opacity unit distance d0 (SPEC 4)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "FusionParams":
+        def style(s):
+            return ModalityStyle(SpikeTF(**s["spike"]), s["lut"], s["window_lo"], s["window_hi"])
+        return cls(style(d["ct"]), style(d["pet"]), d["ratio"], d["unit_distance_mm"])
+
+
+# Lookup tables as control points (position in [0, 1], linear RGB), piecewise linear.
+LUTS: dict[str, tuple[tuple[float, tuple[float, float, float]], ...]] = {
+    "grayscale": ((0.0, (0.0, 0.0, 0.0)), (1.0, (1.0, 1.0, 1.0))),
+    # "hot": black -> red -> yellow -> white, at the breakpoints of the classic hot map.
+    "hot": ((0.0, (0.0, 0.0, 0.0)), (0.375, (1.0, 0.0, 0.0)),
+            (0.75, (1.0, 1.0, 0.0)), (1.0, (1.0, 1.0, 1.0))),
+}
+
+
+def spike_alpha(x, tf: SpikeTF) -> np.ndarray:
+    """alpha(x) of SPEC 2. Non-finite x gives 0 (it counts as outside every grid)."""
+    x = np.asarray(x, dtype=np.float64)
+    c = float(tf.centre)
+    wl = max(float(tf.left_width), 0.0)
+    wr = max(float(tf.right_width), 0.0)
+    d = x - c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        # Zero width: the edge is a step at c (the limit wl -> 0+), s(c) = 1.
+        left = np.where(d >= 0, 1.0, 0.0) if wl == 0 else np.clip(1.0 + d / wl, 0.0, 1.0)
+        right = np.where(d <= 0, 1.0, 0.0) if wr == 0 else np.clip(1.0 - d / wr, 0.0, 1.0)
+    s = np.minimum(left, right)
+    a_min = float(np.clip(tf.alpha_min, 0.0, 1.0))
+    a_max = float(np.clip(tf.alpha_max, 0.0, 1.0))
+    alpha = a_min + (a_max - a_min) * s
+    return np.where(np.isfinite(x), alpha, 0.0)
+
+
+def lut_colour(x, lut: str, lo: float, hi: float) -> np.ndarray:
+    """L(x) of SPEC 3: linear RGB, piecewise linear, clamped at the window ends."""
+    points = LUTS[lut]
+    x = np.asarray(x, dtype=np.float64)
+    span = hi - lo
+    u = (x - lo) / span if span != 0 else np.where(x >= lo, 1.0, 0.0)
+    u = np.clip(np.nan_to_num(u, nan=0.0), 0.0, 1.0)
+    pos = np.array([p for p, _ in points])
+    rgb = np.array([c for _, c in points])
+    return np.stack([np.interp(u, pos, rgb[:, ch]) for ch in range(3)], axis=-1)
+
+
+def extinction_per_m(alpha, unit_distance_mm: float) -> np.ndarray:
+    """sigma of SPEC 4, per metre (Blender units), from the opacity of a d0 slab."""
+    a = np.clip(np.asarray(alpha, dtype=np.float64), 0.0, ALPHA_CLAMP)
+    return -np.log1p(-a) / (unit_distance_mm * 1e-3)
+
+
+def fuse(alpha_ct, rgb_ct, alpha_pet, rgb_pet, ratio: float):
+    """SPEC 5 per-sample fusion. Returns (alpha_f, C_f); C_f = 0 where alpha_f = 0."""
+    r = float(np.clip(ratio, 0.0, 1.0))
+    w_pet = r * np.asarray(alpha_pet)
+    w_ct = (1.0 - r) * np.asarray(alpha_ct)
+    alpha_f = w_pet + w_ct
+    premult = w_pet[..., None] * rgb_pet + w_ct[..., None] * rgb_ct
+    safe = np.where(alpha_f > 0, alpha_f, 1.0)
+    colour = np.where(alpha_f[..., None] > 0, premult / safe[..., None], 0.0)
+    return alpha_f, colour

@@ -1,0 +1,137 @@
+"""Grids to and from one OpenVDB file, each grid with its own transform (SPEC 1).
+
+Uses the ``openvdb`` module that Blender bundles; the Blender layer makes it importable
+(``bpy.utils.expose_bundled_modules()``) before calling in. Values below a grid's
+``empty_below`` are stored as the inactive background, so air and zero uptake cost
+nothing on disk or in memory, and every renderer treats them as empty space.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+from .grid import Grid
+
+GRID_NAMES = {"CT": "ct", "PT": "pet"}
+FORMAT_VERSION = 1
+# VDB transforms are in millimetres (patient space as DICOM gives it); the Volume object
+# scales by 0.001 to metres. Cycles mis-samples grids whose voxels are a few thousandths
+# of a unit (Blender 4.5 renders such a grid almost empty), so the grid stays in mm.
+VDB_UNITS_PER_M = 1000.0
+
+
+def vdb_transform_mm(affine_m: np.ndarray, sample_offset_voxels: float = 0.0) -> np.ndarray:
+    """Index -> object (mm) matrix written to the VDB, with the Blender sampling offset.
+
+    Blender before 5.0 samples voxel i at index i + 0.5 (measured: tests/test_blender_vdb.py);
+    writing the transform shifted by -0.5 voxel puts every voxel back where the affine says.
+    """
+    shift = np.eye(4)
+    shift[:3, 3] = sample_offset_voxels
+    return np.diag([VDB_UNITS_PER_M] * 3 + [1.0]) @ affine_m @ shift
+
+
+def sparse_values(grid: Grid) -> np.ndarray:
+    """Values as written: non-finite and empty-space values become the background."""
+    v = grid.sanitized()
+    empty = v < grid.empty_below
+    if empty.any():
+        v = np.where(empty, np.float32(grid.background), v).astype(np.float32)
+    return np.ascontiguousarray(v, dtype=np.float32)
+
+
+def to_vdb_grid(grid: Grid, name: str | None = None, sample_offset_voxels: float = 0.0):
+    import openvdb
+    g = openvdb.FloatGrid(float(grid.background))
+    g.copyFromArray(sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
+    g.name = name or GRID_NAMES.get(grid.modality, grid.modality.lower())
+    # openvdb takes row vectors (translation in the last row): the transpose of ours.
+    g.transform = openvdb.createLinearTransform(
+        vdb_transform_mm(grid.affine, sample_offset_voxels).T.tolist())
+    g.gridClass = openvdb.GridClass.FOG_VOLUME if hasattr(openvdb, "GridClass") else g.gridClass
+    meta = {
+        "petct_modality": grid.modality,
+        "petct_units": grid.units,
+        "petct_shape": ",".join(str(n) for n in grid.shape),
+        "petct_empty_below": float(grid.empty_below) if np.isfinite(grid.empty_below) else -3.0e38,
+        "petct_affine": json.dumps(grid.affine.tolist()),
+        "petct_format": FORMAT_VERSION,
+        "petct_sample_offset": float(sample_offset_voxels),
+    }
+    for k, val in grid.metadata.items():
+        if isinstance(val, (str, float, int, bool)):
+            meta[f"petct_{k}"] = val
+    for k, val in meta.items():
+        g[k] = val
+    return g
+
+
+def write_vdb(path: str, grids: list[Grid], sample_offset_voxels: float = 0.0) -> dict:
+    """Write grids to one .vdb (temporary name, then rename). Returns active voxel counts."""
+    vgrids = [to_vdb_grid(g, sample_offset_voxels=sample_offset_voxels) for g in grids]
+    _write_atomic(path, vgrids)
+    return {g.name: int(g.activeVoxelCount()) for g in vgrids}
+
+
+def _write_atomic(path, vgrids):
+    import openvdb
+    names = [g.name for g in vgrids]
+    if len(set(names)) != len(names):
+        raise ValueError(f"two grids named alike: {names}")
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.part{os.getpid()}"
+    try:
+        openvdb.write(tmp, grids=vgrids, metadata={"petct_format": FORMAT_VERSION})
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def file_sample_offset(path: str) -> float:
+    """The Blender sampling offset the file's transforms were written for."""
+    import openvdb
+    offsets = {float(g.metadata.get("petct_sample_offset", 0.0))
+               for g in openvdb.readAllGridMetadata(path)}
+    return offsets.pop() if len(offsets) == 1 else float("nan")
+
+
+def rewrite_sample_offset(path: str, sample_offset_voxels: float):
+    """Rewrite the file's transforms for another Blender sampling offset (values untouched)."""
+    import openvdb
+    grids, _meta = openvdb.readAll(path)
+    for g in grids:
+        if "petct_affine" not in g.metadata:
+            continue
+        affine = np.array(json.loads(g["petct_affine"]))
+        g.transform = openvdb.createLinearTransform(
+            vdb_transform_mm(affine, sample_offset_voxels).T.tolist())
+        g["petct_sample_offset"] = float(sample_offset_voxels)
+    _write_atomic(path, grids)
+
+
+def read_vdb(path: str) -> dict[str, Grid]:
+    """Read the grids this project wrote, dense, with their affines and metadata."""
+    import openvdb
+    grids, _meta = openvdb.readAll(path)
+    out = {}
+    for g in grids:
+        meta = dict(g.metadata)
+        if "petct_shape" not in meta:
+            continue
+        shape = tuple(int(n) for n in meta["petct_shape"].split(","))
+        arr = np.empty(shape, np.float32)
+        g.copyToArray(arr, ijk=(0, 0, 0))
+        affine = np.array(json.loads(meta["petct_affine"]))
+        extra = {k[6:]: v for k, v in meta.items() if k.startswith("petct_")
+                 and k[6:] not in ("modality", "units", "shape", "empty_below", "affine", "format",
+                                      "sample_offset")}
+        out[g.name] = Grid(arr, affine, meta["petct_modality"], meta["petct_units"],
+                           float(g.background), float(meta["petct_empty_below"]), extra)
+    return out
+
+
+def dense_nbytes(grids: list[Grid]) -> int:
+    return sum(int(np.prod(g.shape)) * 4 for g in grids)

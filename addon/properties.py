@@ -1,0 +1,76 @@
+"""The study's property groups: the single source of truth for TF, LUT and fusion.
+
+Node inputs follow these through drivers (nodes/material.py); the reference renderer
+reads them through ``fusion_params``.
+"""
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty, StringProperty
+
+from .core.transfer import LUTS, FusionParams, ModalityStyle, SpikeTF
+
+LUT_ITEMS = [(name, name.capitalize(), f"{name} lookup table") for name in LUTS]
+
+
+def _lut_changed(self, context):
+    obj = self.id_data
+    if obj is not None and getattr(obj, "petct", None) and obj.petct.is_study:
+        from ..nodes.material import rebuild_luts
+        rebuild_luts(obj)
+
+
+class PETCT_ModalityProps(bpy.types.PropertyGroup):
+    centre: FloatProperty(name="Centre", description="Spike centre (HU for CT, SUVbw for PET)")
+    left_width: FloatProperty(name="Left Width", min=0.0, default=100.0,
+                              description="Width of the spike below its centre")
+    right_width: FloatProperty(name="Right Width", min=0.0, default=100.0,
+                               description="Width of the spike above its centre")
+    alpha_min: FloatProperty(name="Alpha Min", min=0.0, max=1.0, default=0.0,
+                             description="Opacity (per unit distance) away from the spike")
+    alpha_max: FloatProperty(name="Alpha Max", min=0.0, max=1.0, default=0.1,
+                             description="Opacity (per unit distance) at the spike centre")
+    lut: EnumProperty(name="Lookup Table", items=LUT_ITEMS, default="grayscale", update=_lut_changed)
+    window_lo: FloatProperty(name="Window Low", default=0.0)
+    window_hi: FloatProperty(name="Window High", default=1.0)
+    empty_below: FloatProperty(name="Empty Below", default=-1e30,
+                               description="Values below this are empty space (set at import)")
+    units: StringProperty(name="Units", default="")
+
+    def to_style(self) -> ModalityStyle:
+        spike = SpikeTF(self.centre, self.left_width, self.right_width, self.alpha_min, self.alpha_max)
+        return ModalityStyle(spike, self.lut, self.window_lo, self.window_hi)
+
+    def set_style(self, style: ModalityStyle):
+        s = style.spike
+        self.centre, self.left_width, self.right_width = s.centre, s.left_width, s.right_width
+        self.alpha_min, self.alpha_max = s.alpha_min, s.alpha_max
+        self.lut, self.window_lo, self.window_hi = style.lut, style.window_lo, style.window_hi
+
+
+class PETCT_StudyProps(bpy.types.PropertyGroup):
+    is_study: BoolProperty(name="Is Study", default=False)
+    ct: PointerProperty(type=PETCT_ModalityProps)
+    pet: PointerProperty(type=PETCT_ModalityProps)
+    fusion_ratio: FloatProperty(name="Fusion Ratio", min=0.0, max=1.0, default=0.5,
+                                description="PET weight: 0 shows CT alone, 1 PET alone")
+    unit_distance_mm: FloatProperty(name="Unit Distance (mm)", min=1e-4, default=1.0,
+                                    description="Thickness whose opacity the spike gives")
+
+    def to_params(self) -> FusionParams:
+        return FusionParams(self.ct.to_style(), self.pet.to_style(), self.fusion_ratio,
+                            self.unit_distance_mm)
+
+    def set_params(self, p: FusionParams):
+        self.ct.set_style(p.ct)
+        self.pet.set_style(p.pet)
+        self.fusion_ratio, self.unit_distance_mm = p.ratio, p.unit_distance_mm
+
+
+CLASSES = (PETCT_ModalityProps, PETCT_StudyProps)
+
+
+def register_props():
+    bpy.types.Object.petct = PointerProperty(type=PETCT_StudyProps)
+
+
+def unregister_props():
+    del bpy.types.Object.petct

@@ -1,0 +1,30 @@
+"""Register and unregister every class, property and CLI command; leave nothing behind."""
+import bpy
+
+from . import properties
+from ..operators import OPERATOR_CLASSES
+from .panel import PANEL_CLASSES
+
+CLASSES = (*properties.CLASSES, *OPERATOR_CLASSES, *PANEL_CLASSES)
+_cli_handle = None
+
+
+def register():
+    global _cli_handle
+    for cls in CLASSES:
+        bpy.utils.register_class(cls)
+    properties.register_props()
+    register_cli = getattr(bpy.utils, "register_cli_command", None)
+    if register_cli is not None:
+        from .cli import blender_cli_command
+        _cli_handle = register_cli("petct", blender_cli_command)
+
+
+def unregister():
+    global _cli_handle
+    if _cli_handle is not None:
+        bpy.utils.unregister_cli_command(_cli_handle)
+        _cli_handle = None
+    properties.unregister_props()
+    for cls in reversed(CLASSES):
+        bpy.utils.unregister_class(cls)

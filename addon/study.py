@@ -1,0 +1,214 @@
+"""Blender side of a study: VDB + Volume object + material + camera, and rendering.
+
+Thin over the core: the core makes grids, VDB files, reference images and numbers;
+this module puts them into a scene and drives Blender's engines.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+
+import bpy
+import numpy as np
+from mathutils import Vector
+
+from . import bundled
+from .core import reference, vdb
+from .core.camera import CameraModel
+from .core.errors import InputError
+from .core.grid import Grid
+from .core.presets import default_params
+
+STUDY_NAME = "PET/CT Study"
+
+
+def engine_id(engine: str) -> str:
+    """Blender's engine identifier for 'cycles' / 'eevee' in this Blender version."""
+    if engine == "cycles":
+        return "CYCLES"
+    items = {e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items}
+    for ident in ("BLENDER_EEVEE_NEXT", "BLENDER_EEVEE"):
+        if ident in items:
+            return ident
+    raise InputError(f"engine {engine!r} not available in this Blender")
+
+
+def sample_offset_voxels() -> float:
+    """Where this Blender samples voxel i, relative to index i (see core/vdb.py)."""
+    return -0.5 if bpy.app.version < (5, 0, 0) else 0.0
+
+
+def ensure_vdb_convention(obj):
+    """Rewrite the study's VDB transforms if they were written for another Blender line."""
+    bundled.ensure_bundled_modules()
+    path = bpy.path.abspath(obj.data.filepath)
+    if not os.path.isfile(path):
+        raise InputError(f"the study's VDB file is missing: {path}")
+    if vdb.file_sample_offset(path) != sample_offset_voxels():
+        vdb.rewrite_sample_offset(path, sample_offset_voxels())
+        obj.data.filepath = obj.data.filepath  # reload the grids
+        obj.data.grids.load()
+
+
+def find_study(scene=None):
+    scene = scene or bpy.context.scene
+    for obj in scene.objects:
+        if obj.type == "VOLUME" and obj.petct.is_study:
+            return obj
+    raise InputError("no PET/CT study object in this scene")
+
+
+def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME):
+    """Write grids to vdb_path and load them as one Volume object with the fused material."""
+    from ..nodes.material import build_study_material
+    bundled.ensure_bundled_modules()
+    vdb.write_vdb(vdb_path, grids, sample_offset_voxels())
+    vol = bpy.data.volumes.new(name)
+    vol.filepath = vdb_path
+    obj = bpy.data.objects.new(name, vol)
+    obj.scale = (1.0 / vdb.VDB_UNITS_PER_M,) * 3  # grids are in mm, the world in metres
+    vol.render.space = "WORLD"  # extinction and emission per metre (SPEC 6), not per mm
+    bpy.context.scene.collection.objects.link(obj)
+    vol.grids.load()
+    props = obj.petct
+    props.is_study = True
+    props.set_params(default_params())
+    for g in grids:
+        mod = props.ct if g.modality == "CT" else props.pet
+        mod.empty_below = float(max(g.empty_below, -1e30))
+        mod.units = g.units
+    build_study_material(obj)
+    return obj
+
+
+def study_bounds(grids: list[Grid]):
+    pts = np.concatenate([g.corners_world() for g in grids])
+    return pts.min(axis=0), pts.max(axis=0)
+
+
+def setup_camera(scene, lo, hi, elevation_deg=35.0, azimuth_deg=-25.0, lens_mm=50.0):
+    """A perspective camera from anterior-superior that frames the study box."""
+    centre = Vector(((lo + hi) / 2).tolist())
+    radius = float(np.linalg.norm(hi - lo)) / 2
+    cam_data = bpy.data.cameras.get("PETCT Camera") or bpy.data.cameras.new("PETCT Camera")
+    cam_data.lens = lens_mm
+    cam_data.sensor_fit = "AUTO"
+    half_fov = np.arctan(cam_data.sensor_width / 2 / lens_mm)
+    dist = radius / np.sin(half_fov) * 1.02
+    el, az = np.deg2rad(elevation_deg), np.deg2rad(azimuth_deg)
+    # Anterior is -Y in LPS: the camera stands in front of the patient, above.
+    direction = Vector((np.sin(az) * np.cos(el), -np.cos(az) * np.cos(el), np.sin(el)))
+    cam = scene.objects.get("PETCT Camera")
+    if cam is None:
+        cam = bpy.data.objects.new("PETCT Camera", cam_data)
+        scene.collection.objects.link(cam)
+    cam.location = centre + direction * dist
+    cam.rotation_mode = "QUATERNION"
+    cam.rotation_quaternion = (centre - cam.location).to_track_quat("-Z", "Y")
+    cam_data.clip_start = max(1e-4, dist - radius * 1.5)
+    cam_data.clip_end = dist + radius * 1.5
+    scene.camera = cam
+    return cam
+
+
+def setup_world_and_colour(scene):
+    """Black background and the Standard view transform: values compare as SPEC 7 says."""
+    world = bpy.data.worlds.get("PETCT World") or bpy.data.worlds.new("PETCT World")
+    world.color = (0.0, 0.0, 0.0)
+    if hasattr(world, "use_nodes") and world.use_nodes:
+        bg = world.node_tree.nodes.get("Background")
+        if bg is not None:
+            bg.inputs["Color"].default_value = (0, 0, 0, 1)
+            bg.inputs["Strength"].default_value = 0.0
+    scene.world = world
+    scene.view_settings.view_transform = "Standard"
+    scene.view_settings.look = "None"
+    scene.view_settings.exposure = 0.0
+    scene.view_settings.gamma = 1.0
+    scene.display_settings.display_device = "sRGB"
+    scene.render.film_transparent = False
+
+
+def configure_render(scene, engine: str, size=None, samples=None):
+    r = scene.render
+    r.engine = engine_id(engine)
+    if size:
+        r.resolution_x, r.resolution_y = int(size[0]), int(size[1])
+    r.resolution_percentage = 100
+    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+    if engine == "cycles":
+        c = scene.cycles
+        c.device = "CPU"
+        c.samples = int(samples or 64)
+        c.use_adaptive_sampling = False
+        c.use_denoising = False
+        # Point samples at pixel centres, as the reference takes them.
+        c.pixel_filter_type = "BOX"
+        c.filter_width = 0.01
+        c.seed = 0
+        for attr, val in (("volume_step_rate", 0.25), ("volume_max_steps", 4096),
+                          ("volume_bounces", 0)):
+            if hasattr(c, attr):
+                setattr(c, attr, val)
+    elif engine == "eevee":
+        e = scene.eevee
+        if samples:
+            e.taa_render_samples = int(samples)
+
+
+def render_array(scene, engine: str, size=None, samples=None) -> np.ndarray:
+    """Render with Blender's engine; linear RGB (h, w, 3), row 0 on top."""
+    setup_world_and_colour(scene)
+    configure_render(scene, engine, size, samples)
+    settings = scene.render.image_settings
+    settings.file_format = "OPEN_EXR"
+    settings.color_depth = "32"
+    with tempfile.TemporaryDirectory(prefix="petct_render_") as tmp:
+        scene.render.filepath = os.path.join(tmp, "frame.exr")
+        with bundled.quiet_stdout():
+            bpy.ops.render.render(write_still=True)
+        return bundled.read_image_linear(scene.render.filepath)
+
+
+def camera_model(scene, cam_obj=None, size=None) -> CameraModel:
+    cam_obj = cam_obj or scene.camera
+    if cam_obj is None:
+        raise InputError("the scene has no camera")
+    c = cam_obj.data
+    r = scene.render
+    w = int(size[0]) if size else r.resolution_x * r.resolution_percentage // 100
+    h = int(size[1]) if size else r.resolution_y * r.resolution_percentage // 100
+    return CameraModel(np.array(cam_obj.matrix_world), w, h, c.type if c.type == "ORTHO" else "PERSP",
+                       c.lens, c.sensor_width, c.sensor_height, c.sensor_fit, c.ortho_scale,
+                       c.shift_x, c.shift_y, c.clip_start, c.clip_end)
+
+
+def study_grids(obj) -> dict[str, Grid]:
+    """The grids as Blender loads them: read back from the object's VDB file."""
+    bundled.ensure_bundled_modules()
+    path = bpy.path.abspath(obj.data.filepath)
+    if not os.path.isfile(path):
+        raise InputError(f"the study's VDB file is missing: {path}")
+    grids = vdb.read_vdb(path)
+    # World = object matrix (the user's alignment and the mm -> m scale) @ grid in mm.
+    to_world = np.array(obj.matrix_world) @ np.diag([vdb.VDB_UNITS_PER_M] * 3 + [1.0])
+    for g in grids.values():
+        g.affine = to_world @ g.affine
+    return grids
+
+
+def render_reference(scene, obj, size=None, step_m=None) -> np.ndarray:
+    grids = study_grids(obj)
+    cam = camera_model(scene, size=size)
+    return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m)
+
+
+def save_blend(path: str):
+    """Save with paths relative to the .blend (the VDB cache travels with it)."""
+    path = os.path.abspath(path)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+    for vol in bpy.data.volumes:
+        if vol.filepath and not vol.filepath.startswith("//"):
+            vol.filepath = bpy.path.relpath(vol.filepath)
+    bpy.ops.wm.save_mainfile(filepath=path)

@@ -1,0 +1,145 @@
+"""Node groups implementing SPEC.md sections 2-5 with shader math nodes.
+
+Each group carries a version in a custom property; ``ensure_group`` builds it once
+and rebuilds it in place when the stored version is older, so building twice leaves
+one copy and materials that use it keep working.
+"""
+import bpy
+
+from ..addon.core.transfer import ALPHA_CLAMP, LUTS, WIDTH_EPS
+
+GROUP_VERSION = 1
+PREFIX = "PETCT "
+
+
+def _socket(ng, name, in_out, kind="NodeSocketFloat", default=None):
+    s = ng.interface.new_socket(name=name, in_out=in_out, socket_type=kind)
+    if default is not None and hasattr(s, "default_value"):
+        s.default_value = default
+    return s
+
+
+def _math(ng, op, a=None, b=None, c=None, clamp=False, x=0):
+    n = ng.nodes.new("ShaderNodeMath")
+    n.operation = op
+    n.use_clamp = clamp
+    n.location = (x, 0)
+    for i, v in enumerate((a, b, c)):
+        if v is None:
+            continue
+        if isinstance(v, (int, float)):
+            n.inputs[i].default_value = float(v)
+        else:
+            ng.links.new(v, n.inputs[i])
+    return n.outputs[0]
+
+
+def _vmath(ng, op, a, b=None, scale=None):
+    n = ng.nodes.new("ShaderNodeVectorMath")
+    n.operation = op
+    ng.links.new(a, n.inputs[0])
+    if b is not None:
+        ng.links.new(b, n.inputs[1])
+    if scale is not None:
+        ng.links.new(scale, n.inputs["Scale"])
+    return n.outputs[0]
+
+
+def _io(ng):
+    gi = ng.nodes.new("NodeGroupInput")
+    go = ng.nodes.new("NodeGroupOutput")
+    gi.location, go.location = (-800, 0), (800, 0)
+    return gi.outputs, go.inputs
+
+
+def _build_spike(ng):
+    """alpha = a_min + (a_max - a_min) * min(clamp(1 + d/wl), clamp(1 - d/wr)), d = x - c;
+    zero opacity for values below Empty Below (empty space, SPEC 1 and grid.py)."""
+    for name, default in (("Value", 0.0), ("Centre", 0.0), ("Left Width", 1.0), ("Right Width", 1.0),
+                          ("Alpha Min", 0.0), ("Alpha Max", 1.0), ("Empty Below", -1e30)):
+        _socket(ng, name, "INPUT", default=default)
+    _socket(ng, "Alpha", "OUTPUT")
+    i, o = _io(ng)
+    d = _math(ng, "SUBTRACT", i["Value"], i["Centre"])
+    # A zero width is the limit w -> 0+: dividing by WIDTH_EPS makes the edge a step.
+    wl = _math(ng, "MAXIMUM", i["Left Width"], WIDTH_EPS)
+    wr = _math(ng, "MAXIMUM", i["Right Width"], WIDTH_EPS)
+    left = _math(ng, "ADD", _math(ng, "DIVIDE", d, wl), 1.0, clamp=True)
+    right = _math(ng, "SUBTRACT", 1.0, _math(ng, "DIVIDE", d, wr), clamp=True)
+    s = _math(ng, "MINIMUM", left, right)
+    span = _math(ng, "SUBTRACT", i["Alpha Max"], i["Alpha Min"])
+    alpha = _math(ng, "MULTIPLY_ADD", s, span, i["Alpha Min"], clamp=True)
+    keep = _math(ng, "SUBTRACT", 1.0, _math(ng, "LESS_THAN", i["Value"], i["Empty Below"]))
+    ng.links.new(_math(ng, "MULTIPLY", alpha, keep), o["Alpha"])
+
+
+def _build_lut(ng, lut):
+    _socket(ng, "Value", "INPUT", default=0.0)
+    _socket(ng, "Low", "INPUT", default=0.0)
+    _socket(ng, "High", "INPUT", default=1.0)
+    _socket(ng, "Colour", "OUTPUT", kind="NodeSocketColor")
+    i, o = _io(ng)
+    mr = ng.nodes.new("ShaderNodeMapRange")
+    mr.clamp = True
+    ng.links.new(i["Value"], mr.inputs["Value"])
+    ng.links.new(i["Low"], mr.inputs["From Min"])
+    ng.links.new(i["High"], mr.inputs["From Max"])
+    ramp = ng.nodes.new("ShaderNodeValToRGB")
+    ramp.color_ramp.interpolation = "LINEAR"
+    ramp.color_ramp.color_mode = "RGB"
+    els = ramp.color_ramp.elements
+    points = LUTS[lut]
+    while len(els) < len(points):
+        els.new(0.5)
+    for el, (pos, rgb) in zip(els, points):
+        el.position = pos
+        el.color = (*rgb, 1.0)
+    ng.links.new(mr.outputs["Result"], ramp.inputs["Fac"])
+    ng.links.new(ramp.outputs["Color"], o["Colour"])
+
+
+def _build_fusion(ng):
+    """SPEC 5 and 4: fused extinction (per metre) and emission sigma_f * C_f."""
+    _socket(ng, "CT Alpha", "INPUT", default=0.0)
+    _socket(ng, "CT Colour", "INPUT", kind="NodeSocketColor")
+    _socket(ng, "PET Alpha", "INPUT", default=0.0)
+    _socket(ng, "PET Colour", "INPUT", kind="NodeSocketColor")
+    _socket(ng, "Ratio", "INPUT", default=0.5)
+    _socket(ng, "Unit Distance mm", "INPUT", default=1.0)
+    _socket(ng, "Extinction", "OUTPUT")
+    _socket(ng, "Emission", "OUTPUT", kind="NodeSocketColor")
+    i, o = _io(ng)
+    w_pet = _math(ng, "MULTIPLY", i["Ratio"], i["PET Alpha"])
+    w_ct = _math(ng, "MULTIPLY", _math(ng, "SUBTRACT", 1.0, i["Ratio"]), i["CT Alpha"])
+    alpha_f = _math(ng, "ADD", w_pet, w_ct)
+    premult = _vmath(ng, "ADD", _vmath(ng, "SCALE", i["PET Colour"], scale=w_pet),
+                     _vmath(ng, "SCALE", i["CT Colour"], scale=w_ct))
+    transmit = _math(ng, "SUBTRACT", 1.0, _math(ng, "MINIMUM", alpha_f, ALPHA_CLAMP))
+    neg_ln = _math(ng, "MULTIPLY", _math(ng, "LOGARITHM", transmit, 2.718281828459045), -1.0)
+    sigma = _math(ng, "DIVIDE", neg_ln, _math(ng, "MULTIPLY", i["Unit Distance mm"], 1e-3))
+    per_alpha = _math(ng, "DIVIDE", sigma, _math(ng, "MAXIMUM", alpha_f, 1e-12))
+    ng.links.new(sigma, o["Extinction"])
+    ng.links.new(_vmath(ng, "SCALE", premult, scale=per_alpha), o["Emission"])
+
+
+BUILDERS = {
+    "Spike TF": _build_spike,
+    "Fusion": _build_fusion,
+    **{f"LUT {name}": (lambda ng, n=name: _build_lut(ng, n)) for name in LUTS},
+}
+
+
+def ensure_group(kind: str):
+    """The node group for `kind`, built or upgraded to GROUP_VERSION; one copy only."""
+    name = PREFIX + kind
+    ng = bpy.data.node_groups.get(name)
+    if ng is not None and ng.get("petct_version", 0) >= GROUP_VERSION:
+        return ng
+    if ng is None:
+        ng = bpy.data.node_groups.new(name, "ShaderNodeTree")
+    else:
+        ng.nodes.clear()
+        ng.interface.clear()
+    BUILDERS[kind](ng)
+    ng["petct_version"] = GROUP_VERSION
+    return ng

@@ -1,0 +1,101 @@
+"""The study material: ct and pet grids -> spike TF, LUT -> fusion -> absorption + emission.
+
+SPEC 6 in Cycles and EEVEE terms: a volume with absorption density sigma_f and emission
+sigma_f * C_f (per metre). Every parameter socket is driven by the study object's
+property group, so the panel, scripts and keyframes all reach the render.
+"""
+import bpy
+
+from . import groups
+
+MATERIAL_VERSION = 1
+MODALITIES = (("ct", "ct"), ("pet", "pet"))   # (property group name, grid name)
+SPIKE_INPUTS = (("Centre", "centre"), ("Left Width", "left_width"), ("Right Width", "right_width"),
+                ("Alpha Min", "alpha_min"), ("Alpha Max", "alpha_max"), ("Empty Below", "empty_below"))
+
+
+def _drive(socket, obj, data_path):
+    """Drive socket.default_value by a property of obj (a plain driver, no Python expression)."""
+    socket.driver_remove("default_value")
+    fc = socket.driver_add("default_value")
+    drv = fc.driver
+    drv.type = "AVERAGE"
+    var = drv.variables.new()
+    var.name = "v"
+    var.type = "SINGLE_PROP"
+    var.targets[0].id_type = "OBJECT"
+    var.targets[0].id = obj
+    var.targets[0].data_path = data_path
+    return fc
+
+
+def _group_node(nt, kind, name, x, y):
+    n = nt.nodes.new("ShaderNodeGroup")
+    n.node_tree = groups.ensure_group(kind)
+    n.name = n.label = name
+    n.location = (x, y)
+    return n
+
+
+def build_study_material(obj) -> bpy.types.Material:
+    """Create (or rebuild in place) the fused material of a study object."""
+    props = obj.petct
+    name = f"PETCT {obj.name}"
+    mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
+    if hasattr(mat, "use_nodes") and not mat.use_nodes:
+        mat.use_nodes = True
+    nt = mat.node_tree
+    if nt.animation_data:
+        nt.animation_data_clear()
+    nt.nodes.clear()
+    out = nt.nodes.new("ShaderNodeOutputMaterial")
+    out.location = (900, 0)
+    fusion = _group_node(nt, "Fusion", "Fusion", 500, 0)
+    for row, (prop, grid) in enumerate(MODALITIES):
+        y = 300 - row * 600
+        style = getattr(props, prop)
+        attr = nt.nodes.new("ShaderNodeAttribute")
+        attr.attribute_name = grid
+        attr.name = attr.label = f"{prop.upper()} grid"
+        attr.location = (-500, y)
+        spike = _group_node(nt, "Spike TF", f"{prop.upper()} Spike", -100, y)
+        lut = _group_node(nt, f"LUT {style.lut}", f"{prop.upper()} LUT", -100, y - 300)
+        nt.links.new(attr.outputs["Fac"], spike.inputs["Value"])
+        nt.links.new(attr.outputs["Fac"], lut.inputs["Value"])
+        for sock, path in SPIKE_INPUTS:
+            _drive(spike.inputs[sock], obj, f"petct.{prop}.{path}")
+        _drive(lut.inputs["Low"], obj, f"petct.{prop}.window_lo")
+        _drive(lut.inputs["High"], obj, f"petct.{prop}.window_hi")
+        label = "CT" if prop == "ct" else "PET"
+        nt.links.new(spike.outputs["Alpha"], fusion.inputs[f"{label} Alpha"])
+        nt.links.new(lut.outputs["Colour"], fusion.inputs[f"{label} Colour"])
+    _drive(fusion.inputs["Ratio"], obj, "petct.fusion_ratio")
+    _drive(fusion.inputs["Unit Distance mm"], obj, "petct.unit_distance_mm")
+    emission = nt.nodes.new("ShaderNodeEmission")
+    emission.inputs["Strength"].default_value = 1.0
+    absorb = nt.nodes.new("ShaderNodeVolumeAbsorption")
+    absorb.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)  # absorbs all channels alike
+    add = nt.nodes.new("ShaderNodeAddShader")
+    emission.location, absorb.location, add.location = (700, 150), (700, -150), (800, 0)
+    nt.links.new(fusion.outputs["Emission"], emission.inputs["Color"])
+    nt.links.new(fusion.outputs["Extinction"], absorb.inputs["Density"])
+    nt.links.new(emission.outputs[0], add.inputs[0])
+    nt.links.new(absorb.outputs[0], add.inputs[1])
+    nt.links.new(add.outputs[0], out.inputs["Volume"])
+    mat["petct_version"] = MATERIAL_VERSION
+    data = obj.data
+    if mat.name not in [m.name for m in data.materials if m]:
+        data.materials.clear()
+        data.materials.append(mat)
+    return mat
+
+
+def rebuild_luts(obj):
+    """Point the LUT nodes at the group of the chosen table (called when a LUT changes)."""
+    mat = obj.data.materials[0] if obj.data.materials else None
+    if mat is None:
+        return
+    for prop, _grid in MODALITIES:
+        node = mat.node_tree.nodes.get(f"{prop.upper()} LUT")
+        if node is not None:
+            node.node_tree = groups.ensure_group(f"LUT {getattr(obj.petct, prop).lut}")

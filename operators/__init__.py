@@ -1,0 +1,5 @@
+"""Operators: thin wrappers over addon/commands.py with reports instead of exceptions."""
+from .import_study import PETCT_OT_import_study
+from .render_still import PETCT_OT_render_reference
+
+OPERATOR_CLASSES = (PETCT_OT_import_study, PETCT_OT_render_reference)

@@ -1,0 +1,28 @@
+import bpy
+from bpy.props import StringProperty
+
+from ..addon.core.errors import InputError
+
+
+class PETCT_OT_render_reference(bpy.types.Operator):
+    """Render the active study with the reference ray marcher into an image"""
+    bl_idname = "petct.render_reference"
+    bl_label = "Render Reference"
+
+    filepath: StringProperty(subtype="FILE_PATH", default="//petct_reference.png")
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.active_object
+        return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
+
+    def execute(self, context):
+        from ..addon import bundled, study
+        try:
+            image = study.render_reference(context.scene, context.active_object)
+            bundled.write_png(image, bpy.path.abspath(self.filepath))
+        except (InputError, OSError, ValueError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"reference image written to {self.filepath}")
+        return {"FINISHED"}
