@@ -12,6 +12,7 @@ def register():
     from .addon import registration
     registration.register()
     _registered = True
+    _unregister_at_exit_in_module_mode()
 
 
 def unregister():
@@ -23,3 +24,18 @@ def unregister():
 
 def is_registered() -> bool:
     return _registered
+
+
+def _unregister_at_exit_in_module_mode():
+    """With bpy as a Python module, Blender 4.5 crashes at exit if property groups are
+    still registered; the application unregisters add-ons itself."""
+    import atexit
+    import bpy
+    if getattr(bpy.app, "module", False):
+        atexit.unregister(_unregister_if_registered)
+        atexit.register(_unregister_if_registered)
+
+
+def _unregister_if_registered():
+    if _registered:
+        unregister()

@@ -115,7 +115,7 @@ def setup_world_and_colour(scene):
     """Black background and the Standard view transform: values compare as SPEC 7 says."""
     world = bpy.data.worlds.get("PETCT World") or bpy.data.worlds.new("PETCT World")
     world.color = (0.0, 0.0, 0.0)
-    if hasattr(world, "use_nodes") and world.use_nodes:
+    if world.node_tree is not None:
         bg = world.node_tree.nodes.get("Background")
         if bg is not None:
             bg.inputs["Color"].default_value = (0, 0, 0, 1)
@@ -198,6 +198,7 @@ def study_grids(obj) -> dict[str, Grid]:
 
 
 def render_reference(scene, obj, size=None, step_m=None) -> np.ndarray:
+    bpy.context.view_layer.update()  # object and camera matrices as the engines see them
     grids = study_grids(obj)
     cam = camera_model(scene, size=size)
     return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m)
@@ -207,8 +208,9 @@ def save_blend(path: str):
     """Save with paths relative to the .blend (the VDB cache travels with it)."""
     path = os.path.abspath(path)
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
-    for vol in bpy.data.volumes:
-        if vol.filepath and not vol.filepath.startswith("//"):
-            vol.filepath = bpy.path.relpath(vol.filepath)
-    bpy.ops.wm.save_mainfile(filepath=path)
+    with bundled.quiet_stdout():
+        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
+        for vol in bpy.data.volumes:
+            if vol.filepath and not vol.filepath.startswith("//"):
+                vol.filepath = bpy.path.relpath(vol.filepath)
+        bpy.ops.wm.save_mainfile(filepath=path)

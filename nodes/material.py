@@ -42,7 +42,7 @@ def build_study_material(obj) -> bpy.types.Material:
     props = obj.petct
     name = f"PETCT {obj.name}"
     mat = bpy.data.materials.get(name) or bpy.data.materials.new(name)
-    if hasattr(mat, "use_nodes") and not mat.use_nodes:
+    if bpy.app.version < (5, 0, 0) and not mat.use_nodes:  # always on from 5.0
         mat.use_nodes = True
     nt = mat.node_tree
     if nt.animation_data:

@@ -15,6 +15,8 @@ import numpy as np
 from .grid import Grid
 from .suv import F18_HALF_LIFE_S
 
+PATIENT_NAME = "DOE^JANE"
+PATIENT_ID = "PID-0042-SYNTH"
 CT_IMAGE_STORAGE = "1.2.840.10008.5.1.4.1.1.2"
 PET_IMAGE_STORAGE = "1.2.840.10008.5.1.4.1.1.128"
 
@@ -52,8 +54,9 @@ def _base_dataset(grid: Grid, info: StudyInfo, sop_class: str, series_uid: str, 
     ds.file_meta = meta
     ds.SOPClassUID = sop_class
     ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
-    ds.PatientName = "PHANTOM^NEMA IEC"
-    ds.PatientID = "PHANTOM"
+    # Deliberately name-like, so tests can prove names and IDs never reach logs or files.
+    ds.PatientName = PATIENT_NAME
+    ds.PatientID = PATIENT_ID
     ds.PatientSex = "O"
     ds.PatientWeight = f"{info.patient_weight_kg:g}"
     ds.StudyInstanceUID = info.study_uid

@@ -1,0 +1,64 @@
+"""Shared fixtures. Core tests need numpy only; Blender tests import bpy in-process.
+
+Real-data tests read ../shared/data; when it is missing they fail in CI (CI=true)
+and are skipped elsewhere.
+"""
+import os
+import sys
+
+import numpy as np
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHARED_DATA = os.path.join(os.path.dirname(ROOT), "shared", "data")
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+
+def shared_data_path(*parts) -> str:
+    path = os.path.join(SHARED_DATA, *parts)
+    if not os.path.exists(path):
+        message = f"shared data missing: {path}"
+        if IN_CI:
+            pytest.fail(message)
+        pytest.skip(message)
+    return path
+
+
+@pytest.fixture(scope="session")
+def blender():
+    """bpy with the extension registered (as `python -m petct_fusion` does)."""
+    bpy = pytest.importorskip("bpy")
+    import petct_fusion
+    if not petct_fusion.is_registered():
+        petct_fusion.register()
+    return bpy
+
+
+@pytest.fixture
+def empty_scene(blender):
+    from petct_fusion.addon import commands
+    return commands.clear_scene()
+
+
+@pytest.fixture(scope="session")
+def small_phantom():
+    """A coarse phantom (3 mm CT, 6 mm PET) that renders in a second."""
+    from petct_fusion.addon.core import phantom
+    return phantom.make_phantom(ct_spacing_mm=(3.0, 3.0, 3.0), pet_spacing_mm=(6.0, 6.0, 6.0))
+
+
+def run_python(args, env=None, timeout=600):
+    """Run the venv's python in a subprocess; returns CompletedProcess (text)."""
+    import subprocess
+    full_env = dict(os.environ)
+    full_env.update(env or {})
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True,
+                          timeout=timeout, env=full_env, cwd=ROOT)
+
+
+def front_ortho_camera(width, height, scale_m, distance_m=0.5):
+    """Orthographic camera in front of the patient (looking along +Y), radiological."""
+    from petct_fusion.addon.core.camera import CameraModel
+    m = np.array([[1, 0, 0, 0], [0, 0, -1, -distance_m], [0, 1, 0, 0], [0, 0, 0, 1]], float)
+    return CameraModel(m, width, height, "ORTHO", ortho_scale=scale_m, clip_start=0.01,
+                       clip_end=2 * distance_m)

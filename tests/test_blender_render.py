@@ -1,0 +1,88 @@
+"""End to end in Blender: phantom DICOM -> import -> Cycles/EEVEE vs the reference."""
+import os
+
+import numpy as np
+import pytest
+
+from petct_fusion.addon.core.imageio import compare
+
+
+@pytest.fixture(scope="module")
+def imported(blender, tmp_path_factory):
+    """The coarse phantom written as DICOM and imported through the user's path."""
+    from petct_fusion.addon import commands
+    folder = tmp_path_factory.mktemp("study")
+    ct_dir, pet_dir, _ = commands.write_phantom_dicom(str(folder / "dicom"), ct_spacing_mm=(3, 3, 3),
+                                                      pet_spacing_mm=(6, 6, 6))
+    blend = str(folder / "study.blend")
+    info = commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
+    return blend, info
+
+
+def test_import_writes_blend_and_relative_vdb(blender, imported):
+    blend, info = imported
+    from petct_fusion.addon import commands, study
+    assert os.path.isfile(blend) and os.path.isfile(info["vdb"])
+    scene = commands.open_blend(blend)
+    obj = study.find_study(scene)
+    assert obj.data.filepath.startswith("//")
+    assert obj.data.grids.load()
+    assert {g.name for g in obj.data.grids} == {"ct", "pet"}
+    assert obj.petct.pet.units == "SUVbw" and obj.petct.ct.units == "HU"
+
+
+def test_cycles_matches_reference(blender, imported):
+    from petct_fusion.addon import commands
+    scene = commands.open_blend(imported[0])
+    cycles, _ = commands.render_image(scene, "cycles", (64, 64), 32)
+    ref, _ = commands.render_image(scene, "reference", (64, 64))
+    assert ref.max() > 0.2
+    assert compare(cycles, ref)["rmse"] < 0.03
+
+
+def test_property_edits_reach_the_render(blender, imported):
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(imported[0])
+    obj = study.find_study(scene)
+    before, _ = commands.render_image(scene, "cycles", (24, 24), 4)
+    obj.petct.fusion_ratio = 0.0  # CT alone
+    obj.petct.ct.alpha_max = 0.0
+    after, _ = commands.render_image(scene, "cycles", (24, 24), 4)
+    assert before.max() > 0.1 and after.max() < 1e-6
+
+
+def test_material_rebuild_is_idempotent(blender, imported):
+    from petct_fusion.addon import commands, study
+    from petct_fusion.nodes.material import build_study_material
+    scene = commands.open_blend(imported[0])
+    obj = study.find_study(scene)
+    groups_before = sorted(ng.name for ng in blender.data.node_groups)
+    build_study_material(obj)
+    build_study_material(obj)
+    assert sorted(ng.name for ng in blender.data.node_groups) == groups_before
+    assert len([m for m in blender.data.materials if m.name.startswith("PETCT")]) == 1
+
+
+@pytest.mark.parametrize("engine", ["cycles", "eevee", "reference"])
+@pytest.mark.parametrize("case", ["pet_partly_outside_ct", "anisotropic", "camera_inside"])
+def test_hard_cases_render_without_nan(blender, empty_scene, tmp_path, engine, case):
+    from petct_fusion.addon import commands, study
+    from petct_fusion.addon.core import phantom
+    kw = {"ct_spacing_mm": (4, 4, 4), "pet_spacing_mm": (8, 8, 8), "noise": False}
+    if case == "pet_partly_outside_ct":
+        kw["pet_offset_mm"] = (120.0, 0.0, 60.0)
+    if case == "anisotropic":
+        kw["ct_spacing_mm"] = (2.5, 4.0, 9.0)
+    ph = phantom.make_phantom(**kw)
+    scene = empty_scene
+    study.create_study_object([ph.ct, ph.pet], str(tmp_path / "s.vdb"))
+    lo, hi = study.study_bounds([ph.ct, ph.pet])
+    cam = study.setup_camera(scene, lo, hi)
+    if case == "camera_inside":
+        cam.location = (0.0, -0.03, 0.02)
+        cam.data.clip_start = 0.001
+    image, _ = commands.render_image(scene, engine, (20, 16), 4)
+    assert image.shape == (16, 20, 3)
+    assert np.isfinite(image).all()
+    if engine != "eevee":  # EEVEE's volume resolution is tuned from the data in the shading issue
+        assert image.max() > 0.005

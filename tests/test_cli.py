@@ -1,0 +1,64 @@
+"""The command line: help, one-line errors, and import/render through a real process."""
+import json
+import os
+
+import pytest
+
+from conftest import run_python
+
+COMMANDS = ["demo", "import", "render"]
+
+
+@pytest.mark.parametrize("command", [None, *COMMANDS])
+def test_help(command):
+    proc = run_python(["-m", "petct_fusion", *([command] if command else []), "--help"])
+    assert proc.returncode == 0, proc.stderr
+    assert "usage:" in proc.stdout
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["render"], "required"),
+    (["render", "x.blend", "--out", "a.png", "--engine", "povray"], "invalid choice"),
+    (["render", "missing.blend", "--out", "a.png"], "no such .blend file"),
+    (["import", "--ct", "/nonexistent/ct", "--out", "x.blend"], "does not exist"),
+    (["import", "--ct", ".", "--out", "x.txt"], ".blend"),
+    (["demo", "--size", "0", "10"], "positive"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_input_gives_one_line_and_nonzero_exit(args, fragment, tmp_path):
+    proc = run_python(["-m", "petct_fusion", *args])
+    assert proc.returncode != 0
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip() and "vulkan" not in ln.lower()
+             and not ln.startswith(("Error: Not freed", "Color management"))]
+    assert len(lines) == 1, proc.stderr
+    assert fragment in lines[0] and "Traceback" not in proc.stderr
+
+
+def test_import_then_render_reference_and_cycles(tmp_path):
+    from petct_fusion.addon.core import dicom_write, phantom
+    ph = phantom.make_phantom(ct_spacing_mm=(5, 5, 5), pet_spacing_mm=(10, 10, 10), noise=False)
+    info = dicom_write.StudyInfo.new()
+    dicom_write.write_ct_series(ph.ct, str(tmp_path / "ct"), info)
+    dicom_write.write_pet_series(ph.pet, str(tmp_path / "pet"), info)
+    blend = str(tmp_path / "study.blend")
+    proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "ct"),
+                       "--pet", str(tmp_path / "pet"), "--out", blend])
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["grids"] == {"CT": list(ph.ct.shape),
+                                                                         "PT": list(ph.pet.shape)}
+    logged = proc.stderr + proc.stdout
+    assert dicom_write.PATIENT_NAME.split("^")[0] not in logged and dicom_write.PATIENT_ID not in logged
+    assert not [f for f in os.listdir(tmp_path) if "DOE" in f or dicom_write.PATIENT_ID in f]
+    for engine in ("reference", "cycles"):
+        out = str(tmp_path / f"{engine}.png")
+        proc = run_python(["-m", "petct_fusion", "render", blend, "--out", out, "--engine", engine,
+                           "--size", "32", "24", "--samples", "2"])
+        assert proc.returncode == 0, proc.stderr
+        assert os.path.getsize(out) > 100
+        assert json.loads(proc.stdout.strip().splitlines()[-1])["size"] == [32, 24]
+
+
+def test_blender_cli_command_handler_runs_the_same_main(blender, capsys):
+    from petct_fusion.addon.cli import blender_cli_command
+    assert blender_cli_command(["render", "--help"]) == 0
+    assert "usage:" in capsys.readouterr().out
