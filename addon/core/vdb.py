@@ -46,6 +46,7 @@ def to_vdb_grid(grid: Grid, name: str | None = None, sample_offset_voxels: float
     import openvdb
     g = openvdb.FloatGrid(float(grid.background))
     g.copyFromArray(sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
+    g.prune(tolerance=0.0)  # leaves that hold only background collapse to inactive tiles
     g.name = name or GRID_NAMES.get(grid.modality, grid.modality.lower())
     # openvdb takes row vectors (translation in the last row): the transpose of ours.
     g.transform = openvdb.createLinearTransform(
