@@ -129,6 +129,7 @@ def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(
     write_image(cycles, os.path.join(out_dir, "fused_cycles.png"))
     write_image(ref, os.path.join(out_dir, "fused_reference.png"))
     stats = imageio.compare(cycles, ref)
+    log(f"demo: images and study written to {out_dir} (fused_cycles.png, fused_reference.png, phantom.blend)")
     return {"bench": "demo", "case": "phantom fused, Cycles vs reference",
             "blender": bpy.app.version_string, "size": list(size), "cycles_samples": samples,
             "rmse": round(stats["rmse"], 5), "max_abs_error": round(stats["max_abs_error"], 4),

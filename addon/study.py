@@ -62,6 +62,11 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     """Write grids to vdb_path and load them as one Volume object with the fused material."""
     from ..nodes.material import build_study_material
     bundled.ensure_bundled_modules()
+    params = default_params()
+    for g in grids:  # the grid's display window travels in its metadata (scanner's, else ours)
+        style = params.ct if g.modality == "CT" else params.pet
+        g.metadata.setdefault("window_lo", style.window_lo)
+        g.metadata.setdefault("window_hi", style.window_hi)
     vdb.write_vdb(vdb_path, grids, sample_offset_voxels())
     vol = bpy.data.volumes.new(name)
     vol.filepath = vdb_path
@@ -72,7 +77,7 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     vol.grids.load()
     props = obj.petct
     props.is_study = True
-    props.set_params(default_params())
+    props.set_params(params)
     for g in grids:
         mod = props.ct if g.modality == "CT" else props.pet
         mod.empty_below = float(max(g.empty_below, -1e30))

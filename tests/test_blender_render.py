@@ -29,6 +29,10 @@ def test_import_writes_blend_and_relative_vdb(blender, imported):
     assert obj.data.grids.load()
     assert {g.name for g in obj.data.grids} == {"ct", "pet"}
     assert obj.petct.pet.units == "SUVbw" and obj.petct.ct.units == "HU"
+    from petct_fusion.addon.core import vdb
+    meta = vdb.read_vdb(info["vdb"])["pet"].metadata
+    assert meta["suv_rule"].startswith("BQML") and meta["suv_factor"] > 0
+    assert meta["window_hi"] > meta["window_lo"]
 
 
 def test_cycles_matches_reference(blender, imported):

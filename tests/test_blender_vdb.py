@@ -36,17 +36,24 @@ def _centroid(img):
     return (xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()
 
 
-def test_pet_grid_offset_renders_where_it_should(blender, empty_scene, tmp_path):
-    from petct_fusion.addon import commands
+@pytest.mark.parametrize("written_by_other_blender_line", [False, True])
+def test_pet_grid_offset_renders_where_it_should(blender, empty_scene, tmp_path,
+                                                 written_by_other_blender_line):
+    from petct_fusion.addon import commands, study
+    from petct_fusion.addon.core import vdb
     from petct_fusion.addon.core.imageio import compare
     offset = (8.0, 0.0, -6.0)  # mm: to the patient's left and down
-    scene, _obj = _blob_study(blender, tmp_path, offset)
+    scene, obj = _blob_study(blender, tmp_path, offset)
+    path = str(tmp_path / "blob.vdb")
+    if written_by_other_blender_line:  # as if imported under 4.5 and rendered under 5.x, or back
+        vdb.rewrite_sample_offset(path, -0.5 - study.sample_offset_voxels())
     cycles, _ = commands.render_image(scene, "cycles", (48, 48), 32)
     ref, _ = commands.render_image(scene, "reference", (48, 48))
     expect = ((0.5 + offset[0] / 48) * 48 - 0.5, (0.5 - offset[2] / 48) * 48 - 0.5)
     assert _centroid(ref) == pytest.approx(expect, abs=0.05)
     assert _centroid(cycles) == pytest.approx(expect, abs=0.1)
     assert compare(cycles, ref)["rmse"] < 0.01
+    assert vdb.file_sample_offset(path) == study.sample_offset_voxels()
 
 
 def test_vdb_round_trip_is_sparse_and_anonymous(blender, tmp_path):
@@ -64,6 +71,7 @@ def test_vdb_round_trip_is_sparse_and_anonymous(blender, tmp_path):
     assert os.listdir(tmp_path) == ["s.vdb"]  # no partial file left behind
     back = vdb.read_vdb(path)["ct"]
     assert back.units == "HU" and back.empty_below == -975
+    assert back.metadata["series_uid_hash"] == "abc123"
     np.testing.assert_allclose(back.affine, ct.affine)
     assert back.values[0, 0, 0] == -1000 and back.values[5, 5, 5] == 40
     grids, _ = openvdb.readAll(path)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .errors import InputError
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
-from .suv import suv_factor
+from .suv import header_from_dataset, suv_factor
 
 NON_IMAGE_MODALITIES = {"RTSTRUCT", "SEG", "SR", "RTPLAN", "RTDOSE", "PR", "KO", "REG", "DOC"}
 UNEVEN_TOLERANCE = 0.1  # a slice may sit this fraction of a step off the uniform grid
@@ -79,6 +79,17 @@ def pick_series(series: list[SeriesInfo], modality: str) -> SeriesInfo:
     return max(cands, key=lambda s: len(s.paths))
 
 
+def _window(ds) -> dict:
+    """The display window the scanner stored (first value where several are given)."""
+    try:
+        centre, width = ds.WindowCenter, ds.WindowWidth
+        centre = float(centre[0] if hasattr(centre, "__len__") and not isinstance(centre, str) else centre)
+        width = float(width[0] if hasattr(width, "__len__") and not isinstance(width, str) else width)
+    except (AttributeError, TypeError, ValueError, IndexError):
+        return {}
+    return {"window_lo": centre - width / 2, "window_hi": centre + width / 2} if width > 0 else {}
+
+
 def load_series(info: SeriesInfo) -> Grid:
     """Read one series into a Grid (CT in HU, PET in SUVbw or Bq/mL)."""
     import pydicom
@@ -119,10 +130,11 @@ def load_series(info: SeriesInfo) -> Grid:
         values[:, :, k] = (px * slope + intercept).T
     meta = {"series_uid_hash": info.uid_hash,
             "frame_of_reference_hash": short_hash(str(getattr(ref, "FrameOfReferenceUID", "")))}
+    meta.update(_window(ref))
     if info.modality == "CT":
         return Grid(values, affine, "CT", "HU", DEFAULT_BACKGROUND["CT"], DEFAULT_EMPTY_BELOW["CT"], meta)
     if info.modality == "PT":
-        res = suv_factor(ref, [getattr(d, "AcquisitionTime", None) for d in datasets])
+        res = suv_factor(header_from_dataset(datasets))
         meta.update({"suv_rule": res.rule, "suv_factor": res.factor or 0.0})
         if res.factor is not None:
             values *= np.float32(res.factor)

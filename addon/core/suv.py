@@ -1,95 +1,169 @@
 """PET units to SUVbw, following QIBA's vendor-neutral rules.
 
 SUVbw = activity concentration [Bq/mL] * body weight [g] / decayed injected dose [Bq].
-The factor and the rule used are returned so they can be stored in grid metadata.
-Where SUV cannot be computed, the caller keeps Bq/mL and shows the reason.
+The header is first normalised (``PetHeader``, from a pydicom dataset or a dcmjs-style JSON
+instance), then ``suv_factor`` applies the rules. The factor and the rule used are returned
+so they can be stored in grid metadata; where SUV cannot be computed, the caller keeps Bq/mL
+and shows the reason.
 """
 from __future__ import annotations
 
 import datetime as dt
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 F18_HALF_LIFE_S = 6586.2
 
 
 @dataclass
 class SuvResult:
-    factor: float | None       # multiply stored Bq/mL (after rescale) by this for SUVbw
-    units: str                 # "SUVbw" or "BQML"
+    factor: float | None       # multiply stored values (after rescale) by this for SUVbw
+    units: str                 # "SUVbw", or the units kept
     rule: str                  # what was applied, or why SUV could not be computed
 
 
-def _parse_dt(date: str | None, time: str | None) -> dt.datetime | None:
+@dataclass
+class PetHeader:
+    """The header fields SUV needs, whatever the source."""
+    units: str = ""
+    decay_correction: str = "START"
+    weight_kg: float | None = None
+    dose_bq: float | None = None
+    half_life_s: float | None = None
+    injection_datetime: str | None = None   # RadiopharmaceuticalStartDateTime
+    injection_time: str | None = None       # RadiopharmaceuticalStartTime
+    series_date: str | None = None
+    series_time: str | None = None
+    acquisition_date: str | None = None
+    acquisition_times: list = field(default_factory=list)
+    philips_suv_factor: float | None = None       # (7053,1000) SUVScaleFactor
+    philips_activity_factor: float | None = None  # (7053,1009) ActivityConcentrationScaleFactor
+
+
+def _num(v):
+    try:
+        f = float(str(v).strip())
+    except (TypeError, ValueError):
+        return None
+    return f if f == f else None
+
+
+def _str(v):
+    return None if v is None or str(v).strip() == "" else str(v).strip()
+
+
+def header_from_dataset(datasets) -> PetHeader:
+    """PetHeader from the pydicom datasets of one series (acquisition times from all)."""
+    ds = datasets[0]
+    rp = None
+    seq = getattr(ds, "RadiopharmaceuticalInformationSequence", None)
+    if seq:
+        rp = seq[0]
+    def priv(tag):
+        el = ds.get(tag)
+        return _num(el.value) if el is not None else None
+    return PetHeader(
+        units=str(getattr(ds, "Units", "") or "").upper(),
+        decay_correction=str(getattr(ds, "DecayCorrection", "") or "START").upper(),
+        weight_kg=_num(getattr(ds, "PatientWeight", None)),
+        dose_bq=_num(getattr(rp, "RadionuclideTotalDose", None)) if rp else None,
+        half_life_s=_num(getattr(rp, "RadionuclideHalfLife", None)) if rp else None,
+        injection_datetime=_str(getattr(rp, "RadiopharmaceuticalStartDateTime", None)) if rp else None,
+        injection_time=_str(getattr(rp, "RadiopharmaceuticalStartTime", None)) if rp else None,
+        series_date=_str(getattr(ds, "SeriesDate", None)), series_time=_str(getattr(ds, "SeriesTime", None)),
+        acquisition_date=_str(getattr(ds, "AcquisitionDate", None)),
+        acquisition_times=[t for t in (_str(getattr(d, "AcquisitionTime", None)) for d in datasets) if t],
+        philips_suv_factor=priv((0x7053, 0x1000)), philips_activity_factor=priv((0x7053, 0x1009)))
+
+
+def header_from_json(instances: list[dict]) -> PetHeader:
+    """PetHeader from dcmjs-style JSON instances (keywords as keys, radiopharmaceutical flattened)."""
+    x = instances[0]
+    philips = x.get("PhilipsPETPrivateGroup") or {}
+    return PetHeader(
+        units=str(x.get("Units", "")).upper(),
+        decay_correction=str(x.get("DecayCorrection", "START") or "START").upper(),
+        weight_kg=_num(x.get("PatientWeight")), dose_bq=_num(x.get("RadionuclideTotalDose")),
+        half_life_s=_num(x.get("RadionuclideHalfLife")),
+        injection_datetime=_str(x.get("RadiopharmaceuticalStartDateTime")),
+        injection_time=_str(x.get("RadiopharmaceuticalStartTime")),
+        series_date=_str(x.get("SeriesDate")), series_time=_str(x.get("SeriesTime")),
+        acquisition_date=_str(x.get("AcquisitionDate")),
+        acquisition_times=[t for t in (_str(i.get("AcquisitionTime")) for i in instances) if t],
+        philips_suv_factor=_num(philips.get("SUVScaleFactor")),
+        philips_activity_factor=_num(philips.get("ActivityConcentrationScaleFactor")))
+
+
+def parse_dicom_datetime(date: str | None, time: str | None) -> dt.datetime | None:
+    """DICOM DA + TM (HHMMSS.FFFFFF, parts may be missing) to a datetime."""
     if not date or not time:
         return None
-    time = str(time).strip()
-    frac = 0.0
-    if "." in time:
-        time, f = time.split(".", 1)
-        frac = float("0." + f) if f.isdigit() else 0.0
-    time = time.ljust(6, "0")
+    time = time.strip()
+    whole, _, frac = time.partition(".")
+    whole = whole.ljust(6, "0")
     try:
-        base = dt.datetime.strptime(str(date).strip()[:8] + time[:6], "%Y%m%d%H%M%S")
+        base = dt.datetime.strptime(date.strip()[:8] + whole[:6], "%Y%m%d%H%M%S")
     except ValueError:
         return None
-    return base + dt.timedelta(seconds=frac)
+    micro = int((frac + "000000")[:6]) if frac.isdigit() else 0
+    return base + dt.timedelta(microseconds=micro)
 
 
-def _parse_datetime(value: str | None) -> dt.datetime | None:
+def _parse_dt_value(value: str | None) -> dt.datetime | None:
+    """DICOM DT (YYYYMMDDHHMMSS.FFFFFF&ZZXX) to a naive datetime."""
     if not value:
         return None
-    value = str(value).strip()
-    value = value.split("+")[0].split("-")[0] if len(value) > 14 else value
-    return _parse_dt(value[:8], value[8:] or "000000")
+    v = value.strip()
+    for sign in ("+", "-"):
+        if sign in v[8:]:
+            v = v[:8] + v[8:].split(sign)[0]
+    return parse_dicom_datetime(v[:8], v[8:] or "000000")
 
 
-def suv_factor(ds, acquisition_times: list[str] | None = None) -> SuvResult:
-    """SUVbw factor for a PET series from one representative dataset (pydicom Dataset)."""
-    units = str(getattr(ds, "Units", "") or "").upper()
+def suv_factor(h: PetHeader) -> SuvResult:
+    """SUVbw factor and the rule applied (QIBA; Philips private factors for CNTS)."""
+    units = h.units
     if units == "GML":
         return SuvResult(1.0, "SUVbw", "Units GML: pixel values are already SUVbw")
     if units not in ("BQML", "CNTS"):
         return SuvResult(None, units or "UNKNOWN", f"Units {units or 'missing'}: cannot compute SUVbw")
     scale = 1.0
     if units == "CNTS":
-        philips_suv = ds.get((0x7053, 0x1000))
-        if philips_suv is not None:
-            return SuvResult(float(philips_suv.value), "SUVbw",
+        if h.philips_suv_factor and h.philips_suv_factor > 0:
+            return SuvResult(h.philips_suv_factor, "SUVbw",
                              "Units CNTS with Philips private SUV scale factor (7053,1000)")
-        philips_act = ds.get((0x7053, 0x1009))
-        if philips_act is None:
+        if not (h.philips_activity_factor and h.philips_activity_factor > 0):
             return SuvResult(None, "CNTS", "Units CNTS without Philips scale factors: cannot compute SUVbw")
-        scale = float(philips_act.value)
-    try:
-        weight_g = float(ds.PatientWeight) * 1000.0
-        rp = ds.RadiopharmaceuticalInformationSequence[0]
-        dose = float(rp.RadionuclideTotalDose)
-        half_life = float(rp.RadionuclideHalfLife)
-    except (AttributeError, IndexError, TypeError, ValueError, KeyError):
-        return SuvResult(None, "BQML", "patient weight, injected dose or half-life missing: kept Bq/mL")
-    if not (weight_g > 0 and dose > 0 and half_life > 0):
-        return SuvResult(None, "BQML", "patient weight, dose or half-life not positive: kept Bq/mL")
-    decay = str(getattr(ds, "DecayCorrection", "START") or "START").upper()
-    if decay == "ADMIN":
-        return SuvResult(scale * weight_g / dose, "SUVbw", "BQML, DecayCorrection ADMIN: no decay factor")
-    injection = _parse_datetime(getattr(rp, "RadiopharmaceuticalStartDateTime", None))
-    rule_inj = "RadiopharmaceuticalStartDateTime"
-    if injection is None:
-        injection = _parse_dt(getattr(ds, "SeriesDate", None), getattr(rp, "RadiopharmaceuticalStartTime", None))
-        rule_inj = "RadiopharmaceuticalStartTime on SeriesDate"
-    series = _parse_dt(getattr(ds, "SeriesDate", None), getattr(ds, "SeriesTime", None))
-    if injection is None or series is None:
-        return SuvResult(None, "BQML", "injection or series time missing: kept Bq/mL")
-    reference, rule_ref = series, "SeriesTime"
-    # QIBA: a series time after the acquisition (re-processing) is not the scan start.
-    acq = [_parse_dt(getattr(ds, "AcquisitionDate", None) or getattr(ds, "SeriesDate", None), t)
-           for t in (acquisition_times or [getattr(ds, "AcquisitionTime", None)])]
-    acq = [a for a in acq if a is not None]
+        scale = h.philips_activity_factor  # counts -> Bq/mL, then as BQML
+    if not (h.weight_kg and h.weight_kg > 0):
+        return SuvResult(None, "BQML", "patient weight missing or not positive: kept Bq/mL")
+    if not (h.dose_bq and h.dose_bq > 0 and h.half_life_s and h.half_life_s > 0):
+        return SuvResult(None, "BQML", "injected dose or half-life missing: kept Bq/mL")
+    weight_g = h.weight_kg * 1000.0
+    if h.decay_correction == "ADMIN":
+        return SuvResult(scale * weight_g / h.dose_bq, "SUVbw", f"{units}, DecayCorrection ADMIN: no decay")
+    if h.decay_correction not in ("START", "NONE"):
+        return SuvResult(None, "BQML", f"DecayCorrection {h.decay_correction}: cannot compute SUVbw")
+    series = parse_dicom_datetime(h.series_date, h.series_time)
+    acq = [a for a in (parse_dicom_datetime(h.acquisition_date or h.series_date, t)
+                       for t in h.acquisition_times) if a is not None]
+    if series is None:
+        return SuvResult(None, "BQML", "series date/time missing: kept Bq/mL")
+    # QIBA: the scan start is the series time, unless the series time lies after the
+    # acquisition (re-processed series): then the earliest acquisition time.
+    reference, ref_rule = series, "SeriesTime"
     if acq and min(acq) < series:
-        reference, rule_ref = min(acq), "earliest AcquisitionTime (SeriesTime is later)"
+        reference, ref_rule = min(acq), "earliest AcquisitionTime (SeriesTime is later)"
+    injection = _parse_dt_value(h.injection_datetime)
+    inj_rule = "RadiopharmaceuticalStartDateTime"
+    if injection is None:
+        injection = parse_dicom_datetime(h.series_date, h.injection_time)
+        inj_rule = "RadiopharmaceuticalStartTime on SeriesDate"
+        if injection is not None and injection > reference:
+            injection -= dt.timedelta(days=1)  # injected the day before the scan
+            inj_rule += " (previous day)"
+    if injection is None:
+        return SuvResult(None, "BQML", "injection time missing: kept Bq/mL")
     elapsed = (reference - injection).total_seconds()
-    if elapsed < 0:
-        elapsed += 86400.0  # injection on the day before (date not given with the time)
-    decayed = dose * 2.0 ** (-elapsed / half_life)
+    decayed = h.dose_bq * 2.0 ** (-elapsed / h.half_life_s)
     return SuvResult(scale * weight_g / decayed, "SUVbw",
-                     f"{units}, DecayCorrection {decay}, decay from {rule_inj} to {rule_ref}")
+                     f"{units}, DecayCorrection {h.decay_correction}, decay from {inj_rule} to {ref_rule}")
