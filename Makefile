@@ -18,6 +18,7 @@ build: venv
 	$(PY) scripts/build.py --out dist
 
 bench: venv
+	@$(PY) -m pip install --quiet --disable-pip-version-check -r requirements/bench.txt
 	$(PY) scripts/bench.py $(BENCH)
 
 clean:

@@ -35,9 +35,12 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--samples", type=int, default=64, help="Cycles samples (default 64)")
     d.add_argument("--ct-spacing", type=float, default=1.0, help="phantom CT voxel size in mm")
     i = sub.add_parser("import", help="import a CT (and PET) study into a .blend with its VDB cache")
-    i.add_argument("--ct", required=True, help="CT DICOM folder or file")
-    i.add_argument("--pet", help="PET DICOM folder or file")
-    i.add_argument("--out", required=True, help="the .blend to write (the .vdb goes beside it)")
+    i.add_argument("--ct", required=True, help="CT: DICOM folder or file, NIfTI (.nii/.nii.gz) or NRRD (.nrrd/.nhdr)")
+    i.add_argument("--pet", help="PET: DICOM folder or file, NIfTI or NRRD")
+    i.add_argument("--out", help="the .blend to write (the .vdb goes beside it)")
+    i.add_argument("--list", action="store_true", help="list the series found at --ct (and --pet) and stop")
+    i.add_argument("--ct-series", help="id (or its start) of the CT series to take, as --list shows")
+    i.add_argument("--pet-series", help="id (or its start) of the PET series to take")
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
     r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
@@ -62,7 +65,14 @@ def run(args) -> dict:
         return commands.demo(args.out, size, args.samples, (sp, sp, sp),
                              log=lambda m: print(m, file=sys.stderr))
     if args.command == "import":
-        return commands.import_study(args.ct, args.pet, args.out, log=lambda m: print(m, file=sys.stderr))
+        if args.list:
+            from .core import loaders
+            return {name: loaders.list_series(path) for name, path in (("ct", args.ct), ("pet", args.pet))
+                    if path and not path.lower().endswith((".nii", ".nii.gz", ".nrrd", ".nhdr"))}
+        if not args.out:
+            raise _UsageError(f"{PROG} import: --out is required (or --list)")
+        return commands.import_study(args.ct, args.pet, args.out, log=lambda m: print(m, file=sys.stderr),
+                                     ct_series=args.ct_series, pet_series=args.pet_series)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples)
     raise _UsageError(f"{PROG}: unknown command {args.command}")

@@ -36,16 +36,17 @@ def vdb_path_for(blend_path: str) -> str:
     return stem + ".vdb"
 
 
-def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print) -> dict:
+def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
+                 ct_series: str | None = None, pet_series: str | None = None) -> dict:
     """Read CT (and PET), write the VDB beside out_blend, build the scene and save it."""
     if not out_blend.endswith(".blend"):
         raise InputError(f"--out must name a .blend file: {out_blend}")
     grids, notes = [], []
-    ct, n = loaders.load_volume(ct_path, "ct")
+    ct, n = loaders.load_volume(ct_path, "ct", ct_series)
     grids.append(ct)
     notes += n
     if pet_path:
-        pet, n = loaders.load_volume(pet_path, "pet")
+        pet, n = loaders.load_volume(pet_path, "pet", pet_series)
         grids.append(pet)
         notes += n
         if pet.metadata.get("frame_of_reference_hash") != ct.metadata.get("frame_of_reference_hash"):
@@ -53,13 +54,21 @@ def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print) 
                          "they are placed by their own headers - align by the object transform if needed")
     for line in notes:
         log(line)
-    scene = clear_scene()
-    obj = study.create_study_object(grids, vdb_path_for(out_blend))
-    lo, hi = study.study_bounds(grids)
-    study.setup_camera(scene, lo, hi)
-    study.setup_world_and_colour(scene)
-    study.configure_render(scene, "cycles", size=(256, 256), samples=64)
-    study.save_blend(out_blend)
+    vdb_path = vdb_path_for(out_blend)
+    new_files = [p for p in (vdb_path, os.path.abspath(out_blend)) if not os.path.exists(p)]
+    try:
+        scene = clear_scene()
+        obj = study.create_study_object(grids, vdb_path)
+        lo, hi = study.study_bounds(grids)
+        study.setup_camera(scene, lo, hi)
+        study.setup_world_and_colour(scene)
+        study.configure_render(scene, "cycles", size=(256, 256), samples=64)
+        study.save_blend(out_blend)
+    except BaseException:
+        for p in new_files:  # nothing half-written stays behind
+            if os.path.exists(p):
+                os.remove(p)
+        raise
     return {"blend": os.path.abspath(out_blend), "vdb": vdb_path_for(out_blend),
             "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
 

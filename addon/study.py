@@ -213,9 +213,9 @@ def save_blend(path: str):
     """Save with paths relative to the .blend (the VDB cache travels with it)."""
     path = os.path.abspath(path)
     os.makedirs(os.path.dirname(path), exist_ok=True)
-    with bundled.quiet_stdout():
-        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False)
-        for vol in bpy.data.volumes:
-            if vol.filepath and not vol.filepath.startswith("//"):
-                vol.filepath = bpy.path.relpath(vol.filepath)
-        bpy.ops.wm.save_mainfile(filepath=path)
+    folder = os.path.dirname(path)
+    for vol in bpy.data.volumes:
+        if vol.filepath and not vol.filepath.startswith("//"):
+            vol.filepath = "//" + os.path.relpath(bpy.path.abspath(vol.filepath), folder).replace(os.sep, "/")
+    with bundled.quiet_stdout():  # one save: no .blend1 backup beside a new study
+        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False, relative_remap=False)

@@ -18,7 +18,7 @@ def dense_grid(grid):
     g = openvdb.FloatGrid(3.0e38)
     g.copyFromArray(vdb.sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
     g.name = grid.modality.lower()
-    return g
+    return g  # (bench/_vdb.py does the same for the import benchmark's one-shot figures)
 
 
 SHARED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data")

@@ -62,3 +62,23 @@ def test_blender_cli_command_handler_runs_the_same_main(blender, capsys):
     from petct_fusion.addon.cli import blender_cli_command
     assert blender_cli_command(["render", "--help"]) == 0
     assert "usage:" in capsys.readouterr().out
+
+
+def test_import_list_and_choose_a_series(tmp_path):
+    from petct_fusion.addon.core import dicom_write, phantom
+    ph = phantom.make_phantom(ct_spacing_mm=(8, 8, 8), pet_spacing_mm=(16, 16, 16), noise=False)
+    info = dicom_write.StudyInfo.new()
+    dicom_write.write_ct_series(ph.ct, str(tmp_path / "mixed" / "a"), info)
+    dicom_write.write_pet_series(ph.pet, str(tmp_path / "mixed" / "b"), info)
+    proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "mixed"), "--list"])
+    assert proc.returncode == 0, proc.stderr
+    listing = json.loads(proc.stdout.strip().splitlines()[-1])["ct"]["series"]
+    assert sorted(s["modality"] for s in listing) == ["CT", "PT"]
+    ct_id = next(s["id"] for s in listing if s["modality"] == "CT")
+    blend = str(tmp_path / "s.blend")
+    proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "mixed"), "--ct-series", ct_id[:6],
+                       "--pet", str(tmp_path / "mixed"), "--out", blend])
+    assert proc.returncode == 0, proc.stderr
+    proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "mixed"), "--ct-series", "zzzz",
+                       "--out", blend])
+    assert proc.returncode == 1 and "matches 0 series" in proc.stderr

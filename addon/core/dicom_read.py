@@ -17,6 +17,7 @@ from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
 from .suv import header_from_dataset, suv_factor
 
 NON_IMAGE_MODALITIES = {"RTSTRUCT", "SEG", "SR", "RTPLAN", "RTDOSE", "PR", "KO", "REG", "DOC"}
+IMAGE_KEYWORDS = ("Rows", "Columns", "ImagePositionPatient")
 UNEVEN_TOLERANCE = 0.1  # a slice may sit this fraction of a step off the uniform grid
 
 
@@ -33,6 +34,12 @@ class SeriesInfo:
     def summary(self) -> str:
         return (f"{self.modality} '{self.description}' {len(self.paths)} slices "
                 f"{self.columns}x{self.rows} [{self.uid_hash}]")
+
+
+def _safe_text(value) -> str:
+    """Header text for messages: printable, short, never used as a path."""
+    text = "".join(ch for ch in str(value or "") if ch.isprintable())
+    return text[:64]
 
 
 def short_hash(uid: str) -> str:
@@ -52,18 +59,29 @@ def scan_folder(path: str) -> tuple[list[SeriesInfo], list[str]]:
     for f in files:
         try:
             ds = pydicom.dcmread(f, stop_before_pixels=True)
-        except (InvalidDicomError, OSError, ValueError):
+        except InvalidDicomError:
             skipped.append(f"{os.path.basename(f)}: not DICOM")
             continue
+        except OSError as e:
+            skipped.append(f"{os.path.basename(f)}: unreadable ({e.strerror or type(e).__name__})")
+            continue
+        except Exception as e:  # noqa: BLE001 - a truncated or garbled header
+            skipped.append(f"{os.path.basename(f)}: broken DICOM header ({type(e).__name__})")
+            continue
         modality = str(getattr(ds, "Modality", "") or "")
-        if modality in NON_IMAGE_MODALITIES or "Rows" not in ds:
+        multiframe = "PerFrameFunctionalGroupsSequence" in ds
+        if modality in NON_IMAGE_MODALITIES or not (multiframe or all(k in ds for k in IMAGE_KEYWORDS)):
             skipped.append(f"{os.path.basename(f)}: {modality or 'non-image'} object ignored")
             continue
         uid = str(getattr(ds, "SeriesInstanceUID", "") or "no-series-uid")
         if uid not in series:
+            try:
+                rows, columns = int(ds.Rows), int(ds.Columns)
+            except (TypeError, ValueError):
+                skipped.append(f"{os.path.basename(f)}: Rows/Columns are not numbers")
+                continue
             series[uid] = SeriesInfo(short_hash(uid), uid, modality,
-                                     str(getattr(ds, "SeriesDescription", "") or ""),
-                                     rows=int(ds.Rows), columns=int(ds.Columns))
+                                     _safe_text(getattr(ds, "SeriesDescription", "")), rows=rows, columns=columns)
         series[uid].paths.append(f)
     if not series:
         raise InputError(f"no DICOM image series in {path}")
@@ -90,54 +108,284 @@ def _window(ds) -> dict:
     return {"window_lo": centre - width / 2, "window_hi": centre + width / 2} if width > 0 else {}
 
 
-def load_series(info: SeriesInfo) -> Grid:
-    """Read one series into a Grid (CT in HU, PET in SUVbw or Bq/mL)."""
+def slice_stack_geometry(positions_mm: np.ndarray, normal: np.ndarray):
+    """Place sorted slice positions on the line they stack along.
+
+    Returns (direction, offsets_mm, notes): unit stacking direction (from first to last
+    position), each slice's distance along it, and what the user should know (tilt).
+    Positions that drift off the slice normal are a gantry tilt: the grid keeps them
+    exactly, as a sheared affine, without resampling.
+    """
+    span = positions_mm[-1] - positions_mm[0]
+    length = float(np.linalg.norm(span))
+    direction = span / length
+    rel = positions_mm - positions_mm[0]
+    offsets = rel @ direction
+    off_line = np.linalg.norm(rel - offsets[:, None] * direction, axis=1).max()
+    if off_line > 0.1:
+        raise InputError(f"slice positions do not lie on one line ({off_line:.2f} mm off): "
+                         "mixed series or a broken header")
+    notes = []
+    tilt = float(np.degrees(np.arccos(np.clip(abs(direction @ normal), 0, 1))))
+    if tilt > 0.1:
+        notes.append(f"gantry tilt {tilt:.1f} deg (slices stack off their normal): placed exactly "
+                     "by a sheared voxel grid (the tilt itself needs no resampling)")
+    return direction, offsets, notes
+
+
+def resample_uneven(values: np.ndarray, offsets_mm: np.ndarray):
+    """Slices at uneven offsets -> a uniform stack from the first to the last slice, at a step
+    no larger than the smallest original step; each new slice interpolates linearly between
+    the two original slices around it. First and last slices are kept exactly."""
+    steps = np.diff(offsets_mm)
+    n_new = int(np.ceil(offsets_mm[-1] / steps.min() - 1e-6)) + 1
+    new_offsets = np.linspace(0.0, offsets_mm[-1], n_new)
+    k = np.clip(np.searchsorted(offsets_mm, new_offsets, side="right") - 1, 0, len(offsets_mm) - 2)
+    w = ((new_offsets - offsets_mm[k]) / steps[k]).astype(np.float32)
+    out = np.empty(values.shape[:2] + (n_new,), np.float32)
+    for n in range(n_new):  # one slice at a time: no second full copy in flight
+        out[:, :, n] = (1 - w[n]) * values[:, :, k[n]] + w[n] * values[:, :, k[n] + 1]
+    return out, float(new_offsets[1] - new_offsets[0]) if n_new > 1 else 0.0
+
+
+def _floats(ds, keyword: str, count: int, where: str) -> np.ndarray:
+    value = getattr(ds, keyword, None)
+    try:
+        out = np.array([float(v) for v in value], float)
+    except (TypeError, ValueError):
+        out = None
+    if out is None or out.shape != (count,) or not np.isfinite(out).all():
+        raise InputError(f"{where}: {keyword} is missing or not {count} numbers")
+    return out
+
+
+def _rescale(ds, where: str) -> tuple[float, float]:
+    try:
+        slope = float(getattr(ds, "RescaleSlope", 1) if getattr(ds, "RescaleSlope", None) not in (None, "") else 1)
+        intercept = float(getattr(ds, "RescaleIntercept", 0) or 0)
+    except (TypeError, ValueError):
+        raise InputError(f"{where}: RescaleSlope/RescaleIntercept are not numbers") from None
+    if not (np.isfinite(slope) and np.isfinite(intercept)) or slope == 0:
+        raise InputError(f"{where}: RescaleSlope {slope} is not usable")
+    return slope, intercept
+
+
+def _pixels(path: str, rows: int, columns: int, where: str) -> np.ndarray:
     import pydicom
-    datasets = [pydicom.dcmread(p) for p in info.paths]
-    ref = datasets[0]
-    iop = np.array([float(v) for v in ref.ImageOrientationPatient])
+    try:
+        ds = pydicom.dcmread(path)
+        syntax = ds.file_meta.get("TransferSyntaxUID", None) if hasattr(ds, "file_meta") else None
+    except Exception as e:  # noqa: BLE001 - a broken file of any kind is the user's to know
+        raise InputError(f"{where}: cannot read the file ({type(e).__name__}: {e})") from None
+    if "PixelData" not in ds:
+        raise InputError(f"{where}: no pixel data")
+    try:
+        px = ds.pixel_array
+    except Exception as e:  # noqa: BLE001
+        name = getattr(syntax, "name", None) or str(syntax)
+        if syntax is not None and getattr(syntax, "is_compressed", False):
+            raise InputError(f"{where}: pixel data compressed as {name}, which no bundled decoder "
+                             "reads; export the series uncompressed") from None
+        raise InputError(f"{where}: pixel data unreadable ({e})") from None
+    if px.shape != (rows, columns):
+        raise InputError(f"{where}: pixel data is {px.shape}, the series is {rows}x{columns}")
+    return px, ds
+
+
+def _dedupe(headers, paths):
+    """Drop files that repeat a SOPInstanceUID (a copied slice); say how many."""
+    seen, keep = set(), []
+    for h, p in zip(headers, paths):
+        uid = str(getattr(h, "SOPInstanceUID", "") or str(p))
+        if uid not in seen:
+            seen.add(uid)
+            keep.append((h, p))
+    dropped = len(headers) - len(keep)
+    return [h for h, _ in keep], [p for _, p in keep], dropped
+
+
+def _check_consistent(headers, iop, spacing, rows, columns, label):
+    for h in headers:
+        where = f"{label} slice {getattr(h, 'InstanceNumber', '?')}"
+        size = (getattr(h, "Rows", None), getattr(h, "Columns", None))
+        if size != (rows, columns):
+            raise InputError(f"{label}: slices differ in size ({where} is {size[0]}x{size[1]})")
+        if np.abs(_floats(h, "ImageOrientationPatient", 6, where) - iop).max() > 1e-4:
+            raise InputError(f"{label}: slices have different orientations ({where}); "
+                             "a series must share one ImageOrientationPatient")
+        if np.abs(_floats(h, "PixelSpacing", 2, where) - spacing).max() > 1e-4 * max(spacing.max(), 1):
+            raise InputError(f"{label}: inconsistent PixelSpacing ({where})")
+
+
+def _missing_slice_note(offsets) -> str | None:
+    steps = np.diff(offsets)
+    typical = float(np.median(steps))
+    gaps = np.nonzero(steps > 1.8 * typical)[0]
+    if len(gaps) and len(steps) >= 3:
+        k = int(gaps[0])
+        return (f"{len(gaps)} gap(s) in the slice stack, e.g. {steps[k]:.2f} mm after slice {k + 1} "
+                f"where slices are {typical:.2f} mm apart: slices may be missing")
+    return None
+
+
+FRAME_GROUPS = (("PlanePositionSequence", ("ImagePositionPatient",)),
+                ("PlaneOrientationSequence", ("ImageOrientationPatient",)),
+                ("PixelMeasuresSequence", ("PixelSpacing", "SliceThickness")),
+                ("PixelValueTransformationSequence", ("RescaleSlope", "RescaleIntercept")))
+COPIED_TOP_LEVEL = ("Rows", "Columns", "Modality", "SeriesInstanceUID", "FrameOfReferenceUID",
+                    "PhotometricInterpretation", "Units", "DecayCorrection", "PatientWeight",
+                    "RadiopharmaceuticalInformationSequence", "SeriesDate", "SeriesTime",
+                    "AcquisitionDate", "AcquisitionTime", "WindowCenter", "WindowWidth")
+
+
+def _expand_multiframe(path: str, ds) -> list:
+    """Enhanced multi-frame object -> one (frame header, (path, frame)) per frame.
+
+    Each frame's geometry and rescale come from its per-frame functional groups, falling back
+    to the shared groups, so the rest of the import treats frames as slices."""
+    from pydicom.dataset import Dataset
+    shared = ds.SharedFunctionalGroupsSequence[0] if "SharedFunctionalGroupsSequence" in ds else Dataset()
+    out = []
+    for k, per in enumerate(ds.PerFrameFunctionalGroupsSequence):
+        h = Dataset()
+        for kw in COPIED_TOP_LEVEL:
+            if kw in ds:
+                setattr(h, kw, ds.data_element(kw).value)
+        for seq_name, keywords in FRAME_GROUPS:
+            for group in (per, shared):
+                if seq_name in group and len(getattr(group, seq_name)):
+                    item = getattr(group, seq_name)[0]
+                    for kw in keywords:
+                        if kw in item and kw not in h:
+                            setattr(h, kw, item.data_element(kw).value)
+        h.InstanceNumber = k + 1
+        h.SOPInstanceUID = f"{getattr(ds, 'SOPInstanceUID', path)}#{k}"
+        out.append((h, (path, k)))
+    return out
+
+
+class _FrameReader:
+    """Pixel data of single-frame files and of frames of multi-frame files (decoded once)."""
+
+    def __init__(self, rows, columns):
+        self.rows, self.columns = rows, columns
+        self.cached_path, self.cached = None, None
+
+    def read(self, source, where):
+        if isinstance(source, str):
+            return _pixels(source, self.rows, self.columns, where)[0]
+        path, frame = source
+        if self.cached_path != path:
+            import pydicom
+            try:
+                ds = pydicom.dcmread(path)
+                arr = ds.pixel_array
+            except Exception as e:  # noqa: BLE001
+                raise InputError(f"{where}: multi-frame pixel data unreadable ({e})") from None
+            self.cached_path, self.cached = path, arr.reshape((-1, *arr.shape[-2:]))
+        if frame >= len(self.cached) or self.cached.shape[1:] != (self.rows, self.columns):
+            raise InputError(f"{where}: frame {frame + 1} does not match the series size")
+        return self.cached[frame]
+
+
+def load_series(info: SeriesInfo, progress=None) -> tuple[Grid, list[str]]:
+    """Read one series into a Grid (CT in HU, PET in SUVbw or Bq/mL) and notes for the user.
+
+    Headers first (geometry, units), then pixel data one slice at a time straight into the
+    volume, so the peak is one volume plus one slice (plus a second volume only when
+    uneven spacing is resampled). progress(fraction) may raise to cancel.
+    """
+    import pydicom
+    label = f"{info.modality} series [{info.uid_hash}]"
+    headers, sources, n_multiframe = [], [], 0
+    for p in info.paths:
+        try:
+            h = pydicom.dcmread(p, stop_before_pixels=True)
+            frames = _expand_multiframe(p, h) if "PerFrameFunctionalGroupsSequence" in h else [(h, p)]
+        except InputError:
+            raise
+        except Exception as e:  # noqa: BLE001
+            raise InputError(f"{label}: cannot read {os.path.basename(p)} ({type(e).__name__})") from None
+        n_multiframe += len(frames) > 1 or isinstance(frames[0][1], tuple)
+        headers += [f[0] for f in frames]
+        sources += [f[1] for f in frames]
+    headers, paths, dropped = _dedupe(headers, sources)
+    notes = [f"{dropped} duplicated file(s) of the same slice ignored"] if dropped else []
+    if n_multiframe:
+        notes.append(f"enhanced multi-frame: {len(headers)} frames placed by their functional groups")
+    ref = headers[0]
+    rows, columns = int(ref.Rows), int(ref.Columns)
+    if rows < 1 or columns < 1 or rows * columns > 16384 * 16384:
+        raise InputError(f"{label}: implausible image size {rows}x{columns}")
+    iop = _floats(ref, "ImageOrientationPatient", 6, label)
+    spacing = _floats(ref, "PixelSpacing", 2, label)
+    if (spacing <= 0).any():
+        raise InputError(f"{label}: PixelSpacing must be positive, got {spacing.tolist()}")
     row_dir, col_dir = iop[:3], iop[3:]
     normal = np.cross(row_dir, col_dir)
-    positions = np.array([[float(v) for v in ds.ImagePositionPatient] for ds in datasets])
-    order = np.argsort(positions @ normal)
-    datasets = [datasets[i] for i in order]
+    if not (abs(np.linalg.norm(row_dir) - 1) < 1e-3 and abs(np.linalg.norm(col_dir) - 1) < 1e-3
+            and abs(row_dir @ col_dir) < 1e-3):
+        raise InputError(f"{label}: ImageOrientationPatient is not two unit, orthogonal vectors")
+    _check_consistent(headers, iop, spacing, rows, columns, label)
+    positions = np.array([_floats(h, "ImagePositionPatient", 3, label) for h in headers])
+    order = np.argsort(positions @ normal, kind="stable")
+    headers = [headers[i] for i in order]
+    paths = [paths[i] for i in order]
     positions = positions[order]
-    depth = positions @ normal
-    if len(datasets) > 1:
-        steps = np.diff(depth)
-        if np.any(steps <= 1e-6):
-            raise InputError(f"{info.modality} series [{info.uid_hash}] has two slices at one position")
-        step = (positions[-1] - positions[0]) / (len(datasets) - 1)
-        mean_step = float(np.linalg.norm(step))
-        uniform = positions[0] + np.arange(len(datasets))[:, None] * step
-        off = np.linalg.norm(positions - uniform, axis=1).max()
-        if off > UNEVEN_TOLERANCE * mean_step:
-            raise InputError(f"{info.modality} series [{info.uid_hash}] has uneven slice spacing "
-                             f"(a slice lies {off:.2f} mm off a uniform grid)")
+    uneven = None
+    if len(headers) > 1:
+        if np.any(np.diff(positions @ normal) <= 1e-6):
+            raise InputError(f"{label} has two different slices at one position")
+        direction, offsets, geo_notes = slice_stack_geometry(positions, normal)
+        notes += geo_notes
+        missing = _missing_slice_note(offsets)
+        if missing:
+            notes.append(missing)
+        steps = np.diff(offsets)
+        uniform = np.linspace(0.0, offsets[-1], len(offsets))
+        if np.abs(offsets - uniform).max() > UNEVEN_TOLERANCE * steps.mean():
+            uneven = offsets
+        step = direction * (offsets[-1] / (len(offsets) - 1))
     else:
-        thickness = float(getattr(ref, "SliceThickness", 0) or 0) or 1.0
+        try:
+            thickness = float(getattr(ref, "SliceThickness", 0) or 0)
+        except (TypeError, ValueError):
+            thickness = 0.0
+        thickness = thickness if thickness > 0 else float(spacing.min())
         step = normal * thickness
-    spacing = [float(v) for v in ref.PixelSpacing]
+        notes.append(f"a single slice: shown as a slab {thickness:.2f} mm thick")
     from .grid import affine_from_axes
     affine = affine_from_axes(positions[0], row_dir, col_dir, step, spacing)
-    values = np.empty((info.columns, info.rows, len(datasets)), np.float32)
-    for k, ds in enumerate(datasets):
-        px = ds.pixel_array.astype(np.float64)
-        slope = float(getattr(ds, "RescaleSlope", 1) or 1)
-        intercept = float(getattr(ds, "RescaleIntercept", 0) or 0)
-        if str(getattr(ds, "PhotometricInterpretation", "")) == "MONOCHROME1":
-            px = px.max() + px.min() - px
-        values[:, :, k] = (px * slope + intercept).T
+    values = np.empty((columns, rows, len(headers)), np.float32)
+    reader = _FrameReader(rows, columns)
+    for k, (h, p) in enumerate(zip(headers, paths)):
+        where = f"{label} file {os.path.basename(p if isinstance(p, str) else p[0])}"
+        px = reader.read(p, where)
+        slope, intercept = _rescale(h, where)
+        values[:, :, k] = (px.astype(np.float64) * slope + intercept).T
+        if progress is not None:
+            progress((k + 1) / len(headers))
+    if str(getattr(ref, "PhotometricInterpretation", "")) == "MONOCHROME1":
+        # Polarity is a display instruction: the rescaled values are the quantity (HU, Bq/mL).
+        notes.append("MONOCHROME1 is display polarity only: values kept as rescaled")
+    if uneven is not None:
+        steps = np.diff(uneven)
+        values, new_step = resample_uneven(values, uneven)
+        affine = affine_from_axes(positions[0], row_dir, col_dir, direction * new_step, spacing)
+        notes.append(f"uneven slice spacing (steps {steps.min():.2f} to {steps.max():.2f} mm along the "
+                     f"stack): resampled to {values.shape[2]} slices {new_step:.2f} mm apart by linear "
+                     "interpolation between neighbouring slices; first and last slices kept exactly")
     meta = {"series_uid_hash": info.uid_hash,
             "frame_of_reference_hash": short_hash(str(getattr(ref, "FrameOfReferenceUID", "")))}
     meta.update(_window(ref))
     if info.modality == "CT":
-        return Grid(values, affine, "CT", "HU", DEFAULT_BACKGROUND["CT"], DEFAULT_EMPTY_BELOW["CT"], meta)
+        return Grid(values, affine, "CT", "HU", DEFAULT_BACKGROUND["CT"], DEFAULT_EMPTY_BELOW["CT"], meta), notes
     if info.modality == "PT":
-        res = suv_factor(header_from_dataset(datasets))
+        res = suv_factor(header_from_dataset(headers))
         meta.update({"suv_rule": res.rule, "suv_factor": res.factor or 0.0})
         if res.factor is not None:
             values *= np.float32(res.factor)
-            return Grid(values, affine, "PT", "SUVbw", 0.0, DEFAULT_EMPTY_BELOW["PT"], meta)
-        return Grid(values, affine, "PT", res.units, 0.0, 0.0, meta)
-    return Grid(values, affine, info.modality, "", float(np.nanmin(values)), -np.inf, meta)
+            return Grid(values, affine, "PT", "SUVbw", 0.0, DEFAULT_EMPTY_BELOW["PT"], meta), notes
+        notes.append(f"PET kept in {res.units}: {res.rule}")
+        return Grid(values, affine, "PT", res.units, 0.0, 0.0, meta), notes
+    return Grid(values, affine, info.modality, "", float(np.nanmin(values)), -np.inf, meta), notes

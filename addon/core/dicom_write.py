@@ -142,3 +142,45 @@ def write_pet_series(grid_suv: Grid, folder: str, info: StudyInfo) -> list[str]:
         _write(ds, path)
         paths.append(path)
     return paths
+
+
+ENHANCED_CT_IMAGE_STORAGE = "1.2.840.10008.5.1.4.1.1.2.1"
+
+
+def write_enhanced_ct(grid: Grid, path: str, info: StudyInfo) -> str:
+    """CT as one Enhanced CT Image object: frames placed by per-frame functional groups."""
+    from pydicom.dataset import Dataset
+    from pydicom.uid import generate_uid
+    ds = _base_dataset(grid, info, ENHANCED_CT_IMAGE_STORAGE, generate_uid(), 0)
+    for kw in ("ImagePositionPatient", "ImageOrientationPatient", "PixelSpacing", "SliceThickness",
+               "InstanceNumber"):
+        delattr(ds, kw)
+    ds.SeriesDescription = "Phantom CT (enhanced)"
+    ds.NumberOfFrames = grid.shape[2]
+    ds.PixelRepresentation = 1
+    shared = Dataset()
+    measures, orient, rescale = Dataset(), Dataset(), Dataset()
+    sp = grid.spacing_mm
+    measures.PixelSpacing = [f"{sp[1]:.6f}", f"{sp[0]:.6f}"]
+    measures.SliceThickness = f"{sp[2]:.6f}"
+    a = grid.affine
+    row = a[:3, 0] / np.linalg.norm(a[:3, 0])
+    col = a[:3, 1] / np.linalg.norm(a[:3, 1])
+    orient.ImageOrientationPatient = [f"{v:.6f}" for v in (*row, *col)]
+    rescale.RescaleIntercept, rescale.RescaleSlope, rescale.RescaleType = "-1024", "1", "HU"
+    shared.PixelMeasuresSequence = [measures]
+    shared.PlaneOrientationSequence = [orient]
+    shared.PixelValueTransformationSequence = [rescale]
+    ds.SharedFunctionalGroupsSequence = [shared]
+    frames = []
+    for k in range(grid.shape[2]):
+        per, pos = Dataset(), Dataset()
+        pos.ImagePositionPatient = [f"{v:.6f}" for v in grid.index_to_world([0, 0, k]) * 1e3]
+        per.PlanePositionSequence = [pos]
+        frames.append(per)
+    ds.PerFrameFunctionalGroupsSequence = frames
+    stored = np.clip(np.rint(np.transpose(grid.values, (2, 1, 0)) + 1024), -32768, 32767).astype(np.int16)
+    ds.PixelData = stored.tobytes()
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    _write(ds, path)
+    return path

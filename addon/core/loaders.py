@@ -1,28 +1,66 @@
-"""Open a CT or PET volume from a path, whatever its format (DICOM folder or file)."""
+"""Open a CT or PET volume from a path, whatever its format: DICOM folder or file,
+NIfTI (.nii, .nii.gz), NRRD (.nrrd, or .nhdr with detached data)."""
 from __future__ import annotations
 
 import os
 
-from . import dicom_read
+from . import dicom_read, volume_files
 from .errors import InputError
 from .grid import Grid
 
 MODALITY_CODES = {"ct": "CT", "pet": "PT"}
 
 
-def load_volume(path: str, modality: str) -> tuple[Grid, list[str]]:
-    """The grid of one modality ('ct' or 'pet') found at path, and notes for the user."""
+def list_series(path: str) -> dict:
+    """What a folder holds: image series (modality, description, slices, size, hash) and
+    the files skipped (non-image objects, non-DICOM files), for the user to choose from."""
+    if not os.path.exists(path):
+        raise InputError(f"path does not exist: {path}")
+    series, skipped = dicom_read.scan_folder(path)
+    return {"series": [{"id": s.uid_hash, "modality": s.modality, "description": s.description,
+                        "slices": len(s.paths), "size": [s.columns, s.rows]} for s in series],
+            "skipped": skipped}
+
+
+def _choose(series, code: str, wanted: str | None, label: str):
+    if wanted is None:
+        return dicom_read.pick_series(series, code)
+    matches = [s for s in series if s.uid_hash.startswith(wanted)]
+    if len(matches) != 1:
+        listing = ", ".join(s.summary() for s in series)
+        raise InputError(f"{label}: series id {wanted!r} matches {len(matches)} series (found: {listing})")
+    return matches[0]
+
+
+def load_volume(path: str, modality: str, series_id: str | None = None,
+                progress=None) -> tuple[Grid, list[str]]:
+    """The grid of one modality ('ct' or 'pet') found at path, and notes for the user.
+
+    series_id (a prefix of the id that list_series shows) picks one DICOM series; without
+    it the series of that modality with the most slices is taken."""
     if not os.path.exists(path):
         raise InputError(f"{modality.upper()} path does not exist: {path}")
     code = MODALITY_CODES[modality]
+    lower = path.lower()
+    if lower.endswith((".nii", ".nii.gz")):
+        return volume_files.load_nifti(path, code)
+    if lower.endswith((".nrrd", ".nhdr")):
+        return volume_files.load_nrrd(path, code)
     series, skipped = dicom_read.scan_folder(path)
-    chosen = dicom_read.pick_series(series, code)
+    chosen = _choose(series, code, series_id, modality.upper())
     notes = [f"{modality.upper()}: {chosen.summary()}"]
-    if len([s for s in series if s.modality == code]) > 1:
+    if series_id is None and len([s for s in series if s.modality == code]) > 1:
         notes.append(f"{modality.upper()}: several {code} series; chose the one with most slices")
     if skipped:
         notes.append(f"{modality.upper()}: skipped {len(skipped)} file(s), e.g. {skipped[0]}")
-    grid = dicom_read.load_series(chosen)
+    try:
+        grid, series_notes = dicom_read.load_series(chosen, progress)
+    except (AttributeError, TypeError, ValueError, KeyError, IndexError, OverflowError) as e:
+        if isinstance(e, InputError):
+            raise
+        # A header malformed in a way no check above foresaw: still the user's to fix.
+        raise InputError(f"{modality.upper()}: malformed DICOM header ({type(e).__name__}: {e})") from None
+    notes += [f"{modality.upper()}: {n}" for n in series_notes]
     if "suv_rule" in grid.metadata:
         notes.append(f"PET units: {grid.units} ({grid.metadata['suv_rule']})")
     return grid, notes

@@ -1,0 +1,100 @@
+"""Import speed and peak memory against SimpleITK's ImageSeriesReader on the same files,
+each run in a fresh process (median of 3), plus the VDB the import writes, sparse and dense.
+
+Cases: the IBSI CT, the gantry-tilt CT, and a 512x512x300 CT series written from the phantom.
+Peak memory is the worker process's maximum resident set (Python, numpy and the library
+included); `volume_mb` is the float32 volume itself, and `idle_worker_mb` a worker that
+imports the libraries and reads nothing.
+"""
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
+REPEATS = 3
+
+
+def worker(kind: str, path: str):
+    import numpy as np
+    t = time.perf_counter()
+    if kind == "ours":
+        from petct_fusion.addon.core import loaders
+        grid, _ = loaders.load_volume(path, "ct") if path != "-" else (None, None)
+        shape = list(grid.shape) if grid is not None else []
+    else:
+        import SimpleITK as sitk
+        shape = []
+        if path != "-":
+            reader = sitk.ImageSeriesReader()
+            files = reader.GetGDCMSeriesFileNames(path)
+            reader.SetFileNames(files)
+            image = reader.Execute()
+            arr = sitk.GetArrayViewFromImage(image)
+            shape = list(arr.shape[::-1])
+    seconds = time.perf_counter() - t
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(json.dumps({"seconds": seconds, "peak_rss_mb": peak_mb, "shape": shape}))
+
+
+def measure(kind, path):
+    runs = []
+    for _ in range(REPEATS):
+        out = subprocess.run([sys.executable, __file__, "--worker", kind, path], capture_output=True,
+                             text=True, check=True, cwd=ROOT).stdout.strip().splitlines()[-1]
+        runs.append(json.loads(out))
+    return (statistics.median(r["seconds"] for r in runs), statistics.median(r["peak_rss_mb"] for r in runs),
+            runs[0]["shape"])
+
+
+def phantom_series(folder):
+    """A 512x512x300 CT series of the NEMA phantom (0.62 x 0.50 x 0.66 mm voxels)."""
+    from petct_fusion.addon.core import dicom_write, phantom
+    ph = phantom.make_phantom(ct_spacing_mm=(0.6211, 0.4961, 0.66), pet_spacing_mm=(8, 8, 8), noise=False)
+    ct = ph.ct
+    ct.values = ct.values[:512, :512, :300]
+    dicom_write.write_ct_series(ct, folder, dicom_write.StudyInfo.new())
+    return folder
+
+
+def main():
+    import bpy  # noqa: F401 - for the VDB figures (OpenVDB is Blender's)
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    from _vdb import sparse_and_dense
+    from petct_fusion.addon.core import loaders
+    from petct_fusion.addon.core.records import emit
+    idle_ours = measure("ours", "-")[1]
+    idle_sitk = measure("sitk", "-")[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        cases = [("ibsi_sts001 CT", os.path.join(SHARED, "ibsi_sts001_petct_mr", "dicom", "CT", "image")),
+                 ("gantry-tilt CT", os.path.join(SHARED, "ct_gantry_tilt_ge")),
+                 ("phantom CT 512x512x300", None)]
+        for label, path in cases:
+            if path is None:
+                path = phantom_series(os.path.join(tmp, "phantom"))
+            elif not os.path.exists(path):
+                continue
+            t_ours, m_ours, shape = measure("ours", path)
+            t_sitk, m_sitk, shape_sitk = measure("sitk", path)
+            grid, _ = loaders.load_volume(path, "ct")
+            with tempfile.TemporaryDirectory() as vtmp:
+                vdb_figures = sparse_and_dense(grid, vtmp)
+            emit({"bench": "import", "case": label, "shape": shape, "simpleitk_shape": shape_sitk,
+                  "seconds": round(t_ours, 3), "simpleitk_seconds": round(t_sitk, 3),
+                  "time_ratio_vs_simpleitk": round(t_ours / t_sitk, 3),
+                  "peak_rss_mb": round(m_ours, 1), "simpleitk_peak_rss_mb": round(m_sitk, 1),
+                  "memory_ratio_vs_simpleitk": round(m_ours / m_sitk, 3),
+                  "idle_worker_mb": round(idle_ours, 1), "simpleitk_idle_worker_mb": round(idle_sitk, 1),
+                  "volume_mb": round(grid.values.size * 4 / 1e6, 1), **vdb_figures})
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 4 and sys.argv[1] == "--worker":
+        worker(sys.argv[2], sys.argv[3])
+    else:
+        main()
