@@ -2,12 +2,14 @@
 each run in a fresh process (median of 3), plus the VDB the import writes, sparse and dense.
 
 Cases: the IBSI CT, the gantry-tilt CT, and a 512x512x300 CT series written from the phantom.
-Peak memory is the worker process's maximum resident set (Python, numpy and the library
-included); `volume_mb` is the float32 volume itself, and `idle_worker_mb` a worker that
+Peak memory is the worker process's peak resident set, VmHWM (Python, numpy and the
+library included); `volume_mb` is the float32 volume itself, and `idle_worker_mb` a worker that
 imports the libraries and reads nothing.
 """
 import json
 import os
+
+import numpy as np
 import resource
 import statistics
 import subprocess
@@ -18,6 +20,15 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
 REPEATS = 3
+
+
+def _vm_hwm_mb() -> float:
+    """Peak resident memory of this process (VmHWM; unlike ru_maxrss it starts anew at exec)."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def worker(kind: str, path: str):
@@ -32,13 +43,13 @@ def worker(kind: str, path: str):
         shape = []
         if path != "-":
             reader = sitk.ImageSeriesReader()
-            files = reader.GetGDCMSeriesFileNames(path)
+            files = reader.GetGDCMSeriesFileNames(path, "", False, True)  # recursive
             reader.SetFileNames(files)
             image = reader.Execute()
             arr = sitk.GetArrayViewFromImage(image)
             shape = list(arr.shape[::-1])
     seconds = time.perf_counter() - t
-    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    peak_mb = _vm_hwm_mb()
     print(json.dumps({"seconds": seconds, "peak_rss_mb": peak_mb, "shape": shape}))
 
 
@@ -53,12 +64,13 @@ def measure(kind, path):
 
 
 def phantom_series(folder):
-    """A 512x512x300 CT series of the NEMA phantom (0.62 x 0.50 x 0.66 mm voxels)."""
+    """A 512x512x300 CT series of the NEMA phantom (about 0.62 x 0.50 x 0.67 mm voxels)."""
     from petct_fusion.addon.core import dicom_write, phantom
-    ph = phantom.make_phantom(ct_spacing_mm=(0.6211, 0.4961, 0.66), pet_spacing_mm=(8, 8, 8), noise=False)
-    ct = ph.ct
-    ct.values = ct.values[:512, :512, :300]
-    dicom_write.write_ct_series(ct, folder, dicom_write.StudyInfo.new())
+    lo, hi = phantom.bounding_box_mm()
+    spacing = (hi - lo) / (np.array([512, 512, 300]) + 0.5)  # exactly 512x512x300 voxels
+    ph = phantom.make_phantom(ct_spacing_mm=spacing, pet_spacing_mm=(8, 8, 8), noise=False)
+    assert ph.ct.shape == (512, 512, 300), ph.ct.shape
+    dicom_write.write_ct_series(ph.ct, folder, dicom_write.StudyInfo.new())
     return folder
 
 

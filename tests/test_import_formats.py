@@ -15,3 +15,19 @@ def test_enhanced_multiframe_ct_matches_the_single_frame_series(tmp_path):
     assert multi.shape == single.shape
     np.testing.assert_allclose(multi.affine, single.affine, atol=1e-9)
     np.testing.assert_array_equal(multi.values, single.values)
+
+
+def test_pixel_padding_becomes_empty_space(tmp_path):
+    import pydicom
+    ph = phantom.make_phantom(ct_spacing_mm=(8, 8, 8), pet_spacing_mm=(16, 16, 16), noise=False)
+    files = dicom_write.write_ct_series(ph.ct, str(tmp_path / "ct"), dicom_write.StudyInfo.new())
+    for f in files:  # mark the first row as padding, as scanners do outside the field
+        ds = pydicom.dcmread(f)
+        px = ds.pixel_array.copy()
+        px[0, :] = -2000
+        ds.PixelData = px.tobytes()
+        ds.add_new(0x00280120, "SS", -2000)  # PixelPaddingValue, signed like the pixels
+        ds.save_as(f)
+    grid, notes = loaders.load_volume(str(tmp_path / "ct"), "ct")
+    assert any("padding" in n for n in notes)
+    np.testing.assert_array_equal(grid.values[:, 0, :], -1000.0)

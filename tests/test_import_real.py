@@ -86,6 +86,8 @@ def test_gantry_tilt_places_every_slice_and_reports_uneven_steps():
     np.testing.assert_allclose(grid.affine[:3, 1] / np.linalg.norm(grid.affine[:3, 1]), iop[3:], atol=1e-6)
     for d, k in ((datasets[0], 0), (datasets[-1], grid.shape[2] - 1)):
         hu = d.pixel_array.astype(float) * float(d.RescaleSlope) + float(d.RescaleIntercept)
+        if "PixelPaddingValue" in d:  # outside the scanned field: empty space
+            hu[d.pixel_array == d.PixelPaddingValue] = -1000.0
         np.testing.assert_allclose(grid.values[:, :, k], hu.T, atol=1e-3)
 
 

@@ -28,6 +28,7 @@ class SeriesInfo:
     modality: str
     description: str
     paths: list[str] = field(default_factory=list)
+    headers: list = field(default_factory=list, repr=False)  # parallel to paths, no pixel data
     rows: int = 0
     columns: int = 0
 
@@ -83,6 +84,7 @@ def scan_folder(path: str) -> tuple[list[SeriesInfo], list[str]]:
             series[uid] = SeriesInfo(short_hash(uid), uid, modality,
                                      _safe_text(getattr(ds, "SeriesDescription", "")), rows=rows, columns=columns)
         series[uid].paths.append(f)
+        series[uid].headers.append(ds)  # kept: load_series need not parse the file twice
     if not series:
         raise InputError(f"no DICOM image series in {path}")
     return list(series.values()), skipped
@@ -196,7 +198,8 @@ def _dedupe(headers, paths):
     """Drop files that repeat a SOPInstanceUID (a copied slice); say how many."""
     seen, keep = set(), []
     for h, p in zip(headers, paths):
-        uid = str(getattr(h, "SOPInstanceUID", "") or str(p))
+        # A frame of a multi-frame object is unique by (file, frame); a file by its SOPInstanceUID.
+        uid = p if isinstance(p, tuple) else str(getattr(h, "SOPInstanceUID", "") or p)
         if uid not in seen:
             seen.add(uid)
             keep.append((h, p))
@@ -259,7 +262,6 @@ def _expand_multiframe(path: str, ds) -> list:
                         if kw in item and kw not in h:
                             setattr(h, kw, item.data_element(kw).value)
         h.InstanceNumber = k + 1
-        h.SOPInstanceUID = f"{getattr(ds, 'SOPInstanceUID', path)}#{k}"
         out.append((h, (path, k)))
     return out
 
@@ -298,9 +300,10 @@ def load_series(info: SeriesInfo, progress=None) -> tuple[Grid, list[str]]:
     import pydicom
     label = f"{info.modality} series [{info.uid_hash}]"
     headers, sources, n_multiframe = [], [], 0
-    for p in info.paths:
+    known = info.headers if len(info.headers) == len(info.paths) else [None] * len(info.paths)
+    for p, h in zip(info.paths, known):
         try:
-            h = pydicom.dcmread(p, stop_before_pixels=True)
+            h = h if h is not None else pydicom.dcmread(p, stop_before_pixels=True)
             frames = _expand_multiframe(p, h) if "PerFrameFunctionalGroupsSequence" in h else [(h, p)]
         except InputError:
             raise
@@ -358,13 +361,24 @@ def load_series(info: SeriesInfo, progress=None) -> tuple[Grid, list[str]]:
     affine = affine_from_axes(positions[0], row_dir, col_dir, step, spacing)
     values = np.empty((columns, rows, len(headers)), np.float32)
     reader = _FrameReader(rows, columns)
+    padding = getattr(ref, "PixelPaddingValue", None)
+    background = DEFAULT_BACKGROUND.get(info.modality, 0.0)
+    n_padded = 0
     for k, (h, p) in enumerate(zip(headers, paths)):
         where = f"{label} file {os.path.basename(p if isinstance(p, str) else p[0])}"
         px = reader.read(p, where)
         slope, intercept = _rescale(h, where)
-        values[:, :, k] = (px.astype(np.float64) * slope + intercept).T
+        plane = px.astype(np.float64) * slope + intercept
+        if padding is not None:
+            # Padding marks pixels outside the scanned field: empty space, not a value.
+            pad = px == padding
+            n_padded += int(pad.sum())
+            plane[pad] = background
+        values[:, :, k] = plane.T
         if progress is not None:
             progress((k + 1) / len(headers))
+    if n_padded:
+        notes.append(f"{n_padded} padding pixels (PixelPaddingValue {padding}) set to empty space")
     if str(getattr(ref, "PhotometricInterpretation", "")) == "MONOCHROME1":
         # Polarity is a display instruction: the rescaled values are the quantity (HU, Bq/mL).
         notes.append("MONOCHROME1 is display polarity only: values kept as rescaled")
