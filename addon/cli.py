@@ -41,6 +41,10 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--list", action="store_true", help="list the series found at --ct (and --pet) and stop")
     i.add_argument("--ct-series", help="id (or its start) of the CT series to take, as --list shows")
     i.add_argument("--pet-series", help="id (or its start) of the PET series to take")
+    i.add_argument("--ct-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="voxel spacing in mm of a CT TIFF stack (TIFF carries none)")
+    i.add_argument("--pet-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="voxel spacing in mm of a PET TIFF stack")
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
     r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
@@ -72,7 +76,8 @@ def run(args) -> dict:
         if not args.out:
             raise _UsageError(f"{PROG} import: --out is required (or --list)")
         return commands.import_study(args.ct, args.pet, args.out, log=lambda m: print(m, file=sys.stderr),
-                                     ct_series=args.ct_series, pet_series=args.pet_series)
+                                     ct_series=args.ct_series, pet_series=args.pet_series,
+                                     ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples)
     raise _UsageError(f"{PROG}: unknown command {args.command}")

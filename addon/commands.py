@@ -37,16 +37,19 @@ def vdb_path_for(blend_path: str) -> str:
 
 
 def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
-                 ct_series: str | None = None, pet_series: str | None = None) -> dict:
-    """Read CT (and PET), write the VDB beside out_blend, build the scene and save it."""
+                 ct_series: str | None = None, pet_series: str | None = None,
+                 ct_spacing_mm=None, pet_spacing_mm=None) -> dict:
+    """Read CT (and PET), write the VDB beside out_blend, build the scene and save it.
+    The spacings are for TIFF stacks, which carry none."""
     if not out_blend.endswith(".blend"):
         raise InputError(f"--out must name a .blend file: {out_blend}")
+    bundled.ensure_bundled_modules()  # OpenImageIO for TIFF stacks
     grids, notes = [], []
-    ct, n = loaders.load_volume(ct_path, "ct", ct_series)
+    ct, n = loaders.load_volume(ct_path, "ct", ct_series, spacing_mm=ct_spacing_mm)
     grids.append(ct)
     notes += n
     if pet_path:
-        pet, n = loaders.load_volume(pet_path, "pet", pet_series)
+        pet, n = loaders.load_volume(pet_path, "pet", pet_series, spacing_mm=pet_spacing_mm)
         grids.append(pet)
         notes += n
         if pet.metadata.get("frame_of_reference_hash") != ct.metadata.get("frame_of_reference_hash"):

@@ -29,8 +29,10 @@ def blender():
     """bpy with the extension registered (as `python -m petct_fusion` does)."""
     bpy = pytest.importorskip("bpy")
     import petct_fusion
+    from petct_fusion.addon.bundled import ensure_bundled_modules
     if not petct_fusion.is_registered():
         petct_fusion.register()
+    ensure_bundled_modules()  # openvdb, OpenImageIO
     return bpy
 
 

@@ -1,5 +1,6 @@
 """Open a CT or PET volume from a path, whatever its format: DICOM folder or file,
-NIfTI (.nii, .nii.gz), NRRD (.nrrd, or .nhdr with detached data)."""
+NIfTI (.nii, .nii.gz), NRRD (.nrrd, or .nhdr with detached data), TIFF stack (a folder of
+.tif files or one multi-page file, with the spacing the user gives)."""
 from __future__ import annotations
 
 import os
@@ -33,7 +34,7 @@ def _choose(series, code: str, wanted: str | None, label: str):
 
 
 def load_volume(path: str, modality: str, series_id: str | None = None,
-                progress=None) -> tuple[Grid, list[str]]:
+                progress=None, spacing_mm=None) -> tuple[Grid, list[str]]:
     """The grid of one modality ('ct' or 'pet') found at path, and notes for the user.
 
     series_id (a prefix of the id that list_series shows) picks one DICOM series; without
@@ -46,6 +47,8 @@ def load_volume(path: str, modality: str, series_id: str | None = None,
         return volume_files.load_nifti(path, code)
     if lower.endswith((".nrrd", ".nhdr")):
         return volume_files.load_nrrd(path, code)
+    if volume_files.is_tiff_source(path):
+        return volume_files.load_tiff_stack(path, code, spacing_mm)
     series, skipped = dicom_read.scan_folder(path)
     chosen = _choose(series, code, series_id, modality.upper())
     notes = [f"{modality.upper()}: {chosen.summary()}"]

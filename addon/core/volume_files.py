@@ -131,3 +131,92 @@ def load_nrrd(path: str, modality: str) -> tuple[Grid, list[str]]:
     if modality == "PT":
         notes.append("PET units: NRRD carries none; values taken as SUVbw")
     return _grid(data, a, modality, {"source_format": "NRRD"}), notes
+
+
+TIFF_SUFFIXES = (".tif", ".tiff")
+
+
+def _natural_key(name: str):
+    import re
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
+def tiff_files(path: str) -> list[str]:
+    """The TIFF slices at path: one (multi-page) file, or a folder's .tif/.tiff files in
+    natural name order (slice2 before slice10): TIFF carries no slice positions."""
+    import os
+    if os.path.isfile(path):
+        return [path]
+    names = sorted((f for f in os.listdir(path) if f.lower().endswith(TIFF_SUFFIXES)), key=_natural_key)
+    return [os.path.join(path, f) for f in names]
+
+
+def is_tiff_source(path: str) -> bool:
+    import os
+    if os.path.isfile(path):
+        return path.lower().endswith(TIFF_SUFFIXES)
+    return os.path.isdir(path) and bool(tiff_files(path)) and not any(
+        not f.lower().endswith(TIFF_SUFFIXES) and not f.startswith(".") for f in os.listdir(path)
+        if os.path.isfile(os.path.join(path, f)))
+
+
+def load_tiff_stack(path: str, modality: str, spacing_mm) -> tuple[Grid, list[str]]:
+    """A TIFF stack read with OpenImageIO (bundled with Blender; the caller makes it
+    importable). The user gives the voxel spacing (x, y, slice) in mm; the stack is placed
+    axis-aligned with its first voxel at the origin, rows running posterior (+y)."""
+    try:
+        import OpenImageIO as oiio
+    except ImportError:
+        raise InputError("TIFF stacks need OpenImageIO (bundled with Blender)") from None
+    if spacing_mm is None:
+        raise InputError("a TIFF stack has no geometry: give the voxel spacing (--spacing X Y Z, in mm)")
+    spacing = np.asarray(spacing_mm, float)
+    if spacing.shape != (3,) or not (np.isfinite(spacing).all() and (spacing > 0).all()):
+        raise InputError(f"spacing must be three positive numbers (mm), got {spacing_mm}")
+    files = tiff_files(path)
+    if not files:
+        raise InputError(f"no TIFF files in {path}")
+    planes = []
+    for f in files:
+        inp = oiio.ImageInput.open(f)
+        if inp is None:
+            raise InputError(f"cannot read TIFF {f}: {oiio.geterror()}")
+        try:
+            sub = 0
+            while inp.seek_subimage(sub, 0):
+                px = inp.read_image(format=oiio.FLOAT)
+                if px is None:
+                    raise InputError(f"cannot read the pixels of {f}: {inp.geterror()}")
+                px = np.asarray(px)
+                if px.ndim == 3 and px.shape[2] > 1:
+                    raise InputError(f"{f} has {px.shape[2]} channels; a TIFF slice must be grayscale")
+                planes.append(px.reshape(px.shape[0], px.shape[1]))
+                sub += 1
+        finally:
+            inp.close()
+    if len({p.shape for p in planes}) != 1:
+        raise InputError(f"TIFF slices differ in size: {sorted({p.shape for p in planes})}")
+    # OIIO reads integer formats normalised to [0, 1] as FLOAT; read the native values back.
+    values = np.stack([p.T for p in planes], axis=2)
+    native = _tiff_native_scale(files[0])
+    values = values * native
+    a = np.diag([*spacing, 1.0])
+    notes = [f"{modality}: TIFF stack {values.shape[0]}x{values.shape[1]}x{values.shape[2]}, "
+             f"spacing {spacing.tolist()} mm as given; no patient position or orientation in TIFF"]
+    if modality == "PT":
+        notes.append("PET units: TIFF carries none; values taken as SUVbw")
+    return _grid(values, a, modality, {"source_format": "TIFF"}), notes
+
+
+def _tiff_native_scale(path: str) -> float:
+    """Factor from OIIO's normalised float back to the stored integer values."""
+    import OpenImageIO as oiio
+    inp = oiio.ImageInput.open(path)
+    fmt = inp.spec().format
+    inp.close()
+    scales = {oiio.UINT8: 255.0, oiio.INT8: 127.0, oiio.UINT16: 65535.0, oiio.INT16: 32767.0,
+              oiio.UINT32: 4294967295.0, oiio.INT32: 2147483647.0}
+    for kind, scale in scales.items():
+        if fmt == oiio.TypeDesc(kind):
+            return scale
+    return 1.0
