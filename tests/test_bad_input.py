@@ -367,3 +367,19 @@ def test_fuzzed_headers_never_raise_anything_but_input_errors(tmp_path):
         except InputError:
             outcomes["input_error"] += 1
     assert outcomes["input_error"] > 0 and sum(outcomes.values()) == 60
+
+
+def test_operator_imports_a_chosen_series_and_a_load_can_be_cancelled(blender, empty_scene, tmp_path):
+    import pydicom
+    from petct_fusion.addon.core import loaders
+    bpy = blender
+    folder = tmp_path / "ct"
+    copy_series(str(folder))
+    listing = loaders.list_series(str(folder))["series"]
+    res = bpy.ops.petct.import_study(directory=str(folder), ct_series=listing[0]["id"])
+    assert res == {"FINISHED"}
+    assert any(o.type == "VOLUME" and o.petct.is_study for o in bpy.data.objects)
+    # Cancelling = no longer iterating: after two slices, closing the generator keeps nothing.
+    steps = loaders.load_volume_steps(str(folder), "ct")
+    assert 0 < next(steps) < next(steps) < 1
+    steps.close()

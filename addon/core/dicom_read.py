@@ -290,12 +290,29 @@ class _FrameReader:
         return self.cached[frame]
 
 
+def drive(steps, progress=None):
+    """Run a generator of progress fractions to its end; return what it returns."""
+    while True:
+        try:
+            fraction = next(steps)
+        except StopIteration as done:
+            return done.value
+        if progress is not None:
+            progress(fraction)
+
+
 def load_series(info: SeriesInfo, progress=None) -> tuple[Grid, list[str]]:
-    """Read one series into a Grid (CT in HU, PET in SUVbw or Bq/mL) and notes for the user.
+    """Read one series into a Grid and notes; progress(fraction) is told as slices arrive."""
+    return drive(load_series_steps(info), progress)
+
+
+def load_series_steps(info: SeriesInfo):
+    """Generator: yields the fraction of slices read, returns (Grid, notes).
 
     Headers first (geometry, units), then pixel data one slice at a time straight into the
     volume, so the peak is one volume plus one slice (plus a second volume only when
-    uneven spacing is resampled). progress(fraction) may raise to cancel.
+    uneven spacing is resampled). A caller that stops iterating cancels with nothing kept.
+    CT ends in HU, PET in SUVbw or Bq/mL.
     """
     import pydicom
     label = f"{info.modality} series [{info.uid_hash}]"
@@ -375,8 +392,7 @@ def load_series(info: SeriesInfo, progress=None) -> tuple[Grid, list[str]]:
             n_padded += int(pad.sum())
             plane[pad] = background
         values[:, :, k] = plane.T
-        if progress is not None:
-            progress((k + 1) / len(headers))
+        yield (k + 1) / len(headers)
     if n_padded:
         notes.append(f"{n_padded} padding pixels (PixelPaddingValue {padding}) set to empty space")
     if str(getattr(ref, "PhotometricInterpretation", "")) == "MONOCHROME1":

@@ -35,10 +35,17 @@ def _choose(series, code: str, wanted: str | None, label: str):
 
 def load_volume(path: str, modality: str, series_id: str | None = None,
                 progress=None, spacing_mm=None) -> tuple[Grid, list[str]]:
+    """The grid of one modality ('ct' or 'pet') at path and notes for the user (see
+    load_volume_steps); progress(fraction) is told as slices arrive."""
+    return dicom_read.drive(load_volume_steps(path, modality, series_id, spacing_mm), progress)
+
+
+def load_volume_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None):
     """The grid of one modality ('ct' or 'pet') found at path, and notes for the user.
 
     series_id (a prefix of the id that list_series shows) picks one DICOM series; without
-    it the series of that modality with the most slices is taken."""
+    it the series of that modality with the most slices is taken. A generator: yields
+    fractions done, returns (grid, notes); stop iterating to cancel."""
     if not os.path.exists(path):
         raise InputError(f"{modality.upper()} path does not exist: {path}")
     code = MODALITY_CODES[modality]
@@ -57,7 +64,7 @@ def load_volume(path: str, modality: str, series_id: str | None = None,
     if skipped:
         notes.append(f"{modality.upper()}: skipped {len(skipped)} file(s), e.g. {skipped[0]}")
     try:
-        grid, series_notes = dicom_read.load_series(chosen, progress)
+        grid, series_notes = yield from dicom_read.load_series_steps(chosen)
     except (AttributeError, TypeError, ValueError, KeyError, IndexError, OverflowError) as e:
         if isinstance(e, InputError):
             raise
