@@ -57,14 +57,37 @@ def test_ibsi_dicom_and_nifti_agree(modality, name):
         np.testing.assert_allclose(dcm.values, nii.values, rtol=1e-3, atol=1e-3)
 
 
-def test_ibsi_tumour_mask_centroid_in_both_formats_is_the_same_place():
+def _rtstruct_centroid_mm(path):
+    """Centroid of the region the RTSTRUCT's closed planar contours enclose (shoelace per
+    contour, weighted by area; every contour stands for one slice of equal thickness)."""
+    import pydicom
+    ds = pydicom.dcmread(path)
+    total, moment = 0.0, np.zeros(3)
+    for contour in ds.ROIContourSequence[0].ContourSequence:
+        pts = np.array(contour.ContourData, float).reshape(-1, 3)
+        x, y = pts[:, 0], pts[:, 1]
+        xn, yn = np.roll(x, -1), np.roll(y, -1)
+        cross = x * yn - xn * y
+        area = cross.sum() / 2
+        if abs(area) < 1e-9:
+            continue
+        cx = ((x + xn) * cross).sum() / (6 * area)
+        cy = ((y + yn) * cross).sum() / (6 * area)
+        total += abs(area)
+        moment += abs(area) * np.array([cx, cy, pts[0, 2]])
+    return moment / total
+
+
+def test_ibsi_tumour_mask_centroid_agrees_between_rtstruct_and_nifti_mask():
     nii_mask, _ = loaders.load_volume(shared_data_path("ibsi_sts001_petct_mr", "nifti", "CT_mask.nii.gz"), "ct")
     dcm_ct, _ = loaders.load_volume(shared_data_path("ibsi_sts001_petct_mr", "dicom", "CT", "image"), "ct")
     ijk = np.argwhere(nii_mask.values > 0.5)
     assert len(ijk) > 100
-    centroid_nii = nii_mask.index_to_world(ijk.mean(axis=0))
-    centroid_dcm = dcm_ct.index_to_world(ijk.mean(axis=0))  # the same voxels on the DICOM grid
-    assert np.linalg.norm(centroid_nii - centroid_dcm) * 1e3 < 0.5
+    centroid_nii_mm = nii_mask.index_to_world(ijk.mean(axis=0)) * 1e3
+    centroid_dcm_grid_mm = dcm_ct.index_to_world(ijk.mean(axis=0)) * 1e3  # same voxels, DICOM grid
+    assert np.linalg.norm(centroid_nii_mm - centroid_dcm_grid_mm) < 0.1
+    rs = glob.glob(os.path.join(shared_data_path("ibsi_sts001_petct_mr", "dicom", "CT", "mask"), "*"))[0]
+    assert np.linalg.norm(_rtstruct_centroid_mm(rs) - centroid_nii_mm) < 0.5
 
 
 def test_gantry_tilt_places_every_slice_and_reports_uneven_steps():
