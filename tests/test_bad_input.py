@@ -333,7 +333,6 @@ def test_operator_failure_leaves_the_scene_unchanged(blender, empty_scene, tmp_p
 @pytest.mark.filterwarnings("ignore::UserWarning")  # pydicom warns about the garbage we store
 def test_fuzzed_headers_never_raise_anything_but_input_errors(tmp_path):
     """Bounded fuzz: 60 mutations of real headers; each import succeeds or says why."""
-    import pydicom
     from petct_fusion.addon.core import loaders
     from petct_fusion.addon.core.errors import InputError
     rng = np.random.default_rng(1234)
@@ -349,16 +348,10 @@ def test_fuzzed_headers_never_raise_anything_but_input_errors(tmp_path):
         d.mkdir()
         files = [shutil.copy(f, d) for f in base]
         for f in rng.choice(files, size=int(rng.integers(1, len(files) + 1)), replace=False):
+            kw = str(rng.choice(keywords))
+            value = garbage[int(rng.integers(len(garbage)))]
             try:
-                ds = pydicom.dcmread(f)
-                kw = str(rng.choice(keywords))
-                value = garbage[int(rng.integers(len(garbage)))]
-                if value is None:
-                    if kw in ds:
-                        delattr(ds, kw)
-                else:
-                    setattr(ds, kw, value)
-                ds.save_as(f)
+                edit(f, **{kw: value})
             except (ValueError, TypeError, OverflowError, AttributeError, KeyError, OSError):
                 continue  # pydicom refuses to store that value: not a file we can make
         try:
