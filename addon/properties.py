@@ -8,7 +8,7 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty
 
 from .core.transfer import LUTS, FusionParams, ModalityStyle, SpikeTF
 
-LUT_ITEMS = [(name, name.capitalize(), f"{name} lookup table") for name in LUTS]
+LUT_ITEMS = [(name, name.replace("_", " ").title(), f"{name} lookup table") for name in LUTS]
 
 
 def _lut_changed(self, context):
@@ -54,6 +54,8 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
                                 description="PET weight: 0 shows CT alone, 1 PET alone")
     unit_distance_mm: FloatProperty(name="Unit Distance (mm)", min=1e-4, default=1.0,
                                     description="Thickness whose opacity the spike gives")
+    min_spacing_mm: FloatProperty(name="Smallest Voxel (mm)", default=1.0, min=1e-6,
+                                  description="Smallest voxel spacing of the study's grids (set at import)")
 
     def to_params(self) -> FusionParams:
         return FusionParams(self.ct.to_style(), self.pet.to_style(), self.fusion_ratio,

@@ -73,6 +73,7 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     obj = bpy.data.objects.new(name, vol)
     obj.scale = (1.0 / vdb.VDB_UNITS_PER_M,) * 3  # grids are in mm, the world in metres
     vol.render.space = "WORLD"  # extinction and emission per metre (SPEC 6), not per mm
+    obj["petct_index_from_object"] = {vdb.GRID_NAMES[g.modality]: index_map(g) for g in grids}
     bpy.context.scene.collection.objects.link(obj)
     vol.grids.load()
     props = obj.petct
@@ -82,8 +83,15 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
         mod = props.ct if g.modality == "CT" else props.pet
         mod.empty_below = float(max(g.empty_below, -1e30))
         mod.units = g.units
+    props.min_spacing_mm = float(min(g.spacing_mm.min() for g in grids))
     build_study_material(obj)
     return obj
+
+
+def index_map(grid: Grid) -> dict:
+    """The grid's object-space (mm) -> voxel index map, for the material's In Grid mask."""
+    inv = np.linalg.inv(np.diag([vdb.VDB_UNITS_PER_M] * 3 + [1.0]) @ grid.affine)
+    return {"rows": inv[:3, :3].tolist(), "offset": inv[:3, 3].tolist(), "size": [float(n) for n in grid.shape]}
 
 
 def study_bounds(grids: list[Grid]):
@@ -156,9 +164,50 @@ def configure_render(scene, engine: str, size=None, samples=None):
             if hasattr(c, attr):
                 setattr(c, attr, val)
     elif engine == "eevee":
-        e = scene.eevee
-        if samples:
-            e.taa_render_samples = int(samples)
+        configure_eevee(scene, samples)
+
+
+EEVEE_MAX_DEPTH_SAMPLES = 256     # Blender's hard limit for volumetric_samples
+EEVEE_FROXEL_BUDGET = 1 << 24     # froxels (pixels / tile^2 x depth samples) EEVEE may allocate
+
+
+def eevee_volume_settings(width, height, depth_range_m, min_spacing_mm):
+    """EEVEE's volume grid chosen from the data and the view, no finer than either needs:
+    depth samples one per smallest voxel along the study's depth range (at most 256, spread
+    linearly over that range only), froxel tiles as small as the budget allows."""
+    depth_voxels = depth_range_m / (min_spacing_mm * 1e-3)
+    samples = int(min(EEVEE_MAX_DEPTH_SAMPLES, max(16, np.ceil(depth_voxels))))
+    for tile in (1, 2, 4, 8, 16):
+        if np.ceil(width / tile) * np.ceil(height / tile) * samples <= EEVEE_FROXEL_BUDGET:
+            break
+    return {"volumetric_tile_size": str(tile), "volumetric_samples": samples,
+            "volumetric_sample_distribution": 0.0}
+
+
+def camera_depth_range(scene, obj):
+    """Near and far camera depths (m) of the study's bounding box, within the clip range."""
+    bpy.context.view_layer.update()
+    cam = scene.camera
+    to_cam = cam.matrix_world.inverted() @ obj.matrix_world
+    depths = [-(to_cam @ Vector(c)).z for c in obj.bound_box]
+    near = max(cam.data.clip_start, min(depths))
+    far = min(cam.data.clip_end, max(depths))
+    return near, max(far, near + 1e-4)
+
+
+def configure_eevee(scene, samples=None):
+    e = scene.eevee
+    e.taa_render_samples = int(samples or 1)
+    obj = find_study(scene)
+    near, far = camera_depth_range(scene, obj)
+    r = scene.render
+    settings = eevee_volume_settings(r.resolution_x, r.resolution_y, far - near,
+                                     obj.petct.min_spacing_mm)
+    for key, value in settings.items():
+        setattr(e, key, value)
+    e.use_volume_custom_range = True
+    e.volumetric_start, e.volumetric_end = near, far
+    e.use_volumetric_shadows = False  # SPEC 6: no lighting
 
 
 def render_array(scene, engine: str, size=None, samples=None) -> np.ndarray:

@@ -6,9 +6,10 @@ one copy and materials that use it keep working.
 """
 import bpy
 
+from ..addon.core.reference import EXTENT_PAD_VOXELS
 from ..addon.core.transfer import ALPHA_CLAMP, LUTS, WIDTH_EPS
 
-GROUP_VERSION = 1
+GROUP_VERSION = 3  # 2: Opacity to Extinction group; 3: In Grid mask
 PREFIX = "PETCT "
 
 
@@ -98,6 +99,46 @@ def _build_lut(ng, lut):
     ng.links.new(ramp.outputs["Color"], o["Colour"])
 
 
+def _build_in_grid(ng):
+    """1 where the object-space position lies within the grid's extent (EXTENT_PAD_VOXELS
+    around its voxel centres, as the reference has it), else 0. EEVEE
+    clamps a grid at its edge; without this mask it would show the edge value everywhere the
+    other modality's grid reaches beyond (PET partly outside the CT)."""
+    _socket(ng, "Position", "INPUT", kind="NodeSocketVector")
+    for name in ("Row I", "Row J", "Row K", "Offset", "Size"):
+        _socket(ng, name, "INPUT", kind="NodeSocketVector")
+    _socket(ng, "Mask", "OUTPUT")
+    i, o = _io(ng)
+    off = ng.nodes.new("ShaderNodeSeparateXYZ")
+    size = ng.nodes.new("ShaderNodeSeparateXYZ")
+    ng.links.new(i["Offset"], off.inputs[0])
+    ng.links.new(i["Size"], size.inputs[0])
+    mask = None
+    for axis, row in enumerate(("Row I", "Row J", "Row K")):
+        dot = ng.nodes.new("ShaderNodeVectorMath")
+        dot.operation = "DOT_PRODUCT"
+        ng.links.new(i["Position"], dot.inputs[0])
+        ng.links.new(i[row], dot.inputs[1])
+        index = _math(ng, "ADD", dot.outputs["Value"], off.outputs[axis])
+        above = _math(ng, "GREATER_THAN", index, -EXTENT_PAD_VOXELS)
+        below = _math(ng, "LESS_THAN", index, _math(ng, "ADD", size.outputs[axis], EXTENT_PAD_VOXELS - 1.0))
+        inside = _math(ng, "MULTIPLY", above, below)
+        mask = inside if mask is None else _math(ng, "MULTIPLY", mask, inside)
+    ng.links.new(mask, o["Mask"])
+
+
+def _build_extinction(ng):
+    """SPEC 4: sigma = -ln(1 - min(alpha, 1 - 1e-6)) / d0, per metre for d0 in mm."""
+    _socket(ng, "Alpha", "INPUT", default=0.0)
+    _socket(ng, "Unit Distance mm", "INPUT", default=1.0)
+    _socket(ng, "Extinction", "OUTPUT")
+    i, o = _io(ng)
+    transmit = _math(ng, "SUBTRACT", 1.0, _math(ng, "MINIMUM", i["Alpha"], ALPHA_CLAMP))
+    neg_ln = _math(ng, "MULTIPLY", _math(ng, "LOGARITHM", transmit, 2.718281828459045), -1.0)
+    ng.links.new(_math(ng, "DIVIDE", neg_ln, _math(ng, "MULTIPLY", i["Unit Distance mm"], 1e-3)),
+                 o["Extinction"])
+
+
 def _build_fusion(ng):
     """SPEC 5 and 4: fused extinction (per metre) and emission sigma_f * C_f."""
     _socket(ng, "CT Alpha", "INPUT", default=0.0)
@@ -114,9 +155,11 @@ def _build_fusion(ng):
     alpha_f = _math(ng, "ADD", w_pet, w_ct)
     premult = _vmath(ng, "ADD", _vmath(ng, "SCALE", i["PET Colour"], scale=w_pet),
                      _vmath(ng, "SCALE", i["CT Colour"], scale=w_ct))
-    transmit = _math(ng, "SUBTRACT", 1.0, _math(ng, "MINIMUM", alpha_f, ALPHA_CLAMP))
-    neg_ln = _math(ng, "MULTIPLY", _math(ng, "LOGARITHM", transmit, 2.718281828459045), -1.0)
-    sigma = _math(ng, "DIVIDE", neg_ln, _math(ng, "MULTIPLY", i["Unit Distance mm"], 1e-3))
+    extinction = ng.nodes.new("ShaderNodeGroup")
+    extinction.node_tree = ensure_group("Opacity to Extinction")
+    ng.links.new(alpha_f, extinction.inputs["Alpha"])
+    ng.links.new(i["Unit Distance mm"], extinction.inputs["Unit Distance mm"])
+    sigma = extinction.outputs["Extinction"]
     per_alpha = _math(ng, "DIVIDE", sigma, _math(ng, "MAXIMUM", alpha_f, 1e-12))
     ng.links.new(sigma, o["Extinction"])
     ng.links.new(_vmath(ng, "SCALE", premult, scale=per_alpha), o["Emission"])
@@ -124,6 +167,8 @@ def _build_fusion(ng):
 
 BUILDERS = {
     "Spike TF": _build_spike,
+    "Opacity to Extinction": _build_extinction,
+    "In Grid": _build_in_grid,
     "Fusion": _build_fusion,
     **{f"LUT {name}": (lambda ng, n=name: _build_lut(ng, n)) for name in LUTS},
 }

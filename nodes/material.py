@@ -8,7 +8,7 @@ import bpy
 
 from . import groups
 
-MATERIAL_VERSION = 1
+MATERIAL_VERSION = 2  # 2: each modality masked to its own grid
 MODALITIES = (("ct", "ct"), ("pet", "pet"))   # (property group name, grid name)
 SPIKE_INPUTS = (("Centre", "centre"), ("Left Width", "left_width"), ("Right Width", "right_width"),
                 ("Alpha Min", "alpha_min"), ("Alpha Max", "alpha_max"), ("Empty Below", "empty_below"))
@@ -51,6 +51,9 @@ def build_study_material(obj) -> bpy.types.Material:
     out = nt.nodes.new("ShaderNodeOutputMaterial")
     out.location = (900, 0)
     fusion = _group_node(nt, "Fusion", "Fusion", 500, 0)
+    coords = nt.nodes.new("ShaderNodeTexCoord")
+    coords.location = (-900, 0)
+    index_maps = obj.get("petct_index_from_object", {})
     for row, (prop, grid) in enumerate(MODALITIES):
         y = 300 - row * 600
         style = getattr(props, prop)
@@ -67,7 +70,10 @@ def build_study_material(obj) -> bpy.types.Material:
         _drive(lut.inputs["Low"], obj, f"petct.{prop}.window_lo")
         _drive(lut.inputs["High"], obj, f"petct.{prop}.window_hi")
         label = "CT" if prop == "ct" else "PET"
-        nt.links.new(spike.outputs["Alpha"], fusion.inputs[f"{label} Alpha"])
+        alpha = spike.outputs["Alpha"]
+        if grid in index_maps:
+            alpha = _mask_to_grid(nt, coords, alpha, index_maps[grid], f"{label} In Grid", y)
+        nt.links.new(alpha, fusion.inputs[f"{label} Alpha"])
         nt.links.new(lut.outputs["Colour"], fusion.inputs[f"{label} Colour"])
     _drive(fusion.inputs["Ratio"], obj, "petct.fusion_ratio")
     _drive(fusion.inputs["Unit Distance mm"], obj, "petct.unit_distance_mm")
@@ -88,6 +94,22 @@ def build_study_material(obj) -> bpy.types.Material:
         data.materials.clear()
         data.materials.append(mat)
     return mat
+
+
+def _mask_to_grid(nt, coords, alpha, index_map, name, y):
+    """alpha x (object position within the grid): the grid's object -> index map as constants."""
+    node = _group_node(nt, "In Grid", name, -100, y + 250)
+    rows = index_map["rows"]
+    for sock, value in zip(("Row I", "Row J", "Row K", "Offset", "Size"),
+                           (rows[0], rows[1], rows[2], index_map["offset"], index_map["size"])):
+        node.inputs[sock].default_value = value
+    nt.links.new(coords.outputs["Object"], node.inputs["Position"])
+    mul = nt.nodes.new("ShaderNodeMath")
+    mul.operation = "MULTIPLY"
+    mul.location = (150, y)
+    nt.links.new(alpha, mul.inputs[0])
+    nt.links.new(node.outputs["Mask"], mul.inputs[1])
+    return mul.outputs[0]
 
 
 def rebuild_luts(obj):

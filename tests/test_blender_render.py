@@ -44,6 +44,25 @@ def test_cycles_matches_reference(blender, imported):
     assert compare(cycles, ref)["rmse"] < 0.03
 
 
+def test_eevee_matches_reference_with_settings_from_the_data(blender, imported):
+    """EEVEE with its volume grid chosen from the data (one depth sample per smallest voxel,
+    per-pixel froxels, range clipped to the study) against the reference."""
+    from petct_fusion.addon import commands
+    scene = commands.open_blend(imported[0])
+    eevee, _ = commands.render_image(scene, "eevee", (64, 64), 1)
+    ref, _ = commands.render_image(scene, "reference", (64, 64))
+    assert scene.eevee.volumetric_tile_size == "1" and scene.eevee.use_volume_custom_range
+    assert compare(eevee, ref)["rmse"] < 0.01
+
+
+def test_eevee_volume_settings_follow_view_and_data():
+    from petct_fusion.addon.study import eevee_volume_settings
+    small = eevee_volume_settings(128, 128, depth_range_m=0.3, min_spacing_mm=3.0)
+    assert small["volumetric_samples"] == 100 and small["volumetric_tile_size"] == "1"
+    big = eevee_volume_settings(1920, 1080, depth_range_m=0.5, min_spacing_mm=1.0)
+    assert big["volumetric_samples"] == 256 and big["volumetric_tile_size"] in ("4", "8")
+
+
 def test_property_edits_reach_the_render(blender, imported):
     from petct_fusion.addon import commands, study
     scene = commands.open_blend(imported[0])
@@ -88,5 +107,26 @@ def test_hard_cases_render_without_nan(blender, empty_scene, tmp_path, engine, c
     image, _ = commands.render_image(scene, engine, (20, 16), 4)
     assert image.shape == (16, 20, 3)
     assert np.isfinite(image).all()
-    if engine != "eevee":  # EEVEE's volume resolution is tuned from the data in the shading issue
-        assert image.max() > 0.005
+    assert image.max() > 0.005
+
+
+@pytest.fixture(scope="module")
+def ibsi_study(blender, tmp_path_factory):
+    from conftest import shared_data_path
+    from petct_fusion.addon import commands
+    root = shared_data_path("ibsi_sts001_petct_mr", "dicom")
+    blend = str(tmp_path_factory.mktemp("ibsi") / "ibsi.blend")
+    commands.import_study(os.path.join(root, "CT", "image"), os.path.join(root, "PET", "image"), blend,
+                          log=lambda m: None)
+    return blend
+
+
+@pytest.mark.parametrize("engine, samples, bound", [("cycles", 32, 0.02), ("eevee", 1, 0.01)])
+def test_real_study_engines_match_reference_at_128(blender, ibsi_study, engine, samples, bound):
+    """SPEC 7 on real data: the IBSI PET/CT, 128x128, default look, scene camera."""
+    from petct_fusion.addon import commands
+    scene = commands.open_blend(ibsi_study)
+    image, _ = commands.render_image(scene, engine, (128, 128), samples)
+    ref, _ = commands.render_image(scene, "reference", (128, 128))
+    assert ref.max() > 0.1
+    assert compare(image, ref)["rmse"] <= bound

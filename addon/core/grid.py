@@ -93,3 +93,20 @@ def scaled_affine(spacing_mm, origin_mm=(0.0, 0.0, 0.0)) -> np.ndarray:
     a = np.diag([*(np.asarray(spacing_mm, float) * 1e-3), 1.0])
     a[:3, 3] = np.asarray(origin_mm, float) * 1e-3
     return a
+
+
+def slab_single_slices(grid: Grid) -> tuple[Grid, bool]:
+    """A grid one voxel thick along an axis has no extent there (the extent is the box of
+    voxel centres, SPEC 1 as the renderers implement it): make it a slab one voxel thick,
+    two copies of the slice half a voxel either side of it. Returns (grid, changed)."""
+    changed = False
+    for axis in range(3):
+        if grid.values.shape[axis] != 1:
+            continue
+        values = np.concatenate([grid.values, grid.values], axis=axis)
+        affine = grid.affine.copy()
+        affine[:3, 3] -= 0.5 * affine[:3, axis]
+        grid = Grid(values, affine, grid.modality, grid.units, grid.background, grid.empty_below,
+                    dict(grid.metadata))
+        changed = True
+    return grid, changed

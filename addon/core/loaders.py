@@ -7,7 +7,7 @@ import os
 
 from . import dicom_read, volume_files
 from .errors import InputError
-from .grid import Grid
+from .grid import Grid, slab_single_slices
 
 MODALITY_CODES = {"ct": "CT", "pet": "PT"}
 
@@ -41,6 +41,15 @@ def load_volume(path: str, modality: str, series_id: str | None = None,
 
 
 def load_volume_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None):
+    """See _load_steps; a single slice becomes a slab one voxel thick (grid.slab_single_slices)."""
+    grid, notes = yield from _load_steps(path, modality, series_id, spacing_mm)
+    grid, changed = slab_single_slices(grid)
+    if changed:
+        notes.append(f"{modality.upper()}: one voxel thick: shown as a slab of that thickness")
+    return grid, notes
+
+
+def _load_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None):
     """The grid of one modality ('ct' or 'pet') found at path, and notes for the user.
 
     series_id (a prefix of the id that list_series shows) picks one DICOM series; without

@@ -15,6 +15,10 @@ from .grid import Grid
 from .transfer import FusionParams, ModalityStyle, extinction_per_m, fuse, lut_colour, spike_alpha
 
 TRANSMITTANCE_CUTOFF = 1e-6  # rays this opaque are finished (error <= 1e-6 of the background)
+# A grid's extent: its voxel centres' box grown by this many voxels on every side (SPEC 1:
+# outside it the modality contributes nothing). Within the extent, samples near the edge
+# interpolate toward the background, as OpenVDB does. The node groups use the same number.
+EXTENT_PAD_VOXELS = 0.0
 
 
 class GridSampler:
@@ -28,6 +32,12 @@ class GridSampler:
 
     def index_of(self, points_m: np.ndarray) -> np.ndarray:
         return points_m @ self.inv[:3, :3].T + self.inv[:3, 3]
+
+    def inside(self, points_m: np.ndarray) -> np.ndarray:
+        """True where points lie within the grid's extent (EXTENT_PAD_VOXELS around the centres)."""
+        q = self.index_of(points_m)
+        hi = np.array(self.grid.shape, float) - 1.0 + EXTENT_PAD_VOXELS
+        return np.all((q >= -EXTENT_PAD_VOXELS) & (q <= hi), axis=1)
 
     def sample(self, points_m: np.ndarray) -> np.ndarray:
         q = self.index_of(points_m) + 1.0  # index in the padded array
@@ -47,11 +57,11 @@ class GridSampler:
         return out
 
     def ray_interval(self, origins, dirs):
-        """Per-ray [t0, t1] where the ray is within the grid's padded box (index -1 .. n)."""
+        """Per-ray [t0, t1] where the ray is within the grid's extent."""
         o = self.index_of(origins)
         d = dirs @ self.inv[:3, :3].T
-        lo = np.full(3, -1.0)
-        hi = np.array(self.grid.shape, float)
+        lo = np.full(3, -EXTENT_PAD_VOXELS)
+        hi = np.array(self.grid.shape, float) - 1.0 + EXTENT_PAD_VOXELS
         with np.errstate(divide="ignore", invalid="ignore"):
             ta = (lo - o) / d
             tb = (hi - o) / d
@@ -109,7 +119,8 @@ def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: Came
         pts = origins[live] + dirs[live] * t[:, None]
         per_mod = {}
         for sampler, (g, style) in zip(samplers, grids):
-            per_mod[g.modality] = modality_alpha_colour(sampler.sample(pts), g, style)
+            alpha, colour = modality_alpha_colour(sampler.sample(pts), g, style)
+            per_mod[g.modality] = (np.where(sampler.inside(pts), alpha, 0.0), colour)
         zero = (np.zeros(len(live)), np.zeros((len(live), 3)))
         a_ct, c_ct = per_mod.get("CT", zero)
         a_pet, c_pet = per_mod.get("PT", zero)

@@ -59,12 +59,34 @@ class FusionParams:
         return cls(style(d["ct"]), style(d["pet"]), d["ratio"], d["unit_distance_mm"])
 
 
+def _srgb_to_linear(c: float) -> float:
+    return c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4
+
+
+def _display_table(points_255):
+    """A table given as display (sRGB) colours at positions 0..255, as 3D Slicer lists its
+    colour nodes, made linear so that the Standard view shows Slicer's colours."""
+    return tuple((pos / 255.0, tuple(round(_srgb_to_linear(c), 6) for c in rgb)) for pos, rgb in points_255)
+
+
 # Lookup tables as control points (position in [0, 1], linear RGB), piecewise linear.
 LUTS: dict[str, tuple[tuple[float, tuple[float, float, float]], ...]] = {
     "grayscale": ((0.0, (0.0, 0.0, 0.0)), (1.0, (1.0, 1.0, 1.0))),
+    "inverse_grayscale": ((0.0, (1.0, 1.0, 1.0)), (1.0, (0.0, 0.0, 0.0))),  # Slicer's PET-MIP
     # "hot": black -> red -> yellow -> white, at the breakpoints of the classic hot map.
     "hot": ((0.0, (0.0, 0.0, 0.0)), (0.375, (1.0, 0.0, 0.0)),
             (0.75, (1.0, 1.0, 0.0)), (1.0, (1.0, 1.0, 1.0))),
+    # 3D Slicer's PET colour tables (vtkMRMLPETProceduralColorNode).
+    "pet_heat": _display_table(((0, (0, 0, 0)), (35, (0.36, 0, 0)), (38, (0.5, 0, 0)), (50, (0.7, 0.1, 0)),
+                                (70, (0.7, 0.5, 0)), (87, (1, 1, 0)), (255, (1, 1, 1)))),
+    "pet_rainbow": _display_table(((0, (0, 0, 0)), (35, (0, 0, 0.3)), (38, (0.2, 0, 0.3)), (50, (0.5, 0, 0)),
+                                   (70, (0.7, 0.5, 0)), (87, (1, 1, 0)), (255, (1, 1, 1)))),
+    "pet_dicom": _display_table(((0, (0, 0, 0)), (63, (0, 0.501961, 0.490196)), (128, (0.501961, 0, 1)),
+                                 (192, (1, 0.501961, 0)), (255, (1, 1, 1)))),
+    "hot_metal_blue": _display_table(((0, (0, 0, 0)), (85, (0, 0, 0.654902)), (102, (0.196078, 0, 0.784314)),
+                                      (119, (0.352941, 0, 0.588235)), (136, (0.549020, 0.125490, 0.196078)),
+                                      (153, (0.745098, 0.250980, 0)), (170, (1, 0.376471, 0)),
+                                      (255, (1, 1, 1)))),
 }
 
 
