@@ -6,6 +6,7 @@ a dict that the CLI prints and the demo turns into its JSON record (SPEC 8).
 from __future__ import annotations
 
 import os
+import sys
 import time
 
 import bpy
@@ -16,6 +17,7 @@ from .core import dicom_write, imageio, loaders, phantom
 from .core.errors import InputError
 
 ENGINES = ("cycles", "eevee", "reference")
+PROG_NAME = "petct_fusion"
 
 
 def clear_scene():
@@ -89,6 +91,9 @@ def render_image(scene, engine: str, size=None, samples=None) -> tuple[np.ndarra
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     obj = study.find_study(scene)
+    for label, mod in (("CT", obj.petct.ct), ("PET", obj.petct.pet)):
+        for warning in mod.to_style().spike.warnings():
+            print(f"{PROG_NAME}: warning: {label} {warning}", file=sys.stderr)
     t = time.perf_counter()
     if engine == "reference":
         image = study.render_reference(scene, obj, size=size or (scene.render.resolution_x,

@@ -24,6 +24,8 @@ class PETCT_PT_study(bpy.types.Panel):
             col = box.column(align=True)
             for name in ("centre", "left_width", "right_width", "alpha_min", "alpha_max"):
                 col.prop(mod, name)
+            for warning in mod.to_style().spike.warnings():
+                box.label(text=warning, icon="ERROR")
             box.prop(mod, "lut")
             row = box.row(align=True)
             row.prop(mod, "window_lo")

@@ -33,6 +33,11 @@ def eevee_with(overrides):
     return patched
 
 
+def record(records, r):
+    emit(r)
+    records.append(r)
+
+
 def run_case(label, blend, records):
     scene = commands.open_blend(blend)
     t_ref, ref = median_seconds(lambda: commands.render_image(scene, "reference", SIZE)[0], repeats=1)
@@ -42,10 +47,10 @@ def run_case(label, blend, records):
         t, img = median_seconds(lambda: commands.render_image(scene, "cycles", SIZE, samples)[0],
                                 repeats=3 if samples < 64 else 1)
         s = compare(img, ref)
-        records.append(emit({**base, "case": f"{label}: Cycles {samples} spp", "engine": "cycles",
+        record(records, {**base, "case": f"{label}: Cycles {samples} spp", "engine": "cycles",
                              "study": label, "setting": f"{samples} spp", "seconds": round(t, 2),
                              "time_ratio_vs_reference": round(t / t_ref, 3), "rmse": round(s["rmse"], 5),
-                             "max_abs_error": round(s["max_abs_error"], 4), "psnr_db": round(s["psnr_db"], 2)}))
+                             "max_abs_error": round(s["max_abs_error"], 4), "psnr_db": round(s["psnr_db"], 2)})
     original = study.configure_eevee
     for name, overrides in EEVEE_CASES:
         study.configure_eevee = eevee_with(overrides)
@@ -54,10 +59,10 @@ def run_case(label, blend, records):
         finally:
             study.configure_eevee = original
         s = compare(img, ref)
-        records.append(emit({**base, "case": f"{label}: EEVEE {name}", "engine": "eevee", "study": label,
+        record(records, {**base, "case": f"{label}: EEVEE {name}", "engine": "eevee", "study": label,
                              "setting": name, "seconds": round(t, 2), "time_ratio_vs_reference": round(t / t_ref, 3),
                              "rmse": round(s["rmse"], 5), "max_abs_error": round(s["max_abs_error"], 4),
-                             "psnr_db": round(s["psnr_db"], 2)}))
+                             "psnr_db": round(s["psnr_db"], 2)})
 
 
 def plot(records, path):
@@ -105,4 +110,9 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--plot-only"]:  # redraw the figure from out/bench/shading.jsonl
+        import json
+        with open(os.path.join(ROOT, "out", "bench", "shading.jsonl")) as f:
+            plot([json.loads(line) for line in f], os.path.join(ROOT, "docs", "shading_speed_error.png"))
+    else:
+        main()

@@ -36,12 +36,13 @@ def test_import_writes_blend_and_relative_vdb(blender, imported):
 
 
 def test_cycles_matches_reference(blender, imported):
+    """SPEC 7 on the phantom: Cycles at 32 samples, 128x128, RMSE <= 0.02."""
     from petct_fusion.addon import commands
     scene = commands.open_blend(imported[0])
-    cycles, _ = commands.render_image(scene, "cycles", (64, 64), 32)
-    ref, _ = commands.render_image(scene, "reference", (64, 64))
+    cycles, _ = commands.render_image(scene, "cycles", (128, 128), 32)
+    ref, _ = commands.render_image(scene, "reference", (128, 128))
     assert ref.max() > 0.2
-    assert compare(cycles, ref)["rmse"] < 0.03
+    assert compare(cycles, ref)["rmse"] <= 0.02
 
 
 def test_eevee_matches_reference_with_settings_from_the_data(blender, imported):
@@ -49,8 +50,8 @@ def test_eevee_matches_reference_with_settings_from_the_data(blender, imported):
     per-pixel froxels, range clipped to the study) against the reference."""
     from petct_fusion.addon import commands
     scene = commands.open_blend(imported[0])
-    eevee, _ = commands.render_image(scene, "eevee", (64, 64), 1)
-    ref, _ = commands.render_image(scene, "reference", (64, 64))
+    eevee, _ = commands.render_image(scene, "eevee", (128, 128), 1)
+    ref, _ = commands.render_image(scene, "reference", (128, 128))
     assert scene.eevee.volumetric_tile_size == "1" and scene.eevee.use_volume_custom_range
     assert compare(eevee, ref)["rmse"] < 0.01
 
@@ -72,6 +73,25 @@ def test_property_edits_reach_the_render(blender, imported):
     obj.petct.ct.alpha_max = 0.0
     after, _ = commands.render_image(scene, "cycles", (24, 24), 4)
     assert before.max() > 0.1 and after.max() < 1e-6
+
+
+def test_a_keyframed_property_animates_the_render(blender, imported):
+    """Node inputs follow the study's properties through drivers, so keyframes reach renders."""
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(imported[0])
+    obj = study.find_study(scene)
+    obj.petct.fusion_ratio = 0.0
+    obj.petct.keyframe_insert("fusion_ratio", frame=1)
+    obj.petct.fusion_ratio = 1.0
+    obj.petct.keyframe_insert("fusion_ratio", frame=2)
+    frames = []
+    for frame in (1, 2):
+        scene.frame_set(frame)
+        frames.append(commands.render_image(scene, "cycles", (24, 24), 4)[0])
+    ct_alone, pet_alone = frames
+    # Frame 1 shows CT alone (grey), frame 2 PET alone (hot: red above green and blue).
+    assert np.abs(ct_alone[..., 0] - ct_alone[..., 2]).max() < 0.02
+    assert (pet_alone[..., 0] - pet_alone[..., 2]).max() > 0.1
 
 
 def test_material_rebuild_is_idempotent(blender, imported):
