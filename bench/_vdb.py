@@ -5,15 +5,23 @@ from petct_fusion.addon.bundled import ensure_bundled_modules
 from petct_fusion.addon.core import vdb
 
 
+def all_active_grid(grid):
+    """The dense baseline: the same values with a background no voxel holds, so all stay active."""
+    ensure_bundled_modules()
+    import openvdb
+    dense = openvdb.FloatGrid(3.0e38)
+    dense.copyFromArray(vdb.sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
+    dense.name = grid.modality.lower()
+    return dense
+
+
 def sparse_and_dense(grid, folder: str) -> dict:
     ensure_bundled_modules()
     import openvdb
     sparse_path = os.path.join(folder, "sparse.vdb")
     dense_path = os.path.join(folder, "dense.vdb")
     counts = vdb.write_vdb(sparse_path, [grid])
-    dense = openvdb.FloatGrid(3.0e38)  # a background no voxel holds: every voxel stays active
-    dense.copyFromArray(vdb.sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
-    dense.name = "dense"
+    dense = all_active_grid(grid)
     openvdb.write(dense_path, grids=[dense])
     sparse_grid = vdb.to_vdb_grid(grid)
     return {"sparse_active_voxels": list(counts.values())[0], "dense_active_voxels": int(dense.activeVoxelCount()),

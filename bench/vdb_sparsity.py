@@ -3,6 +3,8 @@
 import os
 import tempfile
 
+import sys
+
 import bpy
 
 from petct_fusion.addon.bundled import ensure_bundled_modules
@@ -12,13 +14,8 @@ from petct_fusion.addon.core.records import emit, median_seconds
 ensure_bundled_modules()
 import openvdb  # noqa: E402
 
-
-def dense_grid(grid):
-    """Baseline: the same values with a background no voxel holds, so all stay active."""
-    g = openvdb.FloatGrid(3.0e38)
-    g.copyFromArray(vdb.sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
-    g.name = grid.modality.lower()
-    return g  # (bench/_vdb.py does the same for the import benchmark's one-shot figures)
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _vdb import all_active_grid  # noqa: E402
 
 
 SHARED = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared", "data")
@@ -45,7 +42,7 @@ def main():
             sparse_path, dense_path = os.path.join(tmp, f"{name}_s.vdb"), os.path.join(tmp, f"{name}_d.vdb")
             t_sparse, counts = median_seconds(lambda: vdb.write_vdb(sparse_path, [grid]))
             def write_dense():
-                g = dense_grid(grid)
+                g = all_active_grid(grid)
                 openvdb.write(dense_path, grids=[g])
                 return g.activeVoxelCount(), g.memUsage()
             t_dense, (dense_active, dense_mem) = median_seconds(write_dense)
