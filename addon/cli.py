@@ -48,7 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
     r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
-    r.add_argument("--engine", choices=("cycles", "eevee", "reference"), default="cycles")
+    r.add_argument("--engine", choices=("cycles", "eevee", "reference", "preview"), default="cycles")
+    r.add_argument("--quality", choices=("interactive", "full"), default="full",
+                   help="preview quality (engine preview only; default full)")
     _size(r)
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
     return p
@@ -79,7 +81,8 @@ def run(args) -> dict:
                                      ct_series=args.ct_series, pet_series=args.pet_series,
                                      ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing)
     if args.command == "render":
-        return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples)
+        return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
+                                    args.quality)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
 
 

@@ -16,7 +16,8 @@ from . import bundled, study
 from .core import dicom_write, imageio, loaders, phantom
 from .core.errors import InputError
 
-ENGINES = ("cycles", "eevee", "reference")
+ENGINES = ("cycles", "eevee", "reference", "preview")
+PREVIEW_QUALITIES = ("interactive", "full")
 PROG_NAME = "petct_fusion"
 
 
@@ -86,18 +87,25 @@ def open_blend(path: str):
     return bpy.context.scene
 
 
-def render_image(scene, engine: str, size=None, samples=None) -> tuple[np.ndarray, float]:
-    """Render the scene's study with one engine; (linear RGB, seconds)."""
+def render_image(scene, engine: str, size=None, samples=None,
+                 quality: str = "full") -> tuple[np.ndarray, float]:
+    """Render the scene's study with one engine; (linear RGB, seconds). `quality` is the
+    preview's (interactive or full); the other engines ignore it."""
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if quality not in PREVIEW_QUALITIES:
+        raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
     obj = study.find_study(scene)
     for label, mod in (("CT", obj.petct.ct), ("PET", obj.petct.pet)):
         for warning in mod.to_style().spike.warnings():
             print(f"{PROG_NAME}: warning: {label} {warning}", file=sys.stderr)
     t = time.perf_counter()
+    full_size = size or (scene.render.resolution_x, scene.render.resolution_y)
     if engine == "reference":
-        image = study.render_reference(scene, obj, size=size or (scene.render.resolution_x,
-                                                                   scene.render.resolution_y))
+        image = study.render_reference(scene, obj, size=full_size)
+    elif engine == "preview":
+        from . import preview
+        image, _ = preview.render_object(scene, obj, full_size, quality, obj.petct.preview_bits)
     else:
         study.ensure_vdb_convention(obj)
         image = study.render_array(scene, engine, size, samples)
@@ -111,12 +119,16 @@ def write_image(image: np.ndarray, path: str):
         bundled.write_png(image, path)
 
 
-def render_file(blend: str, out: str, engine: str = "cycles", size=None, samples=None) -> dict:
+def render_file(blend: str, out: str, engine: str = "cycles", size=None, samples=None,
+                quality: str = "full") -> dict:
     scene = open_blend(blend)
-    image, seconds = render_image(scene, engine, size, samples)
+    image, seconds = render_image(scene, engine, size, samples, quality)
     write_image(image, out)
-    return {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
-            "size": [image.shape[1], image.shape[0]]}
+    record = {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
+              "size": [image.shape[1], image.shape[0]]}
+    if engine == "preview":
+        record["quality"] = quality
+    return record
 
 
 def write_phantom_dicom(folder: str, **phantom_kw) -> tuple[str, str, phantom.Phantom]:

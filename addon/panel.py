@@ -30,7 +30,27 @@ class PETCT_PT_study(bpy.types.Panel):
             row = box.row(align=True)
             row.prop(mod, "window_lo")
             row.prop(mod, "window_hi")
+        self.draw_preview(layout, props)
         layout.operator("petct.render_reference", icon="RENDER_STILL")
+
+    @staticmethod
+    def draw_preview(layout, props):
+        box = layout.box()
+        box.prop(props, "preview_enabled")
+        row = box.row(align=True)
+        row.prop(props, "preview_quality", text="")
+        row.prop(props, "preview_bits", text="")
+        col = box.column(align=True)
+        col.prop(props, "clip_min")
+        col.prop(props, "clip_max")
+        box.prop(props, "use_clip_plane")
+        if props.use_clip_plane:
+            box.prop(props, "clip_plane_normal")
+            box.prop(props, "clip_plane_offset", slider=True)
+        row = box.row(align=True)
+        for view in ("axial", "coronal", "sagittal"):
+            row.operator("petct.orthogonal_view", text=view.title()).view = view
+        box.operator("petct.clear_clip", icon="X")
 
 
 PANEL_CLASSES = (PETCT_PT_study,)

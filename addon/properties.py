@@ -4,7 +4,8 @@ Node inputs follow these through drivers (nodes/material.py); the reference rend
 reads them through ``fusion_params``.
 """
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, PointerProperty, StringProperty
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, PointerProperty,
+                       StringProperty)
 
 from .core.transfer import LUTS, FusionParams, ModalityStyle, SpikeTF
 
@@ -56,6 +57,27 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
                                     description="Thickness whose opacity the spike gives")
     min_spacing_mm: FloatProperty(name="Smallest Voxel (mm)", default=1.0, min=1e-6,
                                   description="Smallest voxel spacing of the study's grids (set at import)")
+
+    # The real-time preview (addon/preview.py) and its clipping.
+    preview_enabled: BoolProperty(name="Preview", default=True,
+                                  description="Draw the fused study in the viewport with the slicing preview")
+    preview_quality: EnumProperty(
+        name="Quality", default="ADAPTIVE",
+        items=[("ADAPTIVE", "Adaptive", "Interactive while the view or a setting changes, full when still"),
+               ("INTERACTIVE", "Interactive", "Always one plane per voxel at half resolution"),
+               ("FULL", "Full", "Always two planes per voxel at full resolution")])
+    preview_bits: EnumProperty(name="Texture Bits", default="16",
+                               items=[("16", "16-bit float", "Half-float 3D textures"),
+                                      ("8", "8-bit", "8-bit 3D textures over each grid's value range")])
+    clip_min: FloatVectorProperty(name="Clip Min", size=3, min=0.0, max=1.0, default=(0.0, 0.0, 0.0),
+                                  subtype="XYZ", description="Box clip: lower bound, fraction of each axis")
+    clip_max: FloatVectorProperty(name="Clip Max", size=3, min=0.0, max=1.0, default=(1.0, 1.0, 1.0),
+                                  subtype="XYZ", description="Box clip: upper bound, fraction of each axis")
+    use_clip_plane: BoolProperty(name="Clip Plane", default=False,
+                                 description="Cut the study with a free plane (keeps the side behind its normal)")
+    clip_plane_normal: FloatVectorProperty(name="Normal", size=3, default=(0.0, 0.0, 1.0), subtype="DIRECTION")
+    clip_plane_offset: FloatProperty(name="Offset", min=-1.0, max=1.0, default=0.0,
+                                     description="Plane position from the study's centre, -1 to 1 across it")
 
     def to_params(self) -> FusionParams:
         return FusionParams(self.ct.to_style(), self.pet.to_style(), self.fusion_ratio,

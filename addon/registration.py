@@ -1,7 +1,7 @@
 """Register and unregister every class, property and CLI command; leave nothing behind."""
 import bpy
 
-from . import properties
+from . import preview, properties
 from ..operators import OPERATOR_CLASSES
 from .panel import PANEL_CLASSES
 
@@ -14,6 +14,7 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     properties.register_props()
+    preview.register()
     register_cli = getattr(bpy.utils, "register_cli_command", None)
     if register_cli is not None:
         from .cli import blender_cli_command
@@ -25,6 +26,7 @@ def unregister():
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
+    preview.unregister()
     properties.unregister_props()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -1,4 +1,4 @@
-"""The shading hard cases in every renderer (reference, Cycles, EEVEE): finite and within
+"""The shading hard cases in every renderer (reference, Cycles, EEVEE, preview): finite and within
 the bound of the reference, on one small synthetic study with PET partly outside the CT."""
 import numpy as np
 import pytest
@@ -12,7 +12,7 @@ SIZE = (24, 24)
 # at 128 px on the phantom and the IBSI study). Measured: EEVEE <= 0.03 in every case; Cycles
 # <= 0.03 except with an opaque spike (a_max = 1: 0.032; unit distance 0.01 mm: 0.051), a bias
 # that 128 samples do not reduce while the reference is converged (1/8 voxel step: < 2e-4).
-BOUND = {"cycles": 0.03, "eevee": 0.03}
+BOUND = {"cycles": 0.03, "eevee": 0.03, "preview": 0.03}
 OPAQUE_CASES = {"a_max_1": 0.045, "unit_distance_0.01mm": 0.065}
 
 
@@ -84,7 +84,7 @@ def test_hard_case_in_every_renderer(hard_study, case):
     assert np.isfinite(ref).all()
     if case == "both_widths_0":
         assert obj.petct.ct.to_style().spike.warnings()  # the user is warned
-    for engine, samples in (("cycles", 16), ("eevee", 1)):
+    for engine, samples in (("cycles", 16), ("eevee", 1), ("preview", None)):
         image, _ = commands.render_image(scene, engine, SIZE, samples)
         assert np.isfinite(image).all(), engine
         rmse = compare(image, ref)["rmse"]

@@ -1,0 +1,266 @@
+"""View-aligned slicing for the real-time preview (bpy-free geometry and quality rules).
+
+The preview draws planes perpendicular to the view direction, intersected with the
+study's box, back to front. Each fragment samples every modality in its own index
+space and composites with the opacity corrected for the distance between planes
+along its own ray (SPEC 4): for an orthographic camera that distance is the plane
+spacing, for a perspective one it is spacing / cos(angle to the view axis).
+
+Everything here is numpy; the Blender layer (addon/preview.py) only uploads the
+polygons and uniforms this module computes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .camera import CameraModel
+from .grid import Grid
+
+# The 12 edges of a box, as pairs of corner indices (corner bit 0 = x, 1 = y, 2 = z).
+_BOX_EDGES = np.array([(a, b) for a in range(8) for b in range(8)
+                       if a < b and bin(a ^ b).count("1") == 1])
+
+
+@dataclass(frozen=True)
+class Quality:
+    """How finely the preview samples: planes per voxel along the view, a cap on the
+    plane count, and the fraction of the viewport's resolution it renders at."""
+    name: str
+    planes_per_voxel: float
+    max_planes: int
+    resolution_scale: float
+
+
+QUALITIES = {
+    # While the view or a parameter changes: one plane per voxel, half resolution.
+    "interactive": Quality("interactive", 1.0, 256, 0.5),
+    # Still: two planes per voxel (half a voxel apart), full resolution.
+    "full": Quality("full", 2.0, 2048, 1.0),
+}
+
+
+def quality(name_or_quality) -> Quality:
+    if isinstance(name_or_quality, Quality):
+        return name_or_quality
+    try:
+        return QUALITIES[name_or_quality]
+    except KeyError:
+        raise ValueError(f"unknown preview quality {name_or_quality!r}; "
+                         f"choose one of {', '.join(QUALITIES)}") from None
+
+
+def study_box(grids: list[Grid]) -> tuple[np.ndarray, np.ndarray]:
+    """World-space axis-aligned box (metres) around every grid's voxel-centre box:
+    outside it no modality contributes (SPEC 1), so no plane needs to go there."""
+    corners = np.concatenate([g.corners_world() for g in grids])
+    return corners.min(axis=0), corners.max(axis=0)
+
+
+def clip_box(lo, hi, clip_min=(0.0, 0.0, 0.0), clip_max=(1.0, 1.0, 1.0)):
+    """The part of the box kept by a box clip given as fractions of each axis."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    cmin = np.clip(np.asarray(clip_min, float), 0.0, 1.0)
+    cmax = np.clip(np.asarray(clip_max, float), 0.0, 1.0)
+    size = hi - lo
+    new_lo, new_hi = lo + size * np.minimum(cmin, cmax), lo + size * np.maximum(cmin, cmax)
+    return new_lo, new_hi
+
+
+def view_axis(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    """Camera position and unit view direction (Blender cameras look along local -Z)."""
+    m = np.asarray(camera.matrix_world, float)
+    forward = -m[:3, 2] / np.linalg.norm(m[:3, 2])
+    return m[:3, 3].copy(), forward
+
+
+def plane_spacing_m(grids: list[Grid], view_dir, q: Quality, depth_range_m: float) -> float:
+    """Distance between planes: the finest voxel footprint along the view direction of any
+    grid, divided by the planes per voxel, and no closer than the plane cap allows."""
+    view_dir = np.asarray(view_dir, float)
+    footprints = []
+    for g in grids:
+        # Step along the view that crosses one voxel layer of the grid: for each index
+        # axis, the voxel size over |cos| to the view; the smallest axis-crossing governs.
+        axes = g.affine[:3, :3]
+        lengths = np.linalg.norm(axes, axis=0)
+        cosines = np.abs(view_dir @ (axes / lengths))
+        with np.errstate(divide="ignore"):
+            crossing = np.where(cosines > 1e-9, lengths / cosines, np.inf)
+        footprints.append(min(float(crossing.min()), float(lengths.max())))
+    spacing = min(footprints) / q.planes_per_voxel
+    return max(spacing, depth_range_m / q.max_planes)
+
+
+def plane_depths(lo, hi, cam_pos, view_dir, spacing_m, near_m=0.0, far_m=np.inf):
+    """Depths (along the view axis, from the camera) of the planes through the box, far to
+    near. Planes sit at the midpoints of spacing_m-thick slabs, so a ray sees the same
+    midpoint samples the reference ray marcher takes at that step."""
+    corners = _box_corners(lo, hi)
+    depth = (corners - np.asarray(cam_pos, float)) @ np.asarray(view_dir, float)
+    d0, d1 = max(float(depth.min()), near_m), min(float(depth.max()), far_m)
+    if not d1 > d0 or not spacing_m > 0:
+        return np.zeros(0)
+    n = int(np.ceil((d1 - d0) / spacing_m - 1e-9))  # no sliver plane from rounding
+    return (d0 + (np.arange(n) + 0.5) * spacing_m)[::-1]
+
+
+def _box_corners(lo, hi) -> np.ndarray:
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    bits = (np.arange(8)[:, None] >> np.arange(3)) & 1
+    return np.where(bits, hi, lo)
+
+
+def plane_polygons(lo, hi, cam_pos, view_dir, depths) -> list[np.ndarray]:
+    """Each plane (depth along view_dir from cam_pos) cut by the box: a convex polygon of
+    3 to 6 world-space vertices in order, or none. Vectorised over planes and edges."""
+    corners = _box_corners(lo, hi)
+    n = np.asarray(view_dir, float)
+    heights = (corners - np.asarray(cam_pos, float)) @ n          # depth of each corner
+    a, b = corners[_BOX_EDGES[:, 0]], corners[_BOX_EDGES[:, 1]]
+    ha, hb = heights[_BOX_EDGES[:, 0]], heights[_BOX_EDGES[:, 1]]
+    depths = np.asarray(depths, float)[:, None]                  # (planes, 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (depths - ha) / (hb - ha)                             # (planes, edges)
+        hit = (t >= 0) & (t <= 1) & np.isfinite(t)
+        points = a[None] + t[..., None] * (b - a)[None]           # (planes, edges, 3)
+    # An in-plane basis to order each polygon's vertices by angle around its centre.
+    u = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    polygons = []
+    for k in range(len(depths)):
+        p = points[k][hit[k]]
+        if len(p) < 3:
+            polygons.append(np.zeros((0, 3)))
+            continue
+        p = _unique_rows(p)
+        if len(p) < 3:
+            polygons.append(np.zeros((0, 3)))
+            continue
+        c = p.mean(axis=0)
+        ang = np.arctan2((p - c) @ v, (p - c) @ u)
+        polygons.append(p[np.argsort(ang)])
+    return polygons
+
+
+def _unique_rows(p: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Drop repeated vertices (a plane through a corner hits three edges there)."""
+    keep = []
+    for row in p:
+        if not any(np.all(np.abs(row - q) <= tol) for q in keep):
+            keep.append(row)
+    return np.array(keep)
+
+
+def triangulate(polygons: list[np.ndarray]) -> np.ndarray:
+    """Triangle fans of the polygons, in drawing order: (3 * triangles, 3) float32."""
+    tris = []
+    for p in polygons:
+        for i in range(1, len(p) - 1):
+            tris.extend((p[0], p[i], p[i + 1]))
+    return np.asarray(tris, dtype=np.float32).reshape(-1, 3)
+
+
+def view_matrix(camera: CameraModel) -> np.ndarray:
+    """World to camera (view) space: the inverse of the camera's unscaled world matrix."""
+    m = np.asarray(camera.matrix_world, float).copy()
+    m[:3, :3] /= np.linalg.norm(m[:3, :3], axis=0)
+    return np.linalg.inv(m)
+
+
+def projection_matrix(camera: CameraModel) -> np.ndarray:
+    """OpenGL clip-space projection with Blender's sensor fit, shift and clip range:
+    the matrix Blender's own `calc_matrix_camera` gives (a test checks it)."""
+    near, far = camera.clip_start, camera.clip_end
+    if camera.kind == "ORTHO":
+        hw, hh = camera._half_extent(camera.ortho_scale)
+        big = 2 * max(hw, hh)
+        l, r = -hw + camera.shift_x * big, hw + camera.shift_x * big
+        b, t = -hh + camera.shift_y * big, hh + camera.shift_y * big
+        m = np.zeros((4, 4))
+        m[0, 0], m[1, 1], m[2, 2] = 2 / (r - l), 2 / (t - b), -2 / (far - near)
+        m[0, 3], m[1, 3], m[2, 3] = -(r + l) / (r - l), -(t + b) / (t - b), -(far + near) / (far - near)
+        m[3, 3] = 1.0
+        return m
+    fitted = camera.sensor_width_mm if camera._fit_is_width() else camera.sensor_height_mm
+    hw, hh = camera._half_extent(fitted / camera.lens_mm)    # at unit distance
+    big = 2 * max(hw, hh)
+    l, r = (-hw + camera.shift_x * big) * near, (hw + camera.shift_x * big) * near
+    b, t = (-hh + camera.shift_y * big) * near, (hh + camera.shift_y * big) * near
+    m = np.zeros((4, 4))
+    m[0, 0], m[1, 1] = 2 * near / (r - l), 2 * near / (t - b)
+    m[0, 2], m[1, 2] = (r + l) / (r - l), (t + b) / (t - b)
+    m[2, 2], m[2, 3] = -(far + near) / (far - near), -2 * far * near / (far - near)
+    m[3, 2] = -1.0
+    return m
+
+
+# Orthogonal views (SPEC 1 axes, LPS): the axis each slab is thin along and the direction
+# the camera looks, radiological convention (axial from the feet, coronal from the front,
+# sagittal from the patient's left).
+ORTHO_VIEWS = {
+    "axial": (2, np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0])),
+    "coronal": (1, np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+    "sagittal": (0, np.array([-1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+}
+
+
+def slab_clip(view: str, centre: float = 0.5, thickness: float = 0.05):
+    """Box clip (fractions per axis) keeping a slab through the study for an orthogonal view."""
+    if view not in ORTHO_VIEWS:
+        raise ValueError(f"unknown view {view!r}; choose one of {', '.join(ORTHO_VIEWS)}")
+    axis = ORTHO_VIEWS[view][0]
+    lo, hi = np.zeros(3), np.ones(3)
+    half = max(float(thickness), 0.0) / 2
+    lo[axis], hi[axis] = np.clip(centre - half, 0, 1), np.clip(centre + half, 0, 1)
+    return tuple(lo), tuple(hi)
+
+
+def orthogonal_camera(lo, hi, view: str, width: int, height: int, margin: float = 1.05) -> CameraModel:
+    """An orthographic camera framing the box for an axial, coronal or sagittal view."""
+    _, forward, up = ORTHO_VIEWS[view]
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    centre, size = (lo + hi) / 2, hi - lo
+    right = np.cross(forward, up)
+    extent_w, extent_h = abs(size @ right), abs(size @ up)
+    depth = abs(size @ forward)
+    aspect = width / height
+    scale = margin * max(extent_w, extent_h * aspect) if aspect >= 1 else margin * max(extent_w / aspect, extent_h)
+    position = centre - forward * (depth / 2 + 0.1)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, up, -forward, position
+    return CameraModel(m, width, height, "ORTHO", ortho_scale=float(scale), clip_start=0.01,
+                       clip_end=float(depth + 0.2))
+
+
+@dataclass
+class SlicePlan:
+    """What one preview frame draws: triangles (world metres), plane spacing and count."""
+    triangles: np.ndarray
+    spacing_m: float
+    planes: int
+    box_lo: np.ndarray
+    box_hi: np.ndarray
+
+
+def plan(grids: list[Grid], cam_pos, view_dir, near_m: float, far_m: float, q="full",
+         clip_min=(0, 0, 0), clip_max=(1, 1, 1), spacing_m: float | None = None) -> SlicePlan:
+    """The planes for one frame: box (clipped), spacing from the data and view, polygons.
+    near_m and far_m are the clip depths along the view axis (Blender's clip range)."""
+    q = quality(q)
+    lo, hi = clip_box(*study_box(grids), clip_min, clip_max)
+    cam_pos, view_dir = np.asarray(cam_pos, float), np.asarray(view_dir, float)
+    view_dir = view_dir / np.linalg.norm(view_dir)
+    depth = (_box_corners(lo, hi) - cam_pos) @ view_dir
+    if spacing_m is None:
+        spacing_m = plane_spacing_m(grids, view_dir, q, float(depth.max() - depth.min()))
+    depths = plane_depths(lo, hi, cam_pos, view_dir, spacing_m, near_m, far_m)
+    tris = triangulate(plane_polygons(lo, hi, cam_pos, view_dir, depths))
+    return SlicePlan(tris, float(spacing_m), len(depths), lo, hi)
+
+
+def plan_for_camera(grids: list[Grid], camera: CameraModel, q="full", **kw) -> SlicePlan:
+    cam_pos, view_dir = view_axis(camera)
+    return plan(grids, cam_pos, view_dir, camera.clip_start, camera.clip_end, q, **kw)

@@ -1,0 +1,521 @@
+"""Real-time preview: view-aligned slices drawn with the `gpu` module (SPEC 1-6).
+
+One 3D texture per modality at its native resolution (16-bit float, or 8-bit with a
+value range), sampled in the modality's own index space; spike, lookup table, fusion
+and opacity correction are evaluated per fragment from uniforms, so a TF or fusion
+change uploads nothing. The planes come from core/slicing.py, drawn back to front with
+premultiplied "over" blending into a float offscreen buffer.
+
+Used three ways: `render_array` (tests, benchmarks, `render --engine preview`), and
+the viewport draw handler (`register` / `unregister`), which redraws at interactive
+quality while the view or a parameter changes and at full quality once it is still.
+"""
+from __future__ import annotations
+
+import time
+
+import bpy
+import gpu
+import numpy as np
+from gpu_extras.batch import batch_for_shader
+
+from .core import slicing
+from .core.camera import CameraModel
+from .core.errors import InputError
+from .core.transfer import ALPHA_CLAMP, LUTS, WIDTH_EPS, lut_colour
+
+LUT_TEXELS = 1024          # piecewise-linear tables resampled finely enough (error < 1e-3)
+BIT_DEPTHS = ("16", "8")
+
+_VERTEX = """
+void main()
+{
+  worldPos = pos;
+  gl_Position = ViewProjectionMatrix * vec4(pos, 1.0);
+}
+"""
+
+_FRAGMENT = """
+float spike_alpha(float x, vec4 tf, vec2 amp)
+{
+  /* SPEC 2; zero widths are steps (the node groups divide by the same epsilon). */
+  float d = x - tf.x;
+  float left = clamp(d / max(tf.y, WIDTH_EPS) + 1.0, 0.0, 1.0);
+  float right = clamp(1.0 - d / max(tf.z, WIDTH_EPS), 0.0, 1.0);
+  float a = clamp(amp.x + (amp.y - amp.x) * min(left, right), 0.0, 1.0);
+  return (x < tf.w) ? 0.0 : a;  /* empty space */
+}
+
+vec3 lut_colour(sampler2D lut, float x, vec2 window)
+{
+  float span = window.y - window.x;
+  float u = (span != 0.0) ? clamp((x - window.x) / span, 0.0, 1.0) : float(x >= window.x);
+  return texture(lut, vec2((u * (LUT_TEXELS - 1.0) + 0.5) / LUT_TEXELS, 0.5)).rgb;
+}
+
+/* Alpha and colour of one modality at worldPos, sampled in its own index space. */
+float modality(sampler3D vol, sampler2D lut, mat4 index_from_world, vec4 size, vec4 tf,
+               vec4 amp_window, vec4 decode, out vec3 colour)
+{
+  colour = vec3(0.0);
+  if (size.w == 0.0) {
+    return 0.0;
+  }
+  vec3 idx = (index_from_world * vec4(worldPos, 1.0)).xyz;
+  /* SPEC 1: outside the voxel-centre box the modality contributes nothing. */
+  if (any(lessThan(idx, vec3(0.0))) || any(greaterThan(idx, size.xyz - 1.0))) {
+    return 0.0;
+  }
+  float raw = texture(vol, (idx + 0.5) / size.xyz).r;
+  float x = decode.x + decode.y * raw;
+  colour = lut_colour(lut, x, amp_window.zw);
+  return spike_alpha(x, tf, amp_window.xy);
+}
+
+void main()
+{
+  if (dot(P.clipPlane.xyz, worldPos) > P.clipPlane.w) {
+    discard;
+  }
+  vec3 c_ct, c_pet;
+  float a_ct = modality(ctVolume, ctLut, P.ctIndexFromWorld, P.ctSize, P.ctSpike, P.ctAmpWindow,
+                        P.ctDecode, c_ct);
+  float a_pet = modality(petVolume, petLut, P.petIndexFromWorld, P.petSize, P.petSpike,
+                         P.petAmpWindow, P.petDecode, c_pet);
+  /* SPEC 5 P.fusion. */
+  float w_pet = P.fusion.x * a_pet;
+  float w_ct = (1.0 - P.fusion.x) * a_ct;
+  float alpha_f = w_pet + w_ct;
+  if (alpha_f <= 0.0) {
+    discard;
+  }
+  vec3 colour = (w_pet * c_pet + w_ct * c_ct) / alpha_f;
+  /* SPEC 4: extinction per metre, then the opacity of this fragment's own step along
+   * its ray (the plane spacing over the cosine to the view axis in perspective). */
+  float sigma = -log(1.0 - min(alpha_f, ALPHA_CLAMP)) / P.fusion.y;
+  float cosine = (P.camPos.w > 0.5) ? 1.0 : max(dot(normalize(worldPos - P.camPos.xyz), P.viewDir.xyz), 1e-3);
+  float alpha_d = 1.0 - exp(-sigma * P.viewDir.w / cosine);
+  fragColor = vec4(colour * alpha_d, alpha_d);
+}
+"""
+
+# The uniform block: only vec4 and mat4 members, so std140 packs them with no padding.
+UBO_MATRICES = ("ctIndexFromWorld", "petIndexFromWorld")
+UBO_VECTORS = ("ctSize", "petSize", "ctSpike", "petSpike", "ctAmpWindow", "petAmpWindow",
+               "ctDecode", "petDecode", "camPos", "viewDir", "fusion", "clipPlane")
+_UBO_SOURCE = "struct PetctSliceParams {\n%s};\n" % "".join(
+    [f"  mat4 {n};\n" for n in UBO_MATRICES] + [f"  vec4 {n};\n" for n in UBO_VECTORS])
+
+_shader_cache = {}
+
+
+def _shader():
+    """The slice shader, built once per session (create_from_info works on every backend)."""
+    if "slice" in _shader_cache:
+        return _shader_cache["slice"]
+    iface = gpu.types.GPUStageInterfaceInfo("petct_slice_iface")
+    iface.smooth("VEC3", "worldPos")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_out(iface)
+    info.push_constant("MAT4", "ViewProjectionMatrix")
+    info.typedef_source(_UBO_SOURCE)
+    info.uniform_buf(0, "PetctSliceParams", "P")
+    info.sampler(0, "FLOAT_3D", "ctVolume")
+    info.sampler(1, "FLOAT_3D", "petVolume")
+    info.sampler(2, "FLOAT_2D", "ctLut")
+    info.sampler(3, "FLOAT_2D", "petLut")
+    info.define("WIDTH_EPS", f"{WIDTH_EPS:.9e}")
+    info.define("ALPHA_CLAMP", f"{ALPHA_CLAMP:.9f}")
+    info.define("LUT_TEXELS", f"{float(LUT_TEXELS):.1f}")
+    info.fragment_out(0, "VEC4", "fragColor")
+    info.vertex_source(_VERTEX)
+    info.fragment_source(_FRAGMENT)
+    shader = gpu.shader.create_from_info(info)
+    _shader_cache["slice"] = shader
+    return shader
+
+
+def ensure_gpu():
+    """Make the gpu module usable. Blender 5.2+ has gpu.init() for background mode;
+    older versions need one EEVEE render to create the GPU context first."""
+    init = getattr(gpu, "init", None)
+    if init is not None:
+        try:
+            init()
+        except Exception:
+            pass  # already initialised, or an interactive session
+    try:
+        gpu.platform.backend_type_get()
+        return
+    except SystemError:
+        pass
+    _initialise_with_eevee()
+    try:
+        gpu.platform.backend_type_get()
+    except SystemError as exc:
+        raise InputError("the GPU preview needs a GPU context, which this Blender cannot "
+                         "create in background mode") from exc
+
+
+def _initialise_with_eevee():
+    """Render one tiny EEVEE frame of an empty temporary scene (Blender < 5.2)."""
+    import os
+    import tempfile
+    from .study import engine_id
+    scene = bpy.data.scenes.new("petct_gpu_init")
+    try:
+        scene.render.engine = engine_id("eevee")
+        scene.render.resolution_x = scene.render.resolution_y = 4
+        cam = bpy.data.objects.new("petct_gpu_init", bpy.data.cameras.new("petct_gpu_init"))
+        scene.collection.objects.link(cam)
+        scene.camera = cam
+        with tempfile.TemporaryDirectory() as tmp:
+            scene.render.filepath = os.path.join(tmp, "init.png")
+            bpy.ops.render.render(write_still=True, scene=scene.name)
+    finally:
+        for cam in [o for o in scene.objects]:
+            data = cam.data
+            bpy.data.objects.remove(cam)
+            bpy.data.cameras.remove(data)
+        bpy.data.scenes.remove(scene)
+
+
+# ---------------------------------------------------------------- textures
+
+def _linear_filtering(texture):
+    """Hardware (tri)linear interpolation. Blender < 5 has no filter_mode: its Python
+    textures are bound with linear filtering already."""
+    set_filter = getattr(texture, "filter_mode", None)
+    if set_filter is not None:
+        set_filter(True)
+
+
+class ModalityTexture:
+    """One modality on the GPU: its 3D texture, how to decode it, and its index map."""
+
+    def __init__(self, grid, bits: str = "16"):
+        if bits not in BIT_DEPTHS:
+            raise ValueError(f"bit depth must be one of {BIT_DEPTHS}")
+        values = grid.sanitized().astype(np.float32)  # NaN and inf -> background (SPEC 2)
+        nx, ny, nz = values.shape
+        # OpenGL's x runs fastest: upload the [i, j, k] array in k, j, i order.
+        flat = np.ascontiguousarray(values.transpose(2, 1, 0)).ravel()
+        if bits == "8":
+            lo, hi = float(flat.min()), float(flat.max())
+            scale = (hi - lo) or 1.0
+            flat = np.round((flat - lo) / scale * 255.0) / 255.0
+            fmt, self.decode = "R8", (lo, scale)
+        else:
+            fmt, self.decode = "R16F", (0.0, 1.0)
+        buf = gpu.types.Buffer("FLOAT", flat.size, flat.astype(np.float32))
+        self.texture = gpu.types.GPUTexture((nx, ny, nz), format=fmt, data=buf)
+        _linear_filtering(self.texture)
+        self.size = (nx, ny, nz)
+        self.bytes = flat.size * (1 if bits == "8" else 2)
+        self.index_from_world = np.linalg.inv(grid.affine)
+        self.empty_below = float(grid.empty_below) if np.isfinite(grid.empty_below) else -3.0e38
+
+
+class LutTexture:
+    def __init__(self, name: str):
+        u = np.arange(LUT_TEXELS) / (LUT_TEXELS - 1)  # texel i holds L(i / (N - 1))
+        rgb = lut_colour(u, name, 0.0, 1.0)
+        rgba = np.concatenate([rgb, np.ones((LUT_TEXELS, 1))], axis=1).astype(np.float32).ravel()
+        self.texture = gpu.types.GPUTexture((LUT_TEXELS, 1), format="RGBA32F",
+                                            data=gpu.types.Buffer("FLOAT", rgba.size, rgba))
+        _linear_filtering(self.texture)
+
+
+class StudyTextures:
+    """The GPU copy of a study: built once per (VDB file, bit depth); TF, LUT window and
+    fusion changes reuse it. `uploads` counts volume uploads (tests check it)."""
+    uploads = 0
+
+    def __init__(self, grids: dict, bits: str = "16"):
+        self.grids = grids
+        self.bits = bits
+        self.modalities = {key: ModalityTexture(g, bits) for key, g in grids.items()}
+        StudyTextures.uploads += len(self.modalities)
+        self._luts = {}
+        self._dummy3d = gpu.types.GPUTexture((1, 1, 1), format="R16F",
+                                             data=gpu.types.Buffer("FLOAT", 1, [0.0]))
+
+    def lut(self, name: str) -> LutTexture:
+        if name not in LUTS:
+            raise InputError(f"unknown lookup table {name!r}")
+        if name not in self._luts:
+            self._luts[name] = LutTexture(name)
+        return self._luts[name]
+
+    @property
+    def texture_bytes(self) -> int:
+        return sum(m.bytes for m in self.modalities.values())
+
+
+# ---------------------------------------------------------------- drawing
+
+class View:
+    """What the preview needs of a camera: matrices (numpy, 4x4), position, axis, range."""
+
+    def __init__(self, view_matrix, projection, near_m, far_m, is_ortho):
+        self.view_matrix = np.asarray(view_matrix, float)
+        self.projection = np.asarray(projection, float)
+        cam = np.linalg.inv(self.view_matrix)
+        self.cam_pos = cam[:3, 3]
+        self.view_dir = -cam[:3, 2] / np.linalg.norm(cam[:3, 2])
+        self.near_m, self.far_m, self.is_ortho = near_m, far_m, is_ortho
+
+    @classmethod
+    def from_camera(cls, camera: CameraModel) -> "View":
+        return cls(slicing.view_matrix(camera), slicing.projection_matrix(camera),
+                   camera.clip_start, camera.clip_end, camera.kind == "ORTHO")
+
+
+def _matrix(m) -> "mathutils.Matrix":
+    from mathutils import Matrix
+    return Matrix([list(map(float, row)) for row in np.asarray(m, float)])
+
+
+def _set(u: dict, name: str, value):
+    u[name] = np.asarray(value, np.float64)
+
+
+def _ubo_buffer(u: dict):
+    """std140 bytes of the block: matrices column by column, then the vectors."""
+    parts = [u[n].T.ravel() for n in UBO_MATRICES] + [u[n].ravel() for n in UBO_VECTORS]
+    flat = np.concatenate(parts).astype(np.float32)
+    return gpu.types.Buffer("FLOAT", flat.size, flat)
+
+
+def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=(0, 0, 0),
+                clip_max=(1, 1, 1), clip_plane=(0.0, 0.0, 0.0, 0.0), spacing_m=None):
+    """Draw the planes into the bound framebuffer (premultiplied, back to front).
+    Returns the slicing plan (plane count and spacing) for reports."""
+    grids = list(textures.grids.values())
+    plan = slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
+                        clip_min, clip_max, spacing_m)
+    if not len(plan.triangles):
+        return plan
+    shader = _shader()
+    batch = batch_for_shader(shader, "TRIS", {"pos": plan.triangles})
+    shader.bind()
+    shader.uniform_float("ViewProjectionMatrix", _matrix(view.projection @ view.view_matrix))
+    u = {}
+    styles = {"ct": params.ct, "pet": params.pet}
+    for slot, key in enumerate(("ct", "pet")):
+        tex = textures.modalities.get(key)
+        style = styles[key]
+        prefix = key
+        if tex is None:
+            _set(u, f"{prefix}Size", (1.0, 1.0, 1.0, 0.0))
+            _set(u, f"{prefix}IndexFromWorld", np.eye(4))
+            shader.uniform_sampler(f"{prefix}Volume", textures._dummy3d)
+        else:
+            _set(u, f"{prefix}Size", (*map(float, tex.size), 1.0))
+            _set(u, f"{prefix}IndexFromWorld", tex.index_from_world)
+            shader.uniform_sampler(f"{prefix}Volume", tex.texture)
+        s = style.spike
+        empty = tex.empty_below if tex is not None else -3.0e38
+        _set(u, f"{prefix}Spike", (s.centre, max(s.left_width, 0.0),
+                                                max(s.right_width, 0.0), empty))
+        _set(u, f"{prefix}AmpWindow", (float(np.clip(s.alpha_min, 0, 1)),
+                                                    float(np.clip(s.alpha_max, 0, 1)),
+                                                    style.window_lo, style.window_hi))
+        decode = tex.decode if tex is not None else (0.0, 1.0)
+        _set(u, f"{prefix}Decode", (decode[0], decode[1], 0.0, 0.0))
+        shader.uniform_sampler(f"{prefix}Lut", textures.lut(style.lut).texture)
+    _set(u, "camPos", (*map(float, view.cam_pos), 1.0 if view.is_ortho else 0.0))
+    _set(u, "viewDir", (*map(float, view.view_dir), plan.spacing_m))
+    ratio = float(np.clip(params.ratio, 0.0, 1.0))
+    _set(u, "fusion", (ratio, params.unit_distance_mm * 1e-3, 0.0, 0.0))
+    _set(u, "clipPlane", tuple(map(float, clip_plane)))
+    ubo = gpu.types.GPUUniformBuf(_ubo_buffer(u))
+    shader.uniform_block("P", ubo)
+    gpu.state.blend_set("ALPHA_PREMULT")
+    gpu.state.depth_test_set("NONE")
+    gpu.state.depth_mask_set(False)
+    batch.draw(shader)
+    gpu.state.blend_set("NONE")
+    return plan
+
+
+def _buffer_array(buf) -> np.ndarray:
+    """A gpu.types.Buffer as numpy. Blender 4.5's buffer protocol reports the wrong
+    strides (a transposed view), so there the values go through a list."""
+    if bpy.app.version >= (5, 0, 0):
+        return np.asarray(buf, np.float32)
+    return np.asarray(buf.to_list(), np.float32)
+
+
+def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
+                 background=(0.0, 0.0, 0.0), **kw):
+    """Offscreen preview frame as linear RGB (height, width, 3), row 0 on top, like the
+    reference renderer. Returns (image, plan)."""
+    ensure_gpu()
+    w, h = camera.width, camera.height
+    offscreen = gpu.types.GPUOffScreen(w, h, format="RGBA32F")
+    try:
+        with offscreen.bind():
+            fb = gpu.state.active_framebuffer_get()
+            fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+            plan = draw_slices(textures, params, View.from_camera(camera), q, **kw)
+        pixels = _buffer_array(offscreen.texture_color.read())
+    finally:
+        offscreen.free()
+    rgba = pixels.reshape(h, w, 4)[::-1]
+    rgb = rgba[..., :3] + (1.0 - rgba[..., 3:4]) * np.asarray(background, np.float32)
+    return rgb.astype(np.float64), plan
+
+
+# ---------------------------------------------------------------- study cache
+
+_study_cache: dict = {}
+
+
+def study_textures(obj, bits: str = "16") -> StudyTextures:
+    """The study's textures, uploaded once per VDB file, object transform and bit depth."""
+    from .study import study_grids
+    key = (obj.name, bpy.path.abspath(obj.data.filepath), bits,
+           tuple(round(v, 9) for row in obj.matrix_world for v in row))
+    cached = _study_cache.get(obj.name)
+    if cached is not None and cached[0] == key:
+        return cached[1]
+    ensure_gpu()
+    textures = StudyTextures(study_grids(obj), bits)
+    _study_cache[obj.name] = (key, textures)
+    return textures
+
+
+def clear_cache():
+    _study_cache.clear()
+    _shader_cache.clear()
+
+
+def render_object(scene, obj, size=None, q="full", bits="16"):
+    """The preview of a study object from the scene camera, as a reference-like array."""
+    from .study import camera_model
+    bpy.context.view_layer.update()
+    cam = camera_model(scene, size=size)
+    p = obj.petct
+    clip = dict(clip_min=tuple(p.clip_min), clip_max=tuple(p.clip_max),
+                clip_plane=clip_plane_world(obj)) if hasattr(p, "clip_min") else {}
+    return render_array(study_textures(obj, bits), p.to_params(), cam, q, **clip)
+
+
+def clip_plane_world(obj):
+    """The free clipping plane as (normal, offset) in world space; zeros when off."""
+    p = obj.petct
+    if not getattr(p, "use_clip_plane", False):
+        return (0.0, 0.0, 0.0, 0.0)
+    n = np.asarray(p.clip_plane_normal, float)
+    norm = np.linalg.norm(n)
+    if norm == 0:
+        return (0.0, 0.0, 0.0, 0.0)
+    n = n / norm
+    lo, hi = slicing.study_box(list(study_textures(obj, p.preview_bits).grids.values()))
+    centre = (lo + hi) / 2
+    half = 0.5 * float(np.abs(hi - lo) @ np.abs(n))
+    offset = float(n @ centre) + p.clip_plane_offset * half
+    return (*n, offset)
+
+
+# ---------------------------------------------------------------- viewport handler
+
+INTERACTION_SETTLE_S = 0.25   # a view unchanged this long is "still": draw at full quality
+_handle = None
+_state = {"last_key": None, "last_change": 0.0, "timer": False}
+
+
+def _view_key(context, obj):
+    rv3d = context.region_data
+    p = obj.petct
+    return (tuple(v for row in rv3d.view_matrix for v in row),
+            tuple(v for row in rv3d.window_matrix for v in row),
+            context.region.width, context.region.height,
+            repr(p.to_params().to_dict()), tuple(p.clip_min), tuple(p.clip_max),
+            clip_plane_world(obj))
+
+
+def _studies(context):
+    return [o for o in context.visible_objects
+            if o.type == "VOLUME" and o.petct.is_study and o.petct.preview_enabled]
+
+
+def _draw_viewport():
+    context = bpy.context
+    region, rv3d = context.region, context.region_data
+    if region is None or rv3d is None:
+        return
+    for obj in _studies(context):
+        try:
+            _draw_study(context, region, rv3d, obj)
+        except InputError:
+            continue
+
+
+def _draw_study(context, region, rv3d, obj):
+    from gpu_extras.presets import draw_texture_2d
+    p = obj.petct
+    key = _view_key(context, obj)
+    now = time.monotonic()
+    if key != _state["last_key"]:
+        _state["last_key"], _state["last_change"] = key, now
+        _schedule_refine()
+    moving = now - _state["last_change"] < INTERACTION_SETTLE_S
+    q = slicing.quality("interactive" if (moving and p.preview_quality == "ADAPTIVE")
+                        else ("interactive" if p.preview_quality == "INTERACTIVE" else "full"))
+    w = max(1, int(region.width * q.resolution_scale))
+    h = max(1, int(region.height * q.resolution_scale))
+    space = context.space_data
+    view = View(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
+                space.clip_start, space.clip_end, not rv3d.is_perspective)
+    textures = study_textures(obj, p.preview_bits)
+    offscreen = gpu.types.GPUOffScreen(w, h, format="RGBA16F")
+    try:
+        with offscreen.bind():
+            gpu.state.active_framebuffer_get().clear(color=(0.0, 0.0, 0.0, 0.0))
+            draw_slices(textures, p.to_params(), view, q, tuple(p.clip_min), tuple(p.clip_max),
+                        clip_plane_world(obj))
+        gpu.state.blend_set("ALPHA_PREMULT")
+        draw_texture_2d(offscreen.texture_color, (0, 0), region.width, region.height)
+        gpu.state.blend_set("NONE")
+    finally:
+        offscreen.free()
+
+
+def _schedule_refine():
+    """After the view settles, redraw once more at full quality."""
+    if _state["timer"]:
+        return
+    _state["timer"] = True
+
+    def refine():
+        if time.monotonic() - _state["last_change"] < INTERACTION_SETTLE_S:
+            return INTERACTION_SETTLE_S
+        _state["timer"] = False
+        for window in getattr(bpy.context.window_manager, "windows", []):
+            for area in window.screen.areas:
+                if area.type == "VIEW_3D":
+                    area.tag_redraw()
+        return None
+    bpy.app.timers.register(refine, first_interval=INTERACTION_SETTLE_S)
+
+
+def register():
+    global _handle
+    if _handle is None:
+        _handle = bpy.types.SpaceView3D.draw_handler_add(_draw_viewport, (), "WINDOW", "POST_PIXEL")
+
+
+def unregister():
+    global _handle
+    if _handle is not None:
+        bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
+        _handle = None
+    clear_cache()
+    _state.update(last_key=None, last_change=0.0, timer=False)
+
+
+def is_registered() -> bool:
+    return _handle is not None

@@ -1,0 +1,163 @@
+"""The GPU slicing preview against the reference ray marcher (SPEC 7), and its plumbing."""
+import os
+
+import numpy as np
+import pytest
+
+from conftest import front_ortho_camera, run_python
+from petct_fusion.addon.core.imageio import compare
+
+SIZE = (128, 128)
+
+
+@pytest.fixture(scope="module")
+def phantom_blend(blender, tmp_path_factory):
+    from petct_fusion.addon import commands
+    folder = tmp_path_factory.mktemp("preview")
+    ct_dir, pet_dir, _ = commands.write_phantom_dicom(str(folder / "dicom"), ct_spacing_mm=(3, 3, 3),
+                                                      pet_spacing_mm=(6, 6, 6))
+    blend = str(folder / "study.blend")
+    commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
+    return blend
+
+
+@pytest.fixture
+def phantom(phantom_blend):
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(phantom_blend)
+    return scene, study.find_study(scene)
+
+
+def test_full_quality_matches_the_reference(phantom):
+    """SPEC 7 on the phantom (perspective scene camera): measured RMSE 0.0007."""
+    from petct_fusion.addon import commands
+    scene, _ = phantom
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    full, _ = commands.render_image(scene, "preview", SIZE, quality="full")
+    interactive, _ = commands.render_image(scene, "preview", SIZE, quality="interactive")
+    assert ref.max() > 0.2
+    assert compare(full, ref)["rmse"] <= 0.002
+    assert compare(interactive, ref)["rmse"] <= 0.004  # measured 0.0016
+
+
+def test_eight_bit_textures_stay_close(phantom):
+    from petct_fusion.addon import commands
+    scene, obj = phantom
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    obj.petct.preview_bits = "8"
+    eight, _ = commands.render_image(scene, "preview", SIZE)
+    assert compare(eight, ref)["rmse"] <= 0.02
+
+
+def test_error_falls_as_planes_get_closer(phantom):
+    from petct_fusion.addon import preview, study
+    from petct_fusion.addon.core import reference
+    scene, obj = phantom
+    pytest.importorskip("bpy").context.view_layer.update()
+    cam = study.camera_model(scene, size=(64, 64))
+    textures = preview.study_textures(obj)
+    ref = reference.render(textures.grids.get("ct"), textures.grids.get("pet"), obj.petct.to_params(), cam)
+    errors = []
+    for planes_per_voxel in (0.25, 1.0, 4.0):
+        q = preview.slicing.Quality("test", planes_per_voxel, 4096, 1.0)
+        image, plan = preview.render_array(textures, obj.petct.to_params(), cam, q)
+        errors.append(compare(image, ref)["rmse"])
+    assert errors[0] > errors[1] > errors[2]
+
+
+def test_parameter_changes_upload_no_volume(phantom):
+    """A TF, LUT window or fusion change only changes uniforms (the paper's interaction)."""
+    from petct_fusion.addon import commands, preview
+    scene, obj = phantom
+    first, _ = commands.render_image(scene, "preview", (48, 48))
+    uploads = preview.StudyTextures.uploads
+    obj.petct.fusion_ratio = 0.9
+    obj.petct.ct.centre += 200
+    obj.petct.pet.window_hi *= 0.5
+    second, _ = commands.render_image(scene, "preview", (48, 48))
+    assert preview.StudyTextures.uploads == uploads
+    assert compare(first, second)["rmse"] > 0.01
+    ref, _ = commands.render_image(scene, "reference", (48, 48))
+    assert compare(second, ref)["rmse"] <= 0.004
+
+
+def test_clipping_cuts_the_study(phantom):
+    from petct_fusion.addon import commands
+    scene, obj = phantom
+    whole, _ = commands.render_image(scene, "preview", (48, 48))
+    obj.petct.clip_max = (0.5, 1.0, 1.0)
+    half, _ = commands.render_image(scene, "preview", (48, 48))
+    obj.petct.clip_max = (1.0, 1.0, 1.0)
+    obj.petct.use_clip_plane = True
+    obj.petct.clip_plane_normal = (1.0, 0.0, 0.0)
+    obj.petct.clip_plane_offset = 0.0
+    plane, _ = commands.render_image(scene, "preview", (48, 48))
+    assert half.sum() < 0.8 * whole.sum() and plane.sum() < 0.8 * whole.sum()
+    assert compare(half, plane)["rmse"] < 0.02  # the same cut, by a box and by a plane
+
+
+@pytest.mark.parametrize("view", ["axial", "coronal", "sagittal"])
+def test_orthogonal_views_render_a_slab(phantom, view):
+    from petct_fusion.addon import preview
+    from petct_fusion.addon.core import slicing
+    scene, obj = phantom
+    bpy = pytest.importorskip("bpy")
+    with bpy.context.temp_override(active_object=obj, object=obj):
+        assert bpy.ops.petct.orthogonal_view(view=view, centre=0.5, thickness=0.1) == {"FINISHED"}
+    textures = preview.study_textures(obj)
+    lo, hi = slicing.study_box(list(textures.grids.values()))
+    cam = slicing.orthogonal_camera(lo, hi, view, 48, 48)
+    image, plan = preview.render_array(textures, obj.petct.to_params(), cam, "full",
+                                       clip_min=tuple(obj.petct.clip_min), clip_max=tuple(obj.petct.clip_max))
+    assert np.isfinite(image).all() and image.max() > 0.01
+    assert plan.box_hi[slicing.ORTHO_VIEWS[view][0]] - plan.box_lo[slicing.ORTHO_VIEWS[view][0]] < \
+        0.11 * (hi - lo)[slicing.ORTHO_VIEWS[view][0]]
+
+
+def test_projection_matches_blenders_camera(phantom):
+    from petct_fusion.addon import study
+    from petct_fusion.addon.core import slicing
+    bpy = pytest.importorskip("bpy")
+    scene, _ = phantom
+    cam = scene.camera
+    for kind in ("PERSP", "ORTHO"):
+        cam.data.type = kind
+        cam.data.shift_x, cam.data.shift_y = 0.05, -0.02
+        blender_proj = np.array(cam.calc_matrix_camera(bpy.context.evaluated_depsgraph_get(), x=160, y=90))
+        ours = slicing.projection_matrix(study.camera_model(scene, size=(160, 90)))
+        assert np.allclose(ours, blender_proj, atol=1e-5), kind
+
+
+def test_real_study_full_quality(blender, tmp_path_factory):
+    """SPEC 7 on IBSI STS-001 (perspective scene camera, default look)."""
+    from conftest import shared_data_path
+    from petct_fusion.addon import commands
+    root = shared_data_path("ibsi_sts001_petct_mr", "dicom")
+    blend = str(tmp_path_factory.mktemp("ibsi_preview") / "ibsi.blend")
+    commands.import_study(os.path.join(root, "CT", "image"), os.path.join(root, "PET", "image"), blend,
+                          log=lambda m: None)
+    scene = commands.open_blend(blend)
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    full, _ = commands.render_image(scene, "preview", SIZE)
+    assert ref.max() > 0.1
+    assert compare(full, ref)["rmse"] <= 0.02
+
+
+def test_draw_handler_follows_registration(blender):
+    import petct_fusion
+    from petct_fusion.addon import preview
+    assert preview.is_registered()
+    petct_fusion.unregister()
+    try:
+        assert not preview.is_registered() and not preview._study_cache
+    finally:
+        petct_fusion.register()
+    assert preview.is_registered()
+
+
+def test_cli_renders_the_preview(phantom_blend, tmp_path):
+    out = tmp_path / "preview.png"
+    proc = run_python(["-m", "petct_fusion", "render", phantom_blend, "--engine", "preview",
+                       "--quality", "interactive", "--size", "64", "48", "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    assert out.is_file() and '"quality": "interactive"' in proc.stdout
