@@ -53,6 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preview quality (engine preview only; default full)")
     _size(r)
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
+    c = sub.add_parser("classify", help="LH-classify a study: FL/FH grids, LH histogram image, proposed 2D TF")
+    c.add_argument("blend", help="the study .blend")
+    c.add_argument("--method", choices=("region", "gradient"), default="region",
+                   help="inner/boundary criterion: region space (paper eq. 3-5) or gradient threshold")
+    c.add_argument("--modality", choices=("ct", "pet"), default="ct")
+    c.add_argument("--depth-groups", type=int, default=1, help="LH histograms grouped by depth (default 1)")
+    c.add_argument("--out", help="the classified study .blend (default: overwrite the input)")
     return p
 
 
@@ -80,6 +87,10 @@ def run(args) -> dict:
         return commands.import_study(args.ct, args.pet, args.out, log=lambda m: print(m, file=sys.stderr),
                                      ct_series=args.ct_series, pet_series=args.pet_series,
                                      ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing)
+    if args.command == "classify":
+        if args.depth_groups < 1:
+            raise _UsageError(f"{PROG}: --depth-groups must be >= 1")
+        return commands.classify_study(args.blend, args.out, args.method, args.modality, args.depth_groups)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
                                     args.quality)

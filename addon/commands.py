@@ -167,3 +167,68 @@ def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(
             "ct_voxels": imported["grids"]["CT"], "pet_voxels": imported["grids"]["PT"],
             "files": {"blend": blend, "cycles": os.path.join(out_dir, "fused_cycles.png"),
                       "reference": os.path.join(out_dir, "fused_reference.png")}}
+
+
+LH_METHODS = ("region", "gradient")
+
+
+def classify_study(blend: str, out_blend: str | None = None, method: str = "region",
+                   modality: str = "ct", groups: int = 1, progress=None) -> dict:
+    """LH-classify one modality of the study in `blend`: FL and FH become grids
+    `<modality>_fl` / `<modality>_fh` of the study's VDB (the original grids are kept), the
+    log LH histogram with the proposed regions is written as a PNG beside the output, and
+    the proposal (a 2D TF the user can edit) is stored on the study object as JSON."""
+    import json
+    from .core import lh, vdb
+    if method not in LH_METHODS:
+        raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(LH_METHODS)}")
+    scene = open_blend(blend)
+    obj = study.find_study(scene)
+    grids = study.study_grids(obj)
+    if modality not in grids:
+        raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
+    result = lh.classify(grids[modality], lh.LHSettings(method=method), progress)
+    regions = lh.propose(result)
+    hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grids[modality]), groups=max(1, groups))
+    out_blend = os.path.abspath(out_blend or blend)
+    stem = os.path.splitext(out_blend)[0]
+    image_path = f"{stem}_lh_{modality}.png"
+    imageio_write_histogram(hist, regions, image_path)
+    # The VDB beside the output: every grid as stored, plus FL and FH on the modality's grid.
+    vdb_out = vdb_path_for(out_blend)
+    stored = {k: g for k, g in vdb.read_vdb(bpy.path.abspath(obj.data.filepath)).items()
+              if not k.endswith(("_fl", "_fh"))}
+    src = stored[modality]
+    names, out_grids = list(stored), list(stored.values())
+    for suffix, values in (("fl", result.fl), ("fh", result.fh)):
+        out_grids.append(type(src)(values, src.affine, src.modality, src.units, src.background,
+                                   src.empty_below, {"lh_method": method, "lh_of": modality}))
+        names.append(f"{modality}_{suffix}")
+    vdb.write_vdb(vdb_out, out_grids, study.sample_offset_voxels(), names)
+    obj.data.filepath = vdb_out  # Blender reloads the grids from the new file
+    obj["petct_lh"] = json.dumps({"modality": modality, "method": method,
+                                  "thresholds": result.thresholds,
+                                  "regions": [r.__dict__ for r in regions]})
+    study.save_blend(out_blend)
+    return {"blend": out_blend, "vdb": vdb_out, "histogram": image_path, "method": method,
+            "modality": modality, "boundary_fraction": round(float(result.boundary.mean()), 4),
+            "regions": [{"kind": r.kind, "fl": [round(v, 2) for v in r.fl], "fh": [round(v, 2) for v in r.fh],
+                         "voxels": r.voxels} for r in regions]}
+
+
+def imageio_write_histogram(hist, regions, path: str):
+    """The log LH histogram (FL right, FH up) with each proposed region's outline in its colour."""
+    from .core import lh
+    img = np.repeat(lh.log_image(hist)[..., None], 3, axis=2)
+    bins = img.shape[0]
+    lo, hi = float(hist.edges[0]), float(hist.edges[-1])
+
+    def px(v):
+        return int(np.clip((v - lo) / (hi - lo) * (bins - 1), 0, bins - 1))
+    for r in regions:
+        c0, c1 = px(r.fl[0]), px(r.fl[1])
+        r0, r1 = bins - 1 - px(r.fh[1]), bins - 1 - px(r.fh[0])
+        colour = np.array(r.colour)
+        img[r0:r1 + 1, [c0, c1]] = colour
+        img[[r0, r1], c0:c1 + 1] = colour
+    bundled.write_png(img, path)

@@ -40,6 +40,7 @@ class PETCT_PT_study(bpy.types.Panel):
         row = box.row(align=True)
         row.prop(props, "preview_quality", text="")
         row.prop(props, "preview_bits", text="")
+        box.prop(props, "preview_preintegrated")
         col = box.column(align=True)
         col.prop(props, "clip_min")
         col.prop(props, "clip_max")

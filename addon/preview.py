@@ -19,7 +19,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from .core import slicing
+from .core import preintegration, slicing
 from .core.camera import CameraModel
 from .core.errors import InputError
 from .core.transfer import ALPHA_CLAMP, LUTS, WIDTH_EPS, lut_colour
@@ -53,23 +53,46 @@ vec3 lut_colour(sampler2D lut, float x, vec2 window)
   return texture(lut, vec2((u * (LUT_TEXELS - 1.0) + 0.5) / LUT_TEXELS, 0.5)).rgb;
 }
 
-/* Alpha and colour of one modality at worldPos, sampled in its own index space. */
-float modality(sampler3D vol, sampler2D lut, mat4 index_from_world, vec4 size, vec4 tf,
-               vec4 amp_window, vec4 decode, out vec3 colour)
+float sample_value(sampler3D vol, mat4 index_from_world, vec4 size, vec4 decode, vec3 p,
+                   out bool inside)
+{
+  vec3 idx = (index_from_world * vec4(p, 1.0)).xyz;
+  /* SPEC 1: outside the voxel-centre box the modality contributes nothing. */
+  inside = !(any(lessThan(idx, vec3(0.0))) || any(greaterThan(idx, size.xyz - 1.0)));
+  return decode.x + decode.y * texture(vol, (idx + 0.5) / size.xyz).r;
+}
+
+/* Alpha and colour of one modality at worldPos, sampled in its own index space. With
+ * pre-integration (pre.z > 0) they are the means over the segment to back_pos. */
+float modality(sampler3D vol, sampler2D lut, PRE_TABLE_ARG mat4 index_from_world,
+               vec4 size, vec4 tf, vec4 amp_window, vec4 decode, vec4 pre, vec3 back_pos,
+               out vec3 colour)
 {
   colour = vec3(0.0);
   if (size.w == 0.0) {
     return 0.0;
   }
-  vec3 idx = (index_from_world * vec4(worldPos, 1.0)).xyz;
-  /* SPEC 1: outside the voxel-centre box the modality contributes nothing. */
-  if (any(lessThan(idx, vec3(0.0))) || any(greaterThan(idx, size.xyz - 1.0))) {
+  bool inside;
+  float x = sample_value(vol, index_from_world, size, decode, worldPos, inside);
+  if (!inside) {
     return 0.0;
   }
-  float raw = texture(vol, (idx + 0.5) / size.xyz).r;
-  float x = decode.x + decode.y * raw;
-  colour = lut_colour(lut, x, amp_window.zw);
-  return spike_alpha(x, tf, amp_window.xy);
+#ifdef PREINTEGRATE
+  bool back_inside;
+  float xb = sample_value(vol, index_from_world, size, decode, back_pos, back_inside);
+  xb = back_inside ? xb : x;
+  vec2 uv = (clamp((vec2(x, xb) - pre.x) / (pre.y - pre.x), 0.0, 1.0) * (PRE_TEXELS - 1.0) + 0.5) /
+            PRE_TEXELS;
+  vec4 m = texture(pre_table, uv);  /* (mean alpha * colour, mean alpha) */
+  colour = (m.a > 0.0) ? m.rgb / m.a : vec3(0.0);
+  return clamp(m.a, 0.0, 1.0);
+#else
+  float a = spike_alpha(x, tf, amp_window.xy);
+  if (a > 0.0) {  /* most fragments are empty space: no table fetch for them */
+    colour = lut_colour(lut, x, amp_window.zw);
+  }
+  return a;
+#endif
 }
 
 void main()
@@ -77,11 +100,17 @@ void main()
   if (dot(P.clipPlane.xyz, worldPos) > P.clipPlane.w) {
     discard;
   }
+  bool ortho = P.camPos.w > 0.5;
+  vec3 ray = ortho ? P.viewDir.xyz : normalize(worldPos - P.camPos.xyz);
+  /* This fragment's step along its own ray: the plane spacing over the cosine to the
+   * view axis (1 in orthographic views). */
+  float step_m = P.viewDir.w / (ortho ? 1.0 : max(dot(ray, P.viewDir.xyz), 1e-3));
+  vec3 back_pos = worldPos + ray * step_m;
   vec3 c_ct, c_pet;
-  float a_ct = modality(ctVolume, ctLut, P.ctIndexFromWorld, P.ctSize, P.ctSpike, P.ctAmpWindow,
-                        P.ctDecode, c_ct);
-  float a_pet = modality(petVolume, petLut, P.petIndexFromWorld, P.petSize, P.petSpike,
-                         P.petAmpWindow, P.petDecode, c_pet);
+  float a_ct = modality(ctVolume, ctLut, PRE_TABLE(ctPreTable) P.ctIndexFromWorld, P.ctSize,
+                        P.ctSpike, P.ctAmpWindow, P.ctDecode, P.ctPre, back_pos, c_ct);
+  float a_pet = modality(petVolume, petLut, PRE_TABLE(petPreTable) P.petIndexFromWorld, P.petSize,
+                         P.petSpike, P.petAmpWindow, P.petDecode, P.petPre, back_pos, c_pet);
   /* SPEC 5 P.fusion. */
   float w_pet = P.fusion.x * a_pet;
   float w_ct = (1.0 - P.fusion.x) * a_ct;
@@ -90,11 +119,9 @@ void main()
     discard;
   }
   vec3 colour = (w_pet * c_pet + w_ct * c_ct) / alpha_f;
-  /* SPEC 4: extinction per metre, then the opacity of this fragment's own step along
-   * its ray (the plane spacing over the cosine to the view axis in perspective). */
+  /* SPEC 4: extinction per metre, then the opacity of the fragment's step. */
   float sigma = -log(1.0 - min(alpha_f, ALPHA_CLAMP)) / P.fusion.y;
-  float cosine = (P.camPos.w > 0.5) ? 1.0 : max(dot(normalize(worldPos - P.camPos.xyz), P.viewDir.xyz), 1e-3);
-  float alpha_d = 1.0 - exp(-sigma * P.viewDir.w / cosine);
+  float alpha_d = 1.0 - exp(-sigma * step_m);
   fragColor = vec4(colour * alpha_d, alpha_d);
 }
 """
@@ -102,17 +129,20 @@ void main()
 # The uniform block: only vec4 and mat4 members, so std140 packs them with no padding.
 UBO_MATRICES = ("ctIndexFromWorld", "petIndexFromWorld")
 UBO_VECTORS = ("ctSize", "petSize", "ctSpike", "petSpike", "ctAmpWindow", "petAmpWindow",
-               "ctDecode", "petDecode", "camPos", "viewDir", "fusion", "clipPlane")
+               "ctDecode", "petDecode", "camPos", "viewDir", "fusion", "clipPlane", "ctPre", "petPre")
 _UBO_SOURCE = "struct PetctSliceParams {\n%s};\n" % "".join(
     [f"  mat4 {n};\n" for n in UBO_MATRICES] + [f"  vec4 {n};\n" for n in UBO_VECTORS])
 
 _shader_cache = {}
 
 
-def _shader():
-    """The slice shader, built once per session (create_from_info works on every backend)."""
-    if "slice" in _shader_cache:
-        return _shader_cache["slice"]
+def _shader(preintegrate: bool = False):
+    """The slice shader, built once per session and variant (create_from_info works on
+    every backend). The pre-integrated variant is a separate program, so the plain one
+    pays nothing for it."""
+    key = "preintegrated" if preintegrate else "plain"
+    if key in _shader_cache:
+        return _shader_cache[key]
     iface = gpu.types.GPUStageInterfaceInfo("petct_slice_iface")
     iface.smooth("VEC3", "worldPos")
     info = gpu.types.GPUShaderCreateInfo()
@@ -125,14 +155,24 @@ def _shader():
     info.sampler(1, "FLOAT_3D", "petVolume")
     info.sampler(2, "FLOAT_2D", "ctLut")
     info.sampler(3, "FLOAT_2D", "petLut")
+    if preintegrate:
+        info.sampler(4, "FLOAT_2D", "ctPreTable")
+        info.sampler(5, "FLOAT_2D", "petPreTable")
+        info.define("PREINTEGRATE", "1")
+        info.define("PRE_TABLE_ARG", "sampler2D pre_table,")
+        info.define("PRE_TABLE(name)", "name,")
+    else:
+        info.define("PRE_TABLE_ARG", "")
+        info.define("PRE_TABLE(name)", "")
     info.define("WIDTH_EPS", f"{WIDTH_EPS:.9e}")
     info.define("ALPHA_CLAMP", f"{ALPHA_CLAMP:.9f}")
     info.define("LUT_TEXELS", f"{float(LUT_TEXELS):.1f}")
+    info.define("PRE_TEXELS", f"{float(preintegration.TABLE_SIZE):.1f}")
     info.fragment_out(0, "VEC4", "fragColor")
     info.vertex_source(_VERTEX)
     info.fragment_source(_FRAGMENT)
     shader = gpu.shader.create_from_info(info)
-    _shader_cache["slice"] = shader
+    _shader_cache[key] = shader
     return shader
 
 
@@ -240,6 +280,27 @@ class StudyTextures:
         self._luts = {}
         self._dummy3d = gpu.types.GPUTexture((1, 1, 1), format="R16F",
                                              data=gpu.types.Buffer("FLOAT", 1, [0.0]))
+        self._dummy2d = gpu.types.GPUTexture((1, 1), format="RGBA32F",
+                                             data=gpu.types.Buffer("FLOAT", 4, [0.0] * 4))
+        self._pre = {}
+        self.ranges = {key: preintegration.value_range(g.sanitized()) for key, g in grids.items()}
+        self.table_builds = 0
+
+    def preintegrated(self, key: str, style):
+        """The modality's pre-integration table for this style, rebuilt only when the
+        TF, LUT or window changes (a 256x256 table: no volume upload)."""
+        mod = self.modalities[key]
+        lo, hi = self.ranges[key]
+        style_key = (repr(style), lo, hi)
+        cached = self._pre.get(key)
+        if cached is None or cached[0] != style_key:
+            tab = preintegration.table(style, lo, hi, mod.empty_below).ravel()
+            tex = gpu.types.GPUTexture((preintegration.TABLE_SIZE,) * 2, format="RGBA32F",
+                                       data=gpu.types.Buffer("FLOAT", tab.size, tab))
+            _linear_filtering(tex)
+            self._pre[key] = cached = (style_key, tex)
+            self.table_builds += 1
+        return cached[1], (lo, hi)
 
     def lut(self, name: str) -> LutTexture:
         if name not in LUTS:
@@ -289,15 +350,23 @@ def _ubo_buffer(u: dict):
 
 
 def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=(0, 0, 0),
-                clip_max=(1, 1, 1), clip_plane=(0.0, 0.0, 0.0, 0.0), spacing_m=None):
+                clip_max=(1, 1, 1), clip_plane=(0.0, 0.0, 0.0, 0.0), spacing_m=None,
+                preintegrate=False):
     """Draw the planes into the bound framebuffer (premultiplied, back to front).
     Returns the slicing plan (plane count and spacing) for reports."""
     grids = list(textures.grids.values())
+    q = slicing.quality(q)
+    pixels = None
+    if q.max_fragments:
+        fb = gpu.state.active_framebuffer_get()
+        w, h = fb.viewport_get()[2:]
+        lo, hi = slicing.clip_box(*slicing.study_box(grids), clip_min, clip_max)
+        pixels = slicing.covered_pixels(lo, hi, view.projection @ view.view_matrix, w, h)
     plan = slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
-                        clip_min, clip_max, spacing_m)
+                        clip_min, clip_max, spacing_m, pixels)
     if not len(plan.triangles):
         return plan
-    shader = _shader()
+    shader = _shader(preintegrate)
     batch = batch_for_shader(shader, "TRIS", {"pos": plan.triangles})
     shader.bind()
     shader.uniform_float("ViewProjectionMatrix", _matrix(view.projection @ view.view_matrix))
@@ -325,6 +394,14 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
         decode = tex.decode if tex is not None else (0.0, 1.0)
         _set(u, f"{prefix}Decode", (decode[0], decode[1], 0.0, 0.0))
         shader.uniform_sampler(f"{prefix}Lut", textures.lut(style.lut).texture)
+        if preintegrate and tex is not None:
+            table_tex, (lo, hi) = textures.preintegrated(key, style)
+            shader.uniform_sampler(f"{prefix}PreTable", table_tex)
+            _set(u, f"{prefix}Pre", (lo, hi, 1.0, 0.0))
+        else:
+            if preintegrate:
+                shader.uniform_sampler(f"{prefix}PreTable", textures._dummy2d)
+            _set(u, f"{prefix}Pre", (0.0, 1.0, 0.0, 0.0))
     _set(u, "camPos", (*map(float, view.cam_pos), 1.0 if view.is_ortho else 0.0))
     _set(u, "viewDir", (*map(float, view.view_dir), plan.spacing_m))
     ratio = float(np.clip(params.ratio, 0.0, 1.0))
@@ -346,6 +423,29 @@ def _buffer_array(buf) -> np.ndarray:
     if bpy.app.version >= (5, 0, 0):
         return np.asarray(buf, np.float32)
     return np.asarray(buf.to_list(), np.float32)
+
+
+class Target:
+    """A reusable offscreen buffer (the viewport path and the benchmarks draw into one)."""
+
+    def __init__(self, width: int, height: int, fmt: str = "RGBA16F"):
+        self.width, self.height, self.format = width, height, fmt
+        self.offscreen = gpu.types.GPUOffScreen(width, height, format=fmt)
+
+    def draw(self, textures, params, view, q="full", **kw):
+        with self.offscreen.bind():
+            fb = gpu.state.active_framebuffer_get()
+            fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+            plan = draw_slices(textures, params, view, q, **kw)
+        return plan
+
+    def sync(self):
+        """Wait for the GPU: read one pixel back (a frame counts as done only then)."""
+        with self.offscreen.bind():
+            gpu.state.active_framebuffer_get().read_color(0, 0, 1, 1, 4, 0, "FLOAT")
+
+    def free(self):
+        self.offscreen.free()
 
 
 def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
@@ -382,7 +482,8 @@ def study_textures(obj, bits: str = "16") -> StudyTextures:
     if cached is not None and cached[0] == key:
         return cached[1]
     ensure_gpu()
-    textures = StudyTextures(study_grids(obj), bits)
+    grids = {k: g for k, g in study_grids(obj).items() if k in ("ct", "pet")}  # not FL/FH
+    textures = StudyTextures(grids, bits)
     _study_cache[obj.name] = (key, textures)
     return textures
 
@@ -398,9 +499,14 @@ def render_object(scene, obj, size=None, q="full", bits="16"):
     bpy.context.view_layer.update()
     cam = camera_model(scene, size=size)
     p = obj.petct
-    clip = dict(clip_min=tuple(p.clip_min), clip_max=tuple(p.clip_max),
-                clip_plane=clip_plane_world(obj)) if hasattr(p, "clip_min") else {}
-    return render_array(study_textures(obj, bits), p.to_params(), cam, q, **clip)
+    return render_array(study_textures(obj, bits), p.to_params(), cam, q, **_draw_options(obj))
+
+
+def _draw_options(obj) -> dict:
+    """The study's clipping and pre-integration settings as draw_slices keywords."""
+    p = obj.petct
+    return dict(clip_min=tuple(p.clip_min), clip_max=tuple(p.clip_max),
+                clip_plane=clip_plane_world(obj), preintegrate=p.preview_preintegrated)
 
 
 def clip_plane_world(obj):
@@ -433,8 +539,7 @@ def _view_key(context, obj):
     return (tuple(v for row in rv3d.view_matrix for v in row),
             tuple(v for row in rv3d.window_matrix for v in row),
             context.region.width, context.region.height,
-            repr(p.to_params().to_dict()), tuple(p.clip_min), tuple(p.clip_max),
-            clip_plane_world(obj))
+            repr(p.to_params().to_dict()), repr(_draw_options(obj)))
 
 
 def _studies(context):
@@ -471,17 +576,20 @@ def _draw_study(context, region, rv3d, obj):
     view = View(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
                 space.clip_start, space.clip_end, not rv3d.is_perspective)
     textures = study_textures(obj, p.preview_bits)
-    offscreen = gpu.types.GPUOffScreen(w, h, format="RGBA16F")
-    try:
-        with offscreen.bind():
-            gpu.state.active_framebuffer_get().clear(color=(0.0, 0.0, 0.0, 0.0))
-            draw_slices(textures, p.to_params(), view, q, tuple(p.clip_min), tuple(p.clip_max),
-                        clip_plane_world(obj))
-        gpu.state.blend_set("ALPHA_PREMULT")
-        draw_texture_2d(offscreen.texture_color, (0, 0), region.width, region.height)
-        gpu.state.blend_set("NONE")
-    finally:
-        offscreen.free()
+    target = _viewport_target(w, h)
+    target.draw(textures, p.to_params(), view, q, **_draw_options(obj))
+    gpu.state.blend_set("ALPHA_PREMULT")
+    draw_texture_2d(target.offscreen.texture_color, (0, 0), region.width, region.height)
+    gpu.state.blend_set("NONE")
+
+
+def _viewport_target(w: int, h: int) -> Target:
+    target = _state.get("target")
+    if target is None or (target.width, target.height) != (w, h):
+        if target is not None:
+            target.free()
+        target = _state["target"] = Target(w, h)
+    return target
 
 
 def _schedule_refine():
@@ -514,6 +622,9 @@ def unregister():
         bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
         _handle = None
     clear_cache()
+    target = _state.pop("target", None)
+    if target is not None:
+        target.free()
     _state.update(last_key=None, last_change=0.0, timer=False)
 
 

@@ -69,6 +69,10 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     preview_bits: EnumProperty(name="Texture Bits", default="16",
                                items=[("16", "16-bit float", "Half-float 3D textures"),
                                       ("8", "8-bit", "8-bit 3D textures over each grid's value range")])
+    preview_preintegrated: BoolProperty(
+        name="Pre-integrated", default=False,
+        description="Average each spike over the value range between planes (for spikes narrower "
+                    "than the value change from one plane to the next)")
     clip_min: FloatVectorProperty(name="Clip Min", size=3, min=0.0, max=1.0, default=(0.0, 0.0, 0.0),
                                   subtype="XYZ", description="Box clip: lower bound, fraction of each axis")
     clip_max: FloatVectorProperty(name="Clip Max", size=3, min=0.0, max=1.0, default=(1.0, 1.0, 1.0),

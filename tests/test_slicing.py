@@ -54,18 +54,18 @@ def test_plane_count_follows_the_data_and_the_quality():
     full_fine = slicing.plan([fine], cam_pos, view, 0.01, 2.0, "full")
     full_coarse = slicing.plan([coarse], cam_pos, view, 0.01, 2.0, "full")
     inter_fine = slicing.plan([fine], cam_pos, view, 0.01, 2.0, "interactive")
-    assert full_fine.spacing_m == pytest.approx(0.5e-3)      # two planes per 1 mm voxel
-    assert full_coarse.spacing_m == pytest.approx(2e-3)
-    assert inter_fine.spacing_m == pytest.approx(1e-3)
-    assert full_fine.planes == 38 and inter_fine.planes == 19
+    assert full_fine.spacing_m == pytest.approx(1e-3)        # a plane per 1 mm voxel
+    assert full_coarse.spacing_m == pytest.approx(4e-3)
+    assert inter_fine.spacing_m == pytest.approx(2e-3)
+    assert full_fine.planes == 19 and inter_fine.planes == 10
     # The finest grid governs a fused study (PET coarser than CT).
-    assert slicing.plan([fine, coarse], cam_pos, view, 0.01, 2.0, "full").spacing_m == pytest.approx(0.5e-3)
+    assert slicing.plan([fine, coarse], cam_pos, view, 0.01, 2.0, "full").spacing_m == pytest.approx(1e-3)
 
 
 def test_plane_spacing_uses_the_voxel_footprint_along_the_view():
     aniso = _grid(spacing=(1.0, 1.0, 5.0))
-    along_z = slicing.plane_spacing_m([aniso], [0, 0, 1], slicing.quality("full"), 0.05)
-    along_x = slicing.plane_spacing_m([aniso], [1, 0, 0], slicing.quality("full"), 0.05)
+    along_z = slicing.plane_spacing_m([aniso], [0, 0, 1], slicing.Quality("t", 2.0, 1000, 1.0), 0.05)
+    along_x = slicing.plane_spacing_m([aniso], [1, 0, 0], slicing.Quality("t", 2.0, 1000, 1.0), 0.05)
     # Along z a ray crosses a 5 mm layer per 5 mm, along x a 1 mm layer per 1 mm.
     assert along_x == pytest.approx(0.5e-3) and along_z == pytest.approx(2.5e-3)
     capped = slicing.plane_spacing_m([aniso], [1, 0, 0], slicing.Quality("t", 2.0, 10, 1.0), 0.05)
@@ -117,3 +117,26 @@ def test_plan_of_an_empty_view_draws_nothing():
     g = _grid()
     plan = slicing.plan([g], [0, 0, -1.0], [0, 0, -1.0], 0.01, 2.0)  # box behind the camera
     assert plan.planes == 0 and len(plan.triangles) == 0
+
+
+def test_vectorised_triangles_cover_the_same_area_as_the_polygons():
+    n = np.array([0.3, -0.5, 0.8])
+    n /= np.linalg.norm(n)
+    depths = np.linspace(-0.2, 1.8, 57)
+    polys = slicing.plane_polygons([0, 0, 0], [1, 0.5, 1.2], [0, 0, 0], n, depths)
+    tris = slicing.plane_triangles([0, 0, 0], [1, 0.5, 1.2], [0, 0, 0], n, depths).reshape(-1, 3, 3)
+    area = 0.5 * np.linalg.norm(np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0]), axis=1).sum()
+    assert area == pytest.approx(sum(_area(p) for p in polys if len(p)), rel=1e-5)
+
+
+def test_fragment_budget_trades_planes_for_coverage():
+    g = _grid(spacing=(1, 1, 1), shape=(40, 40, 40))
+    cam_pos, view = np.array([0.02, 0.02, 0.5]), np.array([0.0, 0.0, -1.0])
+    q = slicing.Quality("budget", 1.0, 1000, 1.0, max_fragments=100_000)
+    few_pixels = slicing.plan([g], cam_pos, view, 0.01, 2.0, q, pixels=1_000)
+    many_pixels = slicing.plan([g], cam_pos, view, 0.01, 2.0, q, pixels=10_000)
+    assert few_pixels.planes == 39 and many_pixels.planes == 10  # 39 mm deep box
+    cam = CameraModel(np.array([[1, 0, 0, 0.02], [0, 1, 0, 0.02], [0, 0, 1, 0.5], [0, 0, 0, 1.0]]),
+                      100, 100, "ORTHO", ortho_scale=0.08, clip_start=0.01, clip_end=2)
+    vp = slicing.projection_matrix(cam) @ slicing.view_matrix(cam)
+    assert slicing.covered_pixels([0, 0, 0], [0.04, 0.04, 0.04], vp, 100, 100) == pytest.approx(2500)

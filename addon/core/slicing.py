@@ -26,18 +26,24 @@ _BOX_EDGES = np.array([(a, b) for a in range(8) for b in range(8)
 @dataclass(frozen=True)
 class Quality:
     """How finely the preview samples: planes per voxel along the view, a cap on the
-    plane count, and the fraction of the viewport's resolution it renders at."""
+    plane count, the fraction of the viewport's resolution it renders at, and optionally
+    a budget of fragments per frame (planes x pixels the study covers), so that a view
+    filled by the study (zoomed in) gets fewer planes instead of a lower frame rate."""
     name: str
     planes_per_voxel: float
     max_planes: int
     resolution_scale: float
+    max_fragments: int | None = None
 
 
 QUALITIES = {
-    # While the view or a parameter changes: one plane per voxel, half resolution.
-    "interactive": Quality("interactive", 1.0, 256, 0.5),
-    # Still: two planes per voxel (half a voxel apart), full resolution.
-    "full": Quality("full", 2.0, 2048, 1.0),
+    # While the view or a parameter changes: a plane every two voxels (at most 96), a
+    # quarter of the viewport's resolution. On this project's CPU OpenGL (llvmpipe) that
+    # is the setting that keeps 500x500 at >= 25 fps; bench/preview reports its RMSE.
+    "interactive": Quality("interactive", 0.5, 96, 0.25, max_fragments=900_000),
+    # Still: a plane per voxel footprint along the view, full resolution (RMSE against
+    # the reference 0.001-0.003 in bench/preview; four planes per voxel halve it again).
+    "full": Quality("full", 1.0, 1024, 1.0),
 }
 
 
@@ -112,9 +118,9 @@ def _box_corners(lo, hi) -> np.ndarray:
     return np.where(bits, hi, lo)
 
 
-def plane_polygons(lo, hi, cam_pos, view_dir, depths) -> list[np.ndarray]:
-    """Each plane (depth along view_dir from cam_pos) cut by the box: a convex polygon of
-    3 to 6 world-space vertices in order, or none. Vectorised over planes and edges."""
+def _plane_hits(lo, hi, cam_pos, view_dir, depths):
+    """Edge crossings of every plane, ordered by angle around the plane's centre:
+    points (planes, 12, 3) with the crossings first, and the count per plane."""
     corners = _box_corners(lo, hi)
     n = np.asarray(view_dir, float)
     heights = (corners - np.asarray(cam_pos, float)) @ n          # depth of each corner
@@ -124,24 +130,27 @@ def plane_polygons(lo, hi, cam_pos, view_dir, depths) -> list[np.ndarray]:
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (depths - ha) / (hb - ha)                             # (planes, edges)
         hit = (t >= 0) & (t <= 1) & np.isfinite(t)
-        points = a[None] + t[..., None] * (b - a)[None]           # (planes, edges, 3)
-    # An in-plane basis to order each polygon's vertices by angle around its centre.
+        points = a[None] + np.where(hit, t, 0.0)[..., None] * (b - a)[None]
+    # An in-plane basis orders each polygon's vertices by angle around its centre.
     u = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
     u /= np.linalg.norm(u)
     v = np.cross(n, u)
+    count = hit.sum(axis=1)
+    centre = (points * hit[..., None]).sum(axis=1) / np.maximum(count, 1)[:, None]
+    rel = points - centre[:, None]
+    angle = np.where(hit, np.arctan2(rel @ v, rel @ u), np.inf)   # misses sort last
+    order = np.argsort(angle, axis=1)
+    return np.take_along_axis(points, order[..., None], axis=1), count
+
+
+def plane_polygons(lo, hi, cam_pos, view_dir, depths) -> list[np.ndarray]:
+    """Each plane (depth along view_dir from cam_pos) cut by the box: a convex polygon of
+    3 to 6 world-space vertices in order, or none."""
+    points, count = _plane_hits(lo, hi, cam_pos, view_dir, depths)
     polygons = []
-    for k in range(len(depths)):
-        p = points[k][hit[k]]
-        if len(p) < 3:
-            polygons.append(np.zeros((0, 3)))
-            continue
-        p = _unique_rows(p)
-        if len(p) < 3:
-            polygons.append(np.zeros((0, 3)))
-            continue
-        c = p.mean(axis=0)
-        ang = np.arctan2((p - c) @ v, (p - c) @ u)
-        polygons.append(p[np.argsort(ang)])
+    for p, c in zip(points, count):
+        p = _unique_rows(p[:c]) if c >= 3 else np.zeros((0, 3))
+        polygons.append(p if len(p) >= 3 else np.zeros((0, 3)))
     return polygons
 
 
@@ -152,6 +161,19 @@ def _unique_rows(p: np.ndarray, tol: float = 1e-9) -> np.ndarray:
         if not any(np.all(np.abs(row - q) <= tol) for q in keep):
             keep.append(row)
     return np.array(keep)
+
+
+def plane_triangles(lo, hi, cam_pos, view_dir, depths) -> np.ndarray:
+    """Triangle fans of every plane's polygon in drawing order, (3 * triangles, 3) float32,
+    with no Python loop over planes (a frame's planes are rebuilt whenever the view moves).
+    A plane through a corner repeats a vertex: its zero-area triangles draw nothing."""
+    points, count = _plane_hits(lo, hi, cam_pos, view_dir, depths)
+    fan = np.arange(1, 11)                                         # triangle (0, i, i + 1)
+    valid = fan[None, :] + 1 < count[:, None]                      # (planes, 10)
+    k, col = np.nonzero(valid)                                     # plane-major: back to front
+    i = fan[col]
+    tris = np.stack([points[k, 0], points[k, i], points[k, i + 1]], axis=1)
+    return tris.reshape(-1, 3).astype(np.float32)
 
 
 def triangulate(polygons: list[np.ndarray]) -> np.ndarray:
@@ -245,19 +267,39 @@ class SlicePlan:
     box_hi: np.ndarray
 
 
+def covered_pixels(lo, hi, view_projection, width: int, height: int) -> float:
+    """Pixels the box covers on screen (the bounding rectangle of its projected corners,
+    clipped to the image): an upper bound, enough to budget fragments."""
+    corners = np.c_[_box_corners(lo, hi), np.ones(8)]
+    clip = corners @ np.asarray(view_projection, float).T
+    w = clip[:, 3]
+    if np.any(w <= 1e-9):          # the camera is inside or beside the box: all of it
+        return float(width * height)
+    ndc = clip[:, :2] / w[:, None]
+    x0, y0 = np.clip(ndc.min(axis=0), -1, 1)
+    x1, y1 = np.clip(ndc.max(axis=0), -1, 1)
+    return float((x1 - x0) / 2 * width * (y1 - y0) / 2 * height)
+
+
 def plan(grids: list[Grid], cam_pos, view_dir, near_m: float, far_m: float, q="full",
-         clip_min=(0, 0, 0), clip_max=(1, 1, 1), spacing_m: float | None = None) -> SlicePlan:
+         clip_min=(0, 0, 0), clip_max=(1, 1, 1), spacing_m: float | None = None,
+         pixels: float | None = None) -> SlicePlan:
     """The planes for one frame: box (clipped), spacing from the data and view, polygons.
-    near_m and far_m are the clip depths along the view axis (Blender's clip range)."""
+    near_m and far_m are the clip depths along the view axis (Blender's clip range);
+    `pixels` (covered by the box, at the quality's resolution) applies its fragment budget."""
     q = quality(q)
     lo, hi = clip_box(*study_box(grids), clip_min, clip_max)
     cam_pos, view_dir = np.asarray(cam_pos, float), np.asarray(view_dir, float)
     view_dir = view_dir / np.linalg.norm(view_dir)
     depth = (_box_corners(lo, hi) - cam_pos) @ view_dir
     if spacing_m is None:
-        spacing_m = plane_spacing_m(grids, view_dir, q, float(depth.max() - depth.min()))
+        depth_range = float(depth.max() - depth.min())
+        spacing_m = plane_spacing_m(grids, view_dir, q, depth_range)
+        if q.max_fragments and pixels:
+            budget_planes = max(8, int(q.max_fragments / max(pixels, 1.0)))
+            spacing_m = max(spacing_m, depth_range / budget_planes)
     depths = plane_depths(lo, hi, cam_pos, view_dir, spacing_m, near_m, far_m)
-    tris = triangulate(plane_polygons(lo, hi, cam_pos, view_dir, depths))
+    tris = plane_triangles(lo, hi, cam_pos, view_dir, depths)
     return SlicePlan(tris, float(spacing_m), len(depths), lo, hi)
 
 

@@ -69,9 +69,12 @@ def to_vdb_grid(grid: Grid, name: str | None = None, sample_offset_voxels: float
     return g
 
 
-def write_vdb(path: str, grids: list[Grid], sample_offset_voxels: float = 0.0) -> dict:
-    """Write grids to one .vdb (temporary name, then rename). Returns active voxel counts."""
-    vgrids = [to_vdb_grid(g, sample_offset_voxels=sample_offset_voxels) for g in grids]
+def write_vdb(path: str, grids: list[Grid], sample_offset_voxels: float = 0.0,
+              names: list[str] | None = None) -> dict:
+    """Write grids to one .vdb (temporary name, then rename). Returns active voxel counts.
+    Grids are named after their modality (ct, pet) unless `names` says otherwise."""
+    names = names or [None] * len(grids)
+    vgrids = [to_vdb_grid(g, n, sample_offset_voxels=sample_offset_voxels) for g, n in zip(grids, names)]
     _write_atomic(path, vgrids)
     return {g.name: int(g.activeVoxelCount()) for g in vgrids}
 

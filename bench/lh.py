@@ -1,0 +1,112 @@
+"""LH classification: accuracy against noise on a phantom with known truth, and its speed.
+
+Accuracy (nested spheres 0 / 100 / 200, blurred, Gaussian noise at several levels): the
+fraction of voxels near an interface classified as boundary with (FL, FH) within 15 of the
+true pair, for the conventional (gradient threshold) and the region-space criterion; the
+spread of the boundary voxels' (FL, FH) around their true pair (the paper's claim: the
+region criterion concentrates the clusters); and the proposal's assignment accuracy with
+and without depth grouping. Speed: seconds and peak traced memory for a 256x256x161 volume
+and the real CTs, with one 3x3x3 mean filter pass over the same volume timed in the same
+run (goal: <= 20x that pass).
+"""
+import os
+import sys
+import tracemalloc
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(ROOT))
+
+from petct_fusion.addon.core import lh, loaders  # noqa: E402
+from petct_fusion.addon.core.records import emit, median_seconds  # noqa: E402
+
+SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
+NOISE_LEVELS = (0.0, 2.0, 5.0, 10.0, 20.0)
+
+
+def spread(result, truth, dist, band=1.5):
+    """Median distance of boundary voxels' (FL, FH) from their true pair (value units)."""
+    m = result.boundary & (dist <= band)
+    if not m.any():
+        return float("nan")
+    d = np.hypot(result.fl[m] - truth[m][:, 0], result.fh[m] - truth[m][:, 1])
+    return float(np.median(d))
+
+
+def assignment_accuracy(result, truth, dist, depth, groups, band=1.5):
+    """Proposed boundary regions (per depth group when groups > 1) against the truth: the
+    fraction of near-interface voxels that land in a region whose centre lies within 25 of
+    their true pair."""
+    near = dist <= band
+    hits = np.zeros(near.shape, bool)
+    edges = np.quantile(depth, np.linspace(0, 1, groups + 1))
+    edges[-1] += 1e-6
+    for g in range(groups):
+        sel = (depth >= edges[g]) & (depth < edges[g + 1])
+        sub = lh.LHResult(np.where(sel, result.fl, np.nan), np.where(sel, result.fh, np.nan),
+                          result.boundary & sel, result.gradient_magnitude, result.settings,
+                          result.thresholds)
+        regions = [r for r in lh.propose(_finite(sub)) if r.kind == "boundary"]
+        for r in regions:
+            centre = (np.mean(r.fl), np.mean(r.fh))
+            inside = r.contains(result.fl, result.fh) & sel & result.boundary
+            right = (np.abs(truth[..., 0] - centre[0]) < 25) & (np.abs(truth[..., 1] - centre[1]) < 25)
+            hits |= inside & right
+    return float((hits & near).sum() / near.sum())
+
+
+def _finite(sub):
+    """The group's voxels only (propose works on flat arrays)."""
+    keep = np.isfinite(sub.fl)
+    return lh.LHResult(sub.fl[keep], sub.fh[keep], sub.boundary[keep], sub.gradient_magnitude[keep],
+                       sub.settings, sub.thresholds)
+
+
+def accuracy_records():
+    for noise in NOISE_LEVELS:
+        grid, truth, dist = lh.nested_spheres(n=64, noise=noise, seed=1)
+        depth = lh.depth_mm(grid)
+        for method in ("gradient", "region"):
+            res = lh.classify(grid, lh.LHSettings(method=method))
+            rec = {"bench": "lh", "case": f"nested spheres, noise sd {noise}: {method}",
+                   "noise_sd": noise, "method": method,
+                   "pair_accuracy": round(lh.pair_accuracy(res, truth, dist), 4),
+                   "median_pair_error": round(spread(res, truth, dist), 2),
+                   "boundary_fraction": round(float(res.boundary.mean()), 4),
+                   "assignment_accuracy": round(assignment_accuracy(res, truth, dist, depth, 1), 4),
+                   "assignment_accuracy_depth_groups_3": round(
+                       assignment_accuracy(res, truth, dist, depth, 3), 4),
+                   "thresholds": {k: round(v, 3) for k, v in res.thresholds.items()}}
+            emit(rec)
+
+
+def timed(label, grid):
+    values = grid.sanitized()
+    t_mean, _ = median_seconds(lambda: lh.box_mean(values, 1), repeats=3)
+    for method in ("gradient", "region"):
+        tracemalloc.start()
+        t, res = median_seconds(lambda: lh.classify(grid, lh.LHSettings(method=method)), repeats=1)
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+        emit({"bench": "lh", "case": f"{label}: {method}", "shape": list(grid.shape), "method": method,
+              "seconds": round(t, 2), "mean_filter_3x3x3_seconds": round(t_mean, 3),
+              "ratio_to_mean_filter": round(t / t_mean, 1), "peak_traced_mb": round(peak / 2 ** 20, 1),
+              "volume_mb": round(values.nbytes / 2 ** 20, 1),
+              "boundary_fraction": round(float(res.boundary.mean()), 4)})
+
+
+def main():
+    accuracy_records()
+    grid, _, _ = lh.nested_spheres(shape=(256, 256, 161), noise=5.0)
+    timed("nested spheres 256x256x161", grid)
+    ibsi = os.path.join(SHARED, "ibsi_sts001_petct_mr", "dicom", "CT", "image")
+    if os.path.isdir(ibsi):
+        timed("ibsi_sts001 CT", loaders.load_volume(ibsi, "ct")[0])
+    head = os.path.join(SHARED, "vtk_headsq_ct", "headsq", "quarter.nhdr")
+    if os.path.isfile(head):
+        timed("vtk_headsq CT", loaders.load_volume(head, "ct")[0])
+
+
+if __name__ == "__main__":
+    main()

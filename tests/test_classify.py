@@ -1,0 +1,48 @@
+"""`classify`: LH classification of a study from the command line (Blender side)."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import run_python
+
+
+@pytest.fixture(scope="module")
+def study_blend(blender, tmp_path_factory):
+    from petct_fusion.addon import commands
+    folder = tmp_path_factory.mktemp("classify")
+    ct_dir, pet_dir, _ = commands.write_phantom_dicom(str(folder / "dicom"), ct_spacing_mm=(4, 4, 4),
+                                                      pet_spacing_mm=(8, 8, 8))
+    blend = str(folder / "study.blend")
+    commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
+    return blend
+
+
+def test_classify_adds_fl_fh_grids_histogram_and_proposal(study_blend, tmp_path):
+    out = tmp_path / "classified.blend"
+    proc = run_python(["-m", "petct_fusion", "classify", study_blend, "--out", str(out)])
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert os.path.isfile(record["histogram"]) and os.path.isfile(record["vdb"])
+    assert any(r["kind"] == "material" for r in record["regions"])
+    from petct_fusion.addon import commands, study
+    from petct_fusion.addon.core import vdb
+    grids = vdb.read_vdb(record["vdb"])
+    assert {"ct", "pet", "ct_fl", "ct_fh"} <= set(grids)
+    fl, fh, ct = grids["ct_fl"].values, grids["ct_fh"].values, grids["ct"].values
+    assert np.all(fl <= fh + 1e-3) and np.allclose(grids["ct_fl"].affine, grids["ct"].affine)
+    scene = commands.open_blend(str(out))
+    obj = study.find_study(scene)
+    assert json.loads(obj["petct_lh"])["method"] == "region"
+    # The original study is untouched and still renders the same way.
+    assert set(vdb.read_vdb(commands.vdb_path_for(study_blend))) == {"ct", "pet"}
+    image, _ = commands.render_image(scene, "preview", (32, 32))
+    assert np.isfinite(image).all()
+
+
+def test_classify_rejects_bad_arguments(study_blend):
+    proc = run_python(["-m", "petct_fusion", "classify", study_blend, "--method", "magic"])
+    assert proc.returncode != 0 and "magic" in proc.stderr
+    proc = run_python(["-m", "petct_fusion", "classify", study_blend, "--depth-groups", "0"])
+    assert proc.returncode != 0 and "depth-groups" in proc.stderr
