@@ -174,28 +174,34 @@ LH_METHODS = ("region", "gradient")
 
 def classify_study(blend: str, out_blend: str | None = None, method: str = "region",
                    modality: str = "ct", groups: int = 1, progress=None) -> dict:
-    """LH-classify one modality of the study in `blend`: FL and FH become grids
-    `<modality>_fl` / `<modality>_fh` of the study's VDB (the original grids are kept), the
-    log LH histogram with the proposed regions is written as a PNG beside the output, and
-    the proposal (a 2D TF the user can edit) is stored on the study object as JSON."""
+    """LH-classify one modality of the study in `blend` and save it as `out_blend` (default:
+    in place); see classify_object. The input's own VDB is never changed when out differs."""
+    scene = open_blend(blend)
+    obj = study.find_study(scene)
+    out_blend = os.path.abspath(out_blend or blend)
+    stem = os.path.splitext(out_blend)[0]
+    record = classify_object(obj, method, modality, groups, vdb_path_for(out_blend),
+                             f"{stem}_lh_{modality}.png", progress)
+    study.save_blend(out_blend)
+    return {"blend": out_blend, **record}
+
+
+def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, image_path: str,
+                    progress=None) -> dict:
+    """FL and FH of one modality become grids `<modality>_fl` / `<modality>_fh` written with
+    every stored grid to vdb_out (temporary name, then rename; the original grids are kept),
+    the log LH histogram with the proposed regions goes to image_path, and the proposal (a 2D
+    TF the user can edit) is stored on the object as JSON. Nothing changes on failure."""
     import json
     from .core import lh, vdb
     if method not in LH_METHODS:
         raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(LH_METHODS)}")
-    scene = open_blend(blend)
-    obj = study.find_study(scene)
     grids = study.study_grids(obj)
     if modality not in grids:
         raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
     result = lh.classify(grids[modality], lh.LHSettings(method=method), progress)
     regions = lh.propose(result)
     hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grids[modality]), groups=max(1, groups))
-    out_blend = os.path.abspath(out_blend or blend)
-    stem = os.path.splitext(out_blend)[0]
-    image_path = f"{stem}_lh_{modality}.png"
-    imageio_write_histogram(hist, regions, image_path)
-    # The VDB beside the output: every grid as stored, plus FL and FH on the modality's grid.
-    vdb_out = vdb_path_for(out_blend)
     stored = {k: g for k, g in vdb.read_vdb(bpy.path.abspath(obj.data.filepath)).items()
               if not k.endswith(("_fl", "_fh"))}
     src = stored[modality]
@@ -204,13 +210,13 @@ def classify_study(blend: str, out_blend: str | None = None, method: str = "regi
         out_grids.append(type(src)(values, src.affine, src.modality, src.units, src.background,
                                    src.empty_below, {"lh_method": method, "lh_of": modality}))
         names.append(f"{modality}_{suffix}")
+    imageio_write_histogram(hist, regions, image_path)
     vdb.write_vdb(vdb_out, out_grids, study.sample_offset_voxels(), names)
     obj.data.filepath = vdb_out  # Blender reloads the grids from the new file
     obj["petct_lh"] = json.dumps({"modality": modality, "method": method,
                                   "thresholds": result.thresholds,
                                   "regions": [r.__dict__ for r in regions]})
-    study.save_blend(out_blend)
-    return {"blend": out_blend, "vdb": vdb_out, "histogram": image_path, "method": method,
+    return {"vdb": vdb_out, "histogram": image_path, "method": method,
             "modality": modality, "boundary_fraction": round(float(result.boundary.mean()), 4),
             "regions": [{"kind": r.kind, "fl": [round(v, 2) for v in r.fl], "fh": [round(v, 2) for v in r.fh],
                          "voxels": r.voxels} for r in regions]}

@@ -31,6 +31,8 @@ class PETCT_PT_study(bpy.types.Panel):
             row.prop(mod, "window_lo")
             row.prop(mod, "window_hi")
         self.draw_preview(layout, props)
+        row = layout.row(align=True)
+        row.operator("petct.classify_lh", icon="MOD_EDGESPLIT")
         layout.operator("petct.render_reference", icon="RENDER_STILL")
 
     @staticmethod

@@ -46,3 +46,36 @@ def test_classify_rejects_bad_arguments(study_blend):
     assert proc.returncode != 0 and "magic" in proc.stderr
     proc = run_python(["-m", "petct_fusion", "classify", study_blend, "--depth-groups", "0"])
     assert proc.returncode != 0 and "depth-groups" in proc.stderr
+
+
+def test_operator_classifies_in_place_and_shows_the_histogram(study_blend):
+    bpy = pytest.importorskip("bpy")
+    from petct_fusion.addon import commands, study
+    from petct_fusion.addon.core import vdb
+    scene = commands.open_blend(study_blend)
+    obj = study.find_study(scene)
+    with bpy.context.temp_override(active_object=obj, object=obj):
+        assert bpy.ops.petct.classify_lh(method="gradient") == {"FINISHED"}
+    grids = vdb.read_vdb(bpy.path.abspath(obj.data.filepath))
+    assert {"ct", "pet", "ct_fl", "ct_fh"} <= set(grids)
+    assert any(name.endswith("_lh_ct.png") for name in bpy.data.images.keys())
+    # The preview still shows the study (FL/FH grids are not uploaded as modalities).
+    image, _ = commands.render_image(scene, "preview", (32, 32))
+    assert np.isfinite(image).all() and image.max() > 0
+
+
+def test_operator_reports_a_missing_grid_and_changes_nothing(study_blend):
+    bpy = pytest.importorskip("bpy")
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(study_blend)
+    obj = study.find_study(scene)
+    path = obj.data.filepath
+    os.rename(bpy.path.abspath(path), bpy.path.abspath(path) + ".away")
+    try:
+        # Background mode turns the operator's error report into an exception.
+        with bpy.context.temp_override(active_object=obj, object=obj), \
+                pytest.raises(RuntimeError, match="VDB file is missing"):
+            bpy.ops.petct.classify_lh()
+        assert obj.data.filepath == path and "petct_lh" not in obj
+    finally:
+        os.rename(bpy.path.abspath(path) + ".away", bpy.path.abspath(path))

@@ -228,6 +228,29 @@ def _noise_scale(values: np.ndarray) -> float:
     return float(np.median(np.abs(d - np.median(d))) / 0.6745 / np.sqrt(2))
 
 
+def noise_gradient_sd(noise: float, spacing_mm, sigma_mm: float) -> float:
+    """Standard deviation of one gradient component (value/mm) that white noise of sd
+    `noise` gives through the derivative-of-Gaussian filter (the largest over the axes)."""
+    spacing = np.asarray(spacing_mm, float)
+    sds = []
+    for axis in range(3):
+        sd = noise
+        for other in range(3):
+            g, dg = gaussian_kernels(sigma_mm / spacing[other])
+            sd *= np.linalg.norm(dg if other == axis else g)
+        sds.append(sd / spacing[axis])
+    return float(max(sds))
+
+
+def region_noise_threshold(noise: float, radius: int) -> float:
+    """r just above the mean absolute deviation that noise alone gives in the neighbourhood:
+    its mean (sqrt(2/pi) sd, times sqrt((n-1)/n)) plus four of its standard deviations
+    (sqrt(1 - 2/pi) sd / sqrt(n), for n samples)."""
+    n = (2 * radius + 1) ** 3
+    mean = np.sqrt(2 / np.pi) * np.sqrt((n - 1) / n) * noise
+    return float(mean + 4 * np.sqrt(1 - 2 / np.pi) / np.sqrt(n) * noise)
+
+
 def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> LHResult:
     """FL and FH for every voxel of the grid. `progress(fraction)` is called between
     stages; raising from it cancels (the operator's Esc)."""
@@ -241,12 +264,13 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> L
     report(0.3)
     mag = np.sqrt((grad ** 2).sum(axis=0))
     value_range = float(values.max() - values.min()) if values.size else 0.0
-    # Default thresholds: above the noise (3 sigma of the smoothed-noise gradient), and a
-    # small fraction of the value range so that a noise-free volume still has inner voxels.
+    # Default thresholds: just above what noise alone gives, and a small fraction of the
+    # value range so that a noise-free volume still has inner voxels.
     noise = _noise_scale(values)
     g_thr = s.gradient_threshold
     if g_thr is None:
-        g_thr = max(3.0 * noise / (s.sigma_mm * 2.0), 0.02 * value_range / max(s.sigma_mm, 1e-6) / 10)
+        g_thr = max(4.0 * noise_gradient_sd(noise, spacing, s.sigma_mm),
+                    0.002 * value_range / max(s.sigma_mm, 1e-6))
     thresholds = {"gradient": float(g_thr), "noise": noise}
     # Float round-off on a plateau is not a boundary: thresholds never go below this.
     floor = 1e-5 * max(float(np.abs(values).max()) if values.size else 0.0, 1.0)
@@ -254,7 +278,7 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> L
         boundary = mag > max(g_thr, floor)
     else:
         _, dev = region_deviation(values, s.radius)
-        r = s.r if s.r is not None else max(2.0 * noise, 0.01 * value_range)
+        r = s.r if s.r is not None else max(region_noise_threshold(noise, s.radius), 0.01 * value_range)
         thresholds["r"] = float(r)
         boundary = dev > max(r, floor)
     boundary &= mag > floor  # a plateau has no direction to track along
