@@ -81,7 +81,7 @@ def test_proposal_finds_the_materials_and_both_boundaries():
     for value in (0.0, 100.0, 200.0):
         assert any(r.fl[0] - 10 <= value <= r.fl[1] + 10 for r in materials), value
     for pair in ((0.0, 100.0), (100.0, 200.0)):
-        assert any(r.contains(pair[0] + 0.0 * 1, pair[1]) or
+        assert any(r.contains(*pair) or
                    (abs(np.mean(r.fl) - pair[0]) < 20 and abs(np.mean(r.fh) - pair[1]) < 20)
                    for r in boundaries), pair
 

@@ -51,7 +51,7 @@ def _shift_sum(a: np.ndarray, kernel: np.ndarray, axis: int) -> np.ndarray:
 def gaussian_kernels(sigma_vox: float):
     """Sampled Gaussian and its derivative (per voxel), radius ceil(3 sigma)."""
     if sigma_vox <= 0:
-        return np.array([1.0]), np.array([0.5, 0.0, -0.5])[::-1].copy()
+        return np.array([1.0]), np.array([-0.5, 0.0, 0.5])  # central difference
     r = max(1, int(np.ceil(3 * sigma_vox)))
     x = np.arange(-r, r + 1, dtype=np.float64)
     g = np.exp(-0.5 * (x / sigma_vox) ** 2)
@@ -415,7 +415,6 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
     d_peaks = [i for i in range(bins) if diag[i] > 0 and diag[i] >= diag[max(i - 1, 0)]
                and diag[i] >= diag[min(i + 1, bins - 1)] and diag[i] >= min_fraction * diag.max()]
     d_peaks = _merge_close(d_peaks, diag, 3)
-    half = (hi - lo) / bins
     for n, i in enumerate(d_peaks):
         prev = d_peaks[n - 1] if n else None
         nxt = d_peaks[n + 1] if n + 1 < len(d_peaks) else None
@@ -434,7 +433,6 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         sel = result.boundary.ravel() & (fl >= a0) & (fl <= a1) & (fh >= b0) & (fh <= b1)
         regions.append(Region("boundary", (float(a0), float(a1)), (float(b0), float(b1)),
                               _PALETTE[len(regions) % 8], 0.3, int(sel.sum())))
-    del half
     return regions
 
 
