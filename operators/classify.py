@@ -5,9 +5,10 @@ import bpy
 from bpy.props import EnumProperty, IntProperty
 
 from ..addon.core.errors import InputError
+from .common import StudyOperator
 
 
-class PETCT_OT_classify_lh(bpy.types.Operator):
+class PETCT_OT_classify_lh(StudyOperator, bpy.types.Operator):
     """Find boundaries by LH histogram (FL/FH along the gradient) and propose a 2D transfer function"""
     bl_idname = "petct.classify_lh"
     bl_label = "Classify (LH)"
@@ -18,11 +19,6 @@ class PETCT_OT_classify_lh(bpy.types.Operator):
         ("gradient", "Gradient", "Inner/boundary by a gradient magnitude threshold")])
     modality: EnumProperty(name="Modality", default="ct", items=[("ct", "CT", ""), ("pet", "PET", "")])
     depth_groups: IntProperty(name="Depth Groups", min=1, max=16, default=1)
-
-    @classmethod
-    def poll(cls, context):
-        obj = context.active_object
-        return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
 
     def execute(self, context):
         from ..addon import commands

@@ -5,11 +5,12 @@ from bpy.props import EnumProperty, FloatProperty
 
 from ..addon.core import slicing
 from ..addon.core.errors import InputError
+from .common import StudyOperator
 
 VIEW_ITEMS = [(v, v.title(), f"{v.title()} slab through the fused study") for v in slicing.ORTHO_VIEWS]
 
 
-class PETCT_OT_orthogonal_view(bpy.types.Operator):
+class PETCT_OT_orthogonal_view(StudyOperator, bpy.types.Operator):
     """Clip the study to a thin slab and look at it along the slab's axis"""
     bl_idname = "petct.orthogonal_view"
     bl_label = "Orthogonal View"
@@ -20,11 +21,6 @@ class PETCT_OT_orthogonal_view(bpy.types.Operator):
                           description="Slab centre as a fraction across the study")
     thickness: FloatProperty(name="Thickness", min=0.0, max=1.0, default=0.05,
                              description="Slab thickness as a fraction of the study")
-
-    @classmethod
-    def poll(cls, context):
-        obj = context.active_object
-        return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
 
     def execute(self, context):
         p = context.active_object.petct
@@ -44,16 +40,11 @@ class PETCT_OT_orthogonal_view(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class PETCT_OT_clear_clip(bpy.types.Operator):
+class PETCT_OT_clear_clip(StudyOperator, bpy.types.Operator):
     """Show the whole study again (no box clip, no clip plane)"""
     bl_idname = "petct.clear_clip"
     bl_label = "Clear Clipping"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        obj = context.active_object
-        return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
 
     def execute(self, context):
         p = context.active_object.petct

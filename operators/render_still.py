@@ -2,19 +2,15 @@ import bpy
 from bpy.props import StringProperty
 
 from ..addon.core.errors import InputError
+from .common import StudyOperator
 
 
-class PETCT_OT_render_reference(bpy.types.Operator):
+class PETCT_OT_render_reference(StudyOperator, bpy.types.Operator):
     """Render the active study with the reference ray marcher into an image"""
     bl_idname = "petct.render_reference"
     bl_label = "Render Reference"
 
     filepath: StringProperty(subtype="FILE_PATH", default="//petct_reference.png")
-
-    @classmethod
-    def poll(cls, context):
-        obj = context.active_object
-        return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
 
     def execute(self, context):
         from ..addon import bundled, study

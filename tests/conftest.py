@@ -64,3 +64,14 @@ def front_ortho_camera(width, height, scale_m, distance_m=0.5):
     m = np.array([[1, 0, 0, 0], [0, 0, -1, -distance_m], [0, 1, 0, 0], [0, 0, 0, 1]], float)
     return CameraModel(m, width, height, "ORTHO", ortho_scale=scale_m, clip_start=0.01,
                        clip_end=2 * distance_m)
+
+
+def import_phantom(tmp_path_factory, name, ct_mm, pet_mm):
+    """The phantom written as DICOM and imported through the user's path; returns the .blend."""
+    from petct_fusion.addon import commands
+    folder = tmp_path_factory.mktemp(name)
+    ct_dir, pet_dir, _ = commands.write_phantom_dicom(str(folder / "dicom"), ct_spacing_mm=(ct_mm,) * 3,
+                                                      pet_spacing_mm=(pet_mm,) * 3)
+    blend = str(folder / "study.blend")
+    info = commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
+    return blend, info

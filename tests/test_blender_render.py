@@ -4,19 +4,14 @@ import os
 import numpy as np
 import pytest
 
+from conftest import import_phantom
 from petct_fusion.addon.core.imageio import compare
 
 
 @pytest.fixture(scope="module")
 def imported(blender, tmp_path_factory):
     """The coarse phantom written as DICOM and imported through the user's path."""
-    from petct_fusion.addon import commands
-    folder = tmp_path_factory.mktemp("study")
-    ct_dir, pet_dir, _ = commands.write_phantom_dicom(str(folder / "dicom"), ct_spacing_mm=(3, 3, 3),
-                                                      pet_spacing_mm=(6, 6, 6))
-    blend = str(folder / "study.blend")
-    info = commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
-    return blend, info
+    return import_phantom(tmp_path_factory, "study", 3, 6)
 
 
 def test_import_writes_blend_and_relative_vdb(blender, imported):

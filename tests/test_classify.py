@@ -5,18 +5,12 @@ import os
 import numpy as np
 import pytest
 
-from conftest import run_python
+from conftest import import_phantom, run_python
 
 
 @pytest.fixture(scope="module")
 def study_blend(blender, tmp_path_factory):
-    from petct_fusion.addon import commands
-    folder = tmp_path_factory.mktemp("classify")
-    ct_dir, pet_dir, _ = commands.write_phantom_dicom(str(folder / "dicom"), ct_spacing_mm=(4, 4, 4),
-                                                      pet_spacing_mm=(8, 8, 8))
-    blend = str(folder / "study.blend")
-    commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
-    return blend
+    return import_phantom(tmp_path_factory, "classify", 4, 8)[0]
 
 
 def test_classify_adds_fl_fh_grids_histogram_and_proposal(study_blend, tmp_path):

@@ -4,7 +4,7 @@ import os
 import numpy as np
 import pytest
 
-from conftest import front_ortho_camera, run_python
+from conftest import front_ortho_camera, import_phantom, run_python
 from petct_fusion.addon.core.imageio import compare
 
 SIZE = (128, 128)
@@ -12,13 +12,7 @@ SIZE = (128, 128)
 
 @pytest.fixture(scope="module")
 def phantom_blend(blender, tmp_path_factory):
-    from petct_fusion.addon import commands
-    folder = tmp_path_factory.mktemp("preview")
-    ct_dir, pet_dir, _ = commands.write_phantom_dicom(str(folder / "dicom"), ct_spacing_mm=(3, 3, 3),
-                                                      pet_spacing_mm=(6, 6, 6))
-    blend = str(folder / "study.blend")
-    commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
-    return blend
+    return import_phantom(tmp_path_factory, "preview", 3, 6)[0]
 
 
 @pytest.fixture

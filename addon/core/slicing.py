@@ -176,15 +176,6 @@ def plane_triangles(lo, hi, cam_pos, view_dir, depths) -> np.ndarray:
     return tris.reshape(-1, 3).astype(np.float32)
 
 
-def triangulate(polygons: list[np.ndarray]) -> np.ndarray:
-    """Triangle fans of the polygons, in drawing order: (3 * triangles, 3) float32."""
-    tris = []
-    for p in polygons:
-        for i in range(1, len(p) - 1):
-            tris.extend((p[0], p[i], p[i + 1]))
-    return np.asarray(tris, dtype=np.float32).reshape(-1, 3)
-
-
 def view_matrix(camera: CameraModel) -> np.ndarray:
     """World to camera (view) space: the inverse of the camera's unscaled world matrix."""
     m = np.asarray(camera.matrix_world, float).copy()
@@ -301,8 +292,3 @@ def plan(grids: list[Grid], cam_pos, view_dir, near_m: float, far_m: float, q="f
     depths = plane_depths(lo, hi, cam_pos, view_dir, spacing_m, near_m, far_m)
     tris = plane_triangles(lo, hi, cam_pos, view_dir, depths)
     return SlicePlan(tris, float(spacing_m), len(depths), lo, hi)
-
-
-def plan_for_camera(grids: list[Grid], camera: CameraModel, q="full", **kw) -> SlicePlan:
-    cam_pos, view_dir = view_axis(camera)
-    return plan(grids, cam_pos, view_dir, camera.clip_start, camera.clip_end, q, **kw)
