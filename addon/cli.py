@@ -60,6 +60,27 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--modality", choices=("ct", "pet"), default="ct")
     c.add_argument("--depth-groups", type=int, default=1, help="LH histograms grouped by depth (default 1)")
     c.add_argument("--out", help="the classified study .blend (default: overwrite the input)")
+    n = sub.add_parser("denoise", help="add a denoised grid <modality>_denoised (the original is kept)")
+    n.add_argument("blend", help="the study .blend")
+    n.add_argument("--method", choices=("mlp", "diffusion", "nlm", "tv", "bilateral", "wavelet", "gaussian"),
+                   default="mlp")
+    n.add_argument("--modality", choices=("ct", "pet"), default="ct")
+    n.add_argument("--noise-sd", type=float, help="noise sd in the modality's units (default: estimated)")
+    n.add_argument("--out", help="the study .blend with the denoised grid (default: overwrite the input)")
+    a = sub.add_parser("animate", help="render an animation: PNG frames and an MP4 (resumes an interrupted run)")
+    a.add_argument("blend", help="the study .blend")
+    a.add_argument("--kind", choices=("turntable", "tf-sweep", "fusion-sweep", "clip"), required=True)
+    a.add_argument("--frames", type=int, required=True, help="number of frames")
+    a.add_argument("--out", required=True, help="folder for frame_0001.png ... and <kind>.mp4")
+    a.add_argument("--engine", choices=("cycles", "eevee", "preview", "reference"), default="preview")
+    _size(a)
+    a.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
+    a.add_argument("--from", dest="start", type=float, help="tf-sweep: first spike centre (default: window low)")
+    a.add_argument("--to", dest="end", type=float, help="tf-sweep: last spike centre (default: window high)")
+    a.add_argument("--modality", choices=("ct", "pet"), default="ct", help="tf-sweep: whose spike moves")
+    a.add_argument("--axis", choices=("x", "y", "z"), default="y", help="clip: the axis flown along")
+    a.add_argument("--fps", type=int, default=24)
+    a.add_argument("--no-mp4", action="store_true", help="PNG frames only")
     return p
 
 
@@ -91,10 +112,25 @@ def run(args) -> dict:
         if args.depth_groups < 1:
             raise _UsageError(f"{PROG}: --depth-groups must be >= 1")
         return commands.classify_study(args.blend, args.out, args.method, args.modality, args.depth_groups)
+    if args.command == "denoise":
+        if args.noise_sd is not None and not args.noise_sd > 0:
+            raise _UsageError(f"{PROG}: --noise-sd must be > 0")
+        return commands.denoise_study(args.blend, args.out, args.method, args.modality, args.noise_sd)
+    if args.command == "animate":
+        from . import animate
+        return animate.animate_file(args.blend, args.kind, args.frames, args.out, args.engine, args.size,
+                                    args.samples, args.start, args.end, args.modality, args.axis, args.fps,
+                                    not args.no_mp4, progress=_stderr_progress("animate"))
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
                                     args.quality)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
+
+
+def _stderr_progress(label):
+    def report(fraction):
+        print(f"{PROG} {label}: {100 * fraction:.0f}%", file=sys.stderr, flush=True)
+    return report
 
 
 def main(argv=None) -> int:

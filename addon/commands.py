@@ -60,6 +60,14 @@ def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
                          "they are placed by their own headers - align by the object transform if needed")
     for line in notes:
         log(line)
+    obj = build_study(grids, out_blend)
+    return {"blend": os.path.abspath(out_blend), "vdb": vdb_path_for(out_blend),
+            "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
+
+
+def build_study(grids, out_blend: str):
+    """A new scene with the grids as a study object, its camera and render settings, saved
+    as out_blend with the VDB beside it; on failure nothing half-written stays behind."""
     vdb_path = vdb_path_for(out_blend)
     new_files = [p for p in (vdb_path, os.path.abspath(out_blend)) if not os.path.exists(p)]
     try:
@@ -71,12 +79,11 @@ def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
         study.configure_render(scene, "cycles", size=(256, 256), samples=64)
         study.save_blend(out_blend)
     except BaseException:
-        for p in new_files:  # nothing half-written stays behind
+        for p in new_files:
             if os.path.exists(p):
                 os.remove(p)
         raise
-    return {"blend": os.path.abspath(out_blend), "vdb": vdb_path_for(out_blend),
-            "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
+    return study.find_study(bpy.context.scene)
 
 
 def open_blend(path: str):
@@ -188,22 +195,49 @@ def classify_study(blend: str, out_blend: str | None = None, method: str = "regi
 
 def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, image_path: str,
                     progress=None) -> dict:
-    """FL and FH of one modality become grids `<modality>_fl` / `<modality>_fh` written with
-    every stored grid to vdb_out (temporary name, then rename; the original grids are kept),
-    the log LH histogram with the proposed regions goes to image_path, and the proposal (a 2D
-    TF the user can edit) is stored on the object as JSON. Nothing changes on failure."""
-    import json
-    from .core import lh, vdb
+    """Classify one modality of a study object and apply the result (classify_grids, then
+    apply_classification); see those. Nothing changes on failure or cancel."""
+    check_lh_request(obj, method, modality)
+    grid = lh_source_grid(study.study_grids(obj), modality)
+    computed = classify_grids(grid, method, groups, progress)
+    return apply_classification(obj, modality, method, computed, vdb_out, image_path)
+
+
+def lh_source_grid(grids: dict, modality: str):
+    """What classification reads: the denoised grid when the study has one (issue 7:
+    denoising comes before classification), else the modality's own."""
+    return grids.get(modality + DENOISED_SUFFIX, grids[modality])
+
+
+def check_lh_request(obj, method: str, modality: str):
     if method not in LH_METHODS:
         raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(LH_METHODS)}")
     grids = study.study_grids(obj)
     if modality not in grids:
         raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
-    result = lh.classify(grids[modality], lh.LHSettings(method=method), progress)
+
+
+def classify_grids(grid, method: str, groups: int = 1, progress=None):
+    """The bpy-free part (safe in a worker thread): FL/FH, the proposal and the histogram."""
+    from .core import lh
+    result = lh.classify(grid, lh.LHSettings(method=method), progress)
     regions = lh.propose(result)
-    hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grids[modality]), groups=max(1, groups))
+    hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grid), groups=max(1, groups))
+    return result, regions, hist
+
+
+def apply_classification(obj, modality: str, method: str, computed, vdb_out: str, image_path: str) -> dict:
+    """FL and FH become grids `<modality>_fl` / `<modality>_fh` written with every stored
+    grid to vdb_out (temporary name, then rename; the original grids are kept), the log LH
+    histogram with the proposed regions goes to image_path, and the proposal (a 2D TF the
+    user can edit) becomes the study's LH regions, switched on. Files first, then the
+    scene: a failed write changes nothing."""
+    import json
+    from .core import vdb
+    from ..nodes.material import build_study_material
+    result, regions, hist = computed
     stored = {k: g for k, g in vdb.read_vdb(bpy.path.abspath(obj.data.filepath)).items()
-              if not k.endswith(("_fl", "_fh"))}
+              if k not in (f"{modality}_fl", f"{modality}_fh")}
     src = stored[modality]
     names, out_grids = list(stored), list(stored.values())
     for suffix, values in (("fl", result.fl), ("fh", result.fh)):
@@ -216,10 +250,84 @@ def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, 
     obj["petct_lh"] = json.dumps({"modality": modality, "method": method,
                                   "thresholds": result.thresholds,
                                   "regions": [r.__dict__ for r in regions]})
+    set_lh_regions(obj, modality, regions)
+    build_study_material(obj)
     return {"vdb": vdb_out, "histogram": image_path, "method": method,
             "modality": modality, "boundary_fraction": round(float(result.boundary.mean()), 4),
             "regions": [{"kind": r.kind, "fl": [round(v, 2) for v in r.fl], "fh": [round(v, 2) for v in r.fh],
                          "voxels": r.voxels} for r in regions]}
+
+
+def set_lh_regions(obj, modality: str, regions, enabled: bool = True):
+    """The proposal as the study's editable LH regions (core.lh.Region -> property items)."""
+    props = obj.petct
+    props.lh_modality = modality
+    props.lh_regions.clear()
+    for r in regions:
+        item = props.lh_regions.add()
+        item.kind = r.kind
+        item.fl_lo, item.fl_hi = r.fl
+        item.fh_lo, item.fh_hi = r.fh
+        item.colour = r.colour
+        item.opacity = r.opacity
+        item.voxels = int(min(r.voxels, 2 ** 31 - 1))
+    props.lh_enabled = enabled and bool(regions)
+
+
+DENOISED_SUFFIX = "_denoised"
+
+
+def denoise_study(blend: str, out_blend: str | None = None, method: str = "mlp", modality: str = "ct",
+                  noise_sd: float | None = None, progress=None) -> dict:
+    """Add `<modality>_denoised` to the study in `blend`, saved as `out_blend` (default: in
+    place); the original grid stays. See denoise_object."""
+    scene = open_blend(blend)
+    obj = study.find_study(scene)
+    out_blend = os.path.abspath(out_blend or blend)
+    record = denoise_object(obj, method, modality, noise_sd, vdb_path_for(out_blend), progress)
+    study.save_blend(out_blend)
+    return {"blend": out_blend, **record}
+
+
+def denoise_grid(grid, method: str, noise_sd: float | None = None, progress=None):
+    """The bpy-free part (safe in a worker thread): the denoised values and the noise sd used."""
+    from .core import denoise
+    if method not in denoise.METHODS:
+        raise InputError(f"unknown denoising method {method!r}; choose one of {', '.join(denoise.METHODS)}")
+    sd = noise_sd if noise_sd is not None else denoise.estimate_noise_sd(grid.sanitized())
+    settings = denoise.DenoiseSettings(method=method, noise_sd=sd)
+    try:
+        values = denoise.denoise(grid.values, grid.spacing_mm, settings, progress)
+    except ValueError as e:   # scikit-image missing, bad settings: the user's to fix
+        raise InputError(str(e)) from e
+    return values, sd
+
+
+def denoise_object(obj, method: str, modality: str, noise_sd, vdb_out: str, progress=None) -> dict:
+    """Denoise one modality of a study object and add it as a grid (apply_denoised)."""
+    grids = study.study_grids(obj)
+    if modality not in grids:
+        raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
+    import time as _time
+    t = _time.perf_counter()
+    values, sd = denoise_grid(grids[modality], method, noise_sd, progress)
+    return apply_denoised(obj, modality, method, values, sd, vdb_out, _time.perf_counter() - t)
+
+
+def apply_denoised(obj, modality: str, method: str, values, noise_sd: float, vdb_out: str,
+                   seconds: float = 0.0) -> dict:
+    """Every stored grid plus `<modality>_denoised` (replacing an older one) to vdb_out,
+    temporary name then rename; the study object then reads the new file."""
+    from .core import vdb
+    stored = vdb.read_vdb(bpy.path.abspath(obj.data.filepath))
+    src = stored[modality]
+    name = modality + DENOISED_SUFFIX
+    stored[name] = type(src)(values, src.affine, src.modality, src.units, src.background, src.empty_below,
+                             {"denoised_by": method, "noise_sd": float(noise_sd), "denoised_of": modality})
+    vdb.write_vdb(vdb_out, list(stored.values()), study.sample_offset_voxels(), list(stored))
+    obj.data.filepath = vdb_out
+    return {"vdb": vdb_out, "grid": name, "method": method, "modality": modality,
+            "noise_sd": round(float(noise_sd), 4), "seconds": round(seconds, 2)}
 
 
 def imageio_write_histogram(hist, regions, path: str):

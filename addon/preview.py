@@ -22,10 +22,11 @@ from gpu_extras.batch import batch_for_shader
 from .core import preintegration, slicing
 from .core.camera import CameraModel
 from .core.errors import InputError
-from .core.transfer import ALPHA_CLAMP, LUTS, WIDTH_EPS, lut_colour
+from .core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS, lut_colour
 
 LUT_TEXELS = 1024          # piecewise-linear tables resampled finely enough (error < 1e-3)
 BIT_DEPTHS = ("16", "8")
+LH_BITS = "32"             # FL/FH are compared against region edges: full float, as the reference
 
 _VERTEX = """
 void main()
@@ -61,6 +62,36 @@ float sample_value(sampler3D vol, mat4 index_from_world, vec4 size, vec4 decode,
   inside = !(any(lessThan(idx, vec3(0.0))) || any(greaterThan(idx, size.xyz - 1.0)));
   return decode.x + decode.y * texture(vol, (idx + 0.5) / size.xyz).r;
 }
+
+#ifdef LH_REGIONS
+/* transfer.region_alpha_colour over the classified modality's FL and FH textures (same
+ * index space as its values): the largest opacity of the rectangles holding (FL, FH), and
+ * their opacity-weighted mean colour. */
+float lh_regions(mat4 index_from_world, vec4 size, out vec3 colour)
+{
+  colour = vec3(0.0);
+  vec3 idx = (index_from_world * vec4(worldPos, 1.0)).xyz;
+  if (any(lessThan(idx, vec3(0.0))) || any(greaterThan(idx, size.xyz - 1.0))) {
+    return 0.0;
+  }
+  vec3 uvw = (idx + 0.5) / size.xyz;
+  float fl = texture(flVolume, uvw).r;
+  float fh = texture(fhVolume, uvw).r;
+  float a = 0.0, weight = 0.0;
+  vec3 premult = vec3(0.0);
+  for (int n = 0; n < MAX_LH_REGIONS; n++) {
+    vec4 box = P.lhBox[n];
+    if (fl >= box.x && fl <= box.y && fh >= box.z && fh <= box.w) {
+      float w = clamp(P.lhColour[n].a, 0.0, 1.0);
+      a = max(a, w);
+      weight += w;
+      premult += w * P.lhColour[n].rgb;
+    }
+  }
+  colour = (weight > 0.0) ? premult / weight : vec3(0.0);
+  return a;
+}
+#endif
 
 /* Alpha and colour of one modality at worldPos, sampled in its own index space. With
  * pre-integration (pre.z > 0) they are the means over the segment to back_pos. */
@@ -107,10 +138,18 @@ void main()
   float step_m = P.viewDir.w / (ortho ? 1.0 : max(dot(ray, P.viewDir.xyz), 1e-3));
   vec3 back_pos = worldPos + ray * step_m;
   vec3 c_ct, c_pet;
+#if defined(LH_REGIONS) && LH_REGIONS == 1
+  float a_ct = (P.ctSize.w == 0.0) ? 0.0 : lh_regions(P.ctIndexFromWorld, P.ctSize, c_ct);
+#else
   float a_ct = modality(ctVolume, ctLut, PRE_TABLE(ctPreTable) P.ctIndexFromWorld, P.ctSize,
                         P.ctSpike, P.ctAmpWindow, P.ctDecode, P.ctPre, back_pos, c_ct);
+#endif
+#if defined(LH_REGIONS) && LH_REGIONS == 2
+  float a_pet = (P.petSize.w == 0.0) ? 0.0 : lh_regions(P.petIndexFromWorld, P.petSize, c_pet);
+#else
   float a_pet = modality(petVolume, petLut, PRE_TABLE(petPreTable) P.petIndexFromWorld, P.petSize,
                          P.petSpike, P.petAmpWindow, P.petDecode, P.petPre, back_pos, c_pet);
+#endif
   /* SPEC 5 P.fusion. */
   float w_pet = P.fusion.x * a_pet;
   float w_ct = (1.0 - P.fusion.x) * a_ct;
@@ -130,17 +169,20 @@ void main()
 UBO_MATRICES = ("ctIndexFromWorld", "petIndexFromWorld")
 UBO_VECTORS = ("ctSize", "petSize", "ctSpike", "petSpike", "ctAmpWindow", "petAmpWindow",
                "ctDecode", "petDecode", "camPos", "viewDir", "fusion", "clipPlane", "ctPre", "petPre")
+# Then the LH regions: (FL low, FL high, FH low, FH high) and (colour, opacity) per slot.
+UBO_ARRAYS = ("lhBox", "lhColour")
 _UBO_SOURCE = "struct PetctSliceParams {\n%s};\n" % "".join(
-    [f"  mat4 {n};\n" for n in UBO_MATRICES] + [f"  vec4 {n};\n" for n in UBO_VECTORS])
+    [f"  mat4 {n};\n" for n in UBO_MATRICES] + [f"  vec4 {n};\n" for n in UBO_VECTORS]
+    + [f"  vec4 {n}[{MAX_LH_REGIONS}];\n" for n in UBO_ARRAYS])
 
 _shader_cache = {}
 
 
-def _shader(preintegrate: bool = False):
+def _shader(preintegrate: bool = False, lh_slot: int = 0):
     """The slice shader, built once per session and variant (create_from_info works on
-    every backend). The pre-integrated variant is a separate program, so the plain one
-    pays nothing for it."""
-    key = "preintegrated" if preintegrate else "plain"
+    every backend). The pre-integrated and LH variants are separate programs, so the plain
+    one pays nothing for them. lh_slot: 0 none, 1 CT, 2 PET classified by LH regions."""
+    key = ("preintegrated" if preintegrate else "plain", lh_slot)
     if key in _shader_cache:
         return _shader_cache[key]
     iface = gpu.types.GPUStageInterfaceInfo("petct_slice_iface")
@@ -164,6 +206,11 @@ def _shader(preintegrate: bool = False):
     else:
         info.define("PRE_TABLE_ARG", "")
         info.define("PRE_TABLE(name)", "")
+    if lh_slot:
+        info.sampler(6, "FLOAT_3D", "flVolume")
+        info.sampler(7, "FLOAT_3D", "fhVolume")
+        info.define("LH_REGIONS", str(int(lh_slot)))
+        info.define("MAX_LH_REGIONS", str(MAX_LH_REGIONS))
     info.define("WIDTH_EPS", f"{WIDTH_EPS:.9e}")
     info.define("ALPHA_CLAMP", f"{ALPHA_CLAMP:.9f}")
     info.define("LUT_TEXELS", f"{float(LUT_TEXELS):.1f}")
@@ -235,7 +282,7 @@ class ModalityTexture:
     """One modality on the GPU: its 3D texture, how to decode it, and its index map."""
 
     def __init__(self, grid, bits: str = "16"):
-        if bits not in BIT_DEPTHS:
+        if bits not in BIT_DEPTHS + (LH_BITS,):
             raise ValueError(f"bit depth must be one of {BIT_DEPTHS}")
         values = grid.sanitized().astype(np.float32)  # NaN and inf -> background (SPEC 2)
         nx, ny, nz = values.shape
@@ -247,12 +294,12 @@ class ModalityTexture:
             flat = np.round((flat - lo) / scale * 255.0) / 255.0
             fmt, self.decode = "R8", (lo, scale)
         else:
-            fmt, self.decode = "R16F", (0.0, 1.0)
+            fmt, self.decode = ("R32F" if bits == LH_BITS else "R16F"), (0.0, 1.0)
         buf = gpu.types.Buffer("FLOAT", flat.size, flat.astype(np.float32))
         self.texture = gpu.types.GPUTexture((nx, ny, nz), format=fmt, data=buf)
         _linear_filtering(self.texture)
         self.size = (nx, ny, nz)
-        self.bytes = flat.size * (1 if bits == "8" else 2)
+        self.bytes = flat.size * {"8": 1, "16": 2, LH_BITS: 4}[bits]
         self.index_from_world = np.linalg.inv(grid.affine)
         self.empty_below = float(grid.empty_below) if np.isfinite(grid.empty_below) else -3.0e38
 
@@ -272,9 +319,11 @@ class StudyTextures:
     fusion changes reuse it. `uploads` counts volume uploads (tests check it)."""
     uploads = 0
 
-    def __init__(self, grids: dict, bits: str = "16"):
+    def __init__(self, grids: dict, bits: str = "16", lh_grids: dict | None = None):
         self.grids = grids
         self.bits = bits
+        self.lh_grids = lh_grids or {}   # modality key -> (FL grid, FH grid), uploaded on first use
+        self._lh = {}
         self.modalities = {key: ModalityTexture(g, bits) for key, g in grids.items()}
         StudyTextures.uploads += len(self.modalities)
         self._luts = {}
@@ -302,6 +351,16 @@ class StudyTextures:
             self.table_builds += 1
         return cached[1], (lo, hi)
 
+    def lh(self, key: str):
+        """The (FL, FH) textures of a classified modality, uploaded the first time LH
+        regions are drawn; None when the study has no FL/FH for it."""
+        if key not in self.lh_grids:
+            return None
+        if key not in self._lh:
+            self._lh[key] = tuple(ModalityTexture(g, LH_BITS) for g in self.lh_grids[key])
+            StudyTextures.uploads += 2
+        return self._lh[key]
+
     def lut(self, name: str) -> LutTexture:
         if name not in LUTS:
             raise InputError(f"unknown lookup table {name!r}")
@@ -311,7 +370,8 @@ class StudyTextures:
 
     @property
     def texture_bytes(self) -> int:
-        return sum(m.bytes for m in self.modalities.values())
+        return (sum(m.bytes for m in self.modalities.values())
+                + sum(t.bytes for pair in self._lh.values() for t in pair))
 
 
 # ---------------------------------------------------------------- drawing
@@ -344,7 +404,8 @@ def _set(u: dict, name: str, value):
 
 def _ubo_buffer(u: dict):
     """std140 bytes of the block: matrices column by column, then the vectors."""
-    parts = [u[n].T.ravel() for n in UBO_MATRICES] + [u[n].ravel() for n in UBO_VECTORS]
+    parts = ([u[n].T.ravel() for n in UBO_MATRICES] + [u[n].ravel() for n in UBO_VECTORS]
+             + [u.get(n, np.zeros((MAX_LH_REGIONS, 4))).ravel() for n in UBO_ARRAYS])
     flat = np.concatenate(parts).astype(np.float32)
     return gpu.types.Buffer("FLOAT", flat.size, flat)
 
@@ -356,6 +417,10 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
     Returns the slicing plan (plane count and spacing) for reports."""
     grids = list(textures.grids.values())
     q = slicing.quality(q)
+    styles = {"ct": params.ct, "pet": params.pet}
+    lh_key = next((k for k in ("ct", "pet") if styles[k].regions and textures.lh(k)), None)
+    if lh_key is not None:
+        q = slicing.lh_quality(q)
     pixels = None
     if q.max_fragments:
         fb = gpu.state.active_framebuffer_get()
@@ -366,12 +431,15 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
                         clip_min, clip_max, spacing_m, pixels)
     if not len(plan.triangles):
         return plan
-    shader = _shader(preintegrate)
+    lh_slot = {"ct": 1, "pet": 2}.get(lh_key, 0)
+    shader = _shader(preintegrate and not lh_slot, lh_slot)  # LH regions are not pre-integrated
+    preintegrate = preintegrate and not lh_slot
     batch = batch_for_shader(shader, "TRIS", {"pos": plan.triangles})
     shader.bind()
     shader.uniform_float("ViewProjectionMatrix", _matrix(view.projection @ view.view_matrix))
     u = {}
-    styles = {"ct": params.ct, "pet": params.pet}
+    if lh_slot:
+        _set_lh_regions(shader, u, textures.lh(lh_key), styles[lh_key].regions)
     for slot, key in enumerate(("ct", "pet")):
         tex = textures.modalities.get(key)
         style = styles[key]
@@ -415,6 +483,19 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
     batch.draw(shader)
     gpu.state.blend_set("NONE")
     return plan
+
+
+def _set_lh_regions(shader, u, fl_fh, regions):
+    fl_tex, fh_tex = fl_fh
+    shader.uniform_sampler("flVolume", fl_tex.texture)
+    shader.uniform_sampler("fhVolume", fh_tex.texture)
+    box = np.zeros((MAX_LH_REGIONS, 4))
+    colour = np.zeros((MAX_LH_REGIONS, 4))
+    for n, r in enumerate(tuple(regions)[:MAX_LH_REGIONS]):
+        box[n] = (r.fl_lo, r.fl_hi, r.fh_lo, r.fh_hi)
+        colour[n] = (*r.colour, float(np.clip(r.opacity, 0.0, 1.0)))
+    _set(u, "lhBox", box)
+    _set(u, "lhColour", colour)
 
 
 def _buffer_array(buf) -> np.ndarray:
@@ -482,8 +563,10 @@ def study_textures(obj, bits: str = "16") -> StudyTextures:
     if cached is not None and cached[0] == key:
         return cached[1]
     ensure_gpu()
-    grids = {k: g for k, g in study_grids(obj).items() if k in ("ct", "pet")}  # not FL/FH
-    textures = StudyTextures(grids, bits)
+    from .study import lh_grids
+    all_grids = study_grids(obj)
+    grids = {k: g for k, g in all_grids.items() if k in ("ct", "pet")}
+    textures = StudyTextures(grids, bits, lh_grids(all_grids))
     _study_cache[obj.name] = (key, textures)
     return textures
 

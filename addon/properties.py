@@ -4,12 +4,23 @@ Node inputs follow these through drivers (nodes/material.py); the reference rend
 reads them through ``fusion_params``.
 """
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, PointerProperty,
-                       StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, PointerProperty, StringProperty)
 
-from .core.transfer import LUTS, FusionParams, ModalityStyle, SpikeTF
+from .core.transfer import LUTS, MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle, SpikeTF
 
 LUT_ITEMS = [(name, name.replace("_", " ").title(), f"{name} lookup table") for name in LUTS]
+
+
+def _driven_changed(self, context):
+    """Tag the study object: the material's drivers read these properties, and a change
+    from a script (not only from the UI) must reach the evaluated node inputs."""
+    obj = self.id_data
+    if obj is not None:
+        obj.update_tag()
+        if isinstance(self, PETCT_ModalityProps):
+            from .histogram_ui import redraw_if_shown
+            redraw_if_shown(obj)
 
 
 def _lut_changed(self, context):
@@ -17,22 +28,23 @@ def _lut_changed(self, context):
     if obj is not None and getattr(obj, "petct", None) and obj.petct.is_study:
         from ..nodes.material import rebuild_luts
         rebuild_luts(obj)
+        obj.update_tag()
 
 
 class PETCT_ModalityProps(bpy.types.PropertyGroup):
-    centre: FloatProperty(name="Centre", description="Spike centre (HU for CT, SUVbw for PET)")
-    left_width: FloatProperty(name="Left Width", min=0.0, default=100.0,
+    centre: FloatProperty(update=_driven_changed, name="Centre", description="Spike centre (HU for CT, SUVbw for PET)")
+    left_width: FloatProperty(update=_driven_changed, name="Left Width", min=0.0, default=100.0,
                               description="Width of the spike below its centre")
-    right_width: FloatProperty(name="Right Width", min=0.0, default=100.0,
+    right_width: FloatProperty(update=_driven_changed, name="Right Width", min=0.0, default=100.0,
                                description="Width of the spike above its centre")
-    alpha_min: FloatProperty(name="Alpha Min", min=0.0, max=1.0, default=0.0,
+    alpha_min: FloatProperty(update=_driven_changed, name="Alpha Min", min=0.0, max=1.0, default=0.0,
                              description="Opacity (per unit distance) away from the spike")
-    alpha_max: FloatProperty(name="Alpha Max", min=0.0, max=1.0, default=0.1,
+    alpha_max: FloatProperty(update=_driven_changed, name="Alpha Max", min=0.0, max=1.0, default=0.1,
                              description="Opacity (per unit distance) at the spike centre")
     lut: EnumProperty(name="Lookup Table", items=LUT_ITEMS, default="grayscale", update=_lut_changed)
-    window_lo: FloatProperty(name="Window Low", default=0.0)
-    window_hi: FloatProperty(name="Window High", default=1.0)
-    empty_below: FloatProperty(name="Empty Below", default=-1e30,
+    window_lo: FloatProperty(update=_driven_changed, name="Window Low", default=0.0)
+    window_hi: FloatProperty(update=_driven_changed, name="Window High", default=1.0)
+    empty_below: FloatProperty(update=_driven_changed, name="Empty Below", default=-1e30,
                                description="Values below this are empty space (set at import)")
     units: StringProperty(name="Units", default="")
 
@@ -47,13 +59,30 @@ class PETCT_ModalityProps(bpy.types.PropertyGroup):
         self.lut, self.window_lo, self.window_hi = style.lut, style.window_lo, style.window_hi
 
 
+class PETCT_LHRegionProps(bpy.types.PropertyGroup):
+    """One rectangle of the 2D (FL, FH) transfer function proposed by classify_lh."""
+    kind: StringProperty(name="Kind", default="boundary", description="material (diagonal) or boundary")
+    fl_lo: FloatProperty(update=_driven_changed, name="FL Low", description="Lowest FL (the lower material's value) inside")
+    fl_hi: FloatProperty(update=_driven_changed, name="FL High")
+    fh_lo: FloatProperty(update=_driven_changed, name="FH Low", description="Lowest FH (the higher material's value) inside")
+    fh_hi: FloatProperty(update=_driven_changed, name="FH High")
+    colour: FloatVectorProperty(update=_driven_changed, name="Colour", size=3, subtype="COLOR", min=0.0, max=1.0,
+                                default=(1.0, 1.0, 1.0))
+    opacity: FloatProperty(update=_driven_changed, name="Opacity", min=0.0, max=1.0, default=0.3,
+                           description="Opacity per unit distance inside the region")
+    voxels: IntProperty(name="Voxels", default=0, description="Voxels inside when proposed")
+
+    def to_tf(self) -> LHRegionTF:
+        return LHRegionTF(self.fl_lo, self.fl_hi, self.fh_lo, self.fh_hi, tuple(self.colour), self.opacity)
+
+
 class PETCT_StudyProps(bpy.types.PropertyGroup):
     is_study: BoolProperty(name="Is Study", default=False)
     ct: PointerProperty(type=PETCT_ModalityProps)
     pet: PointerProperty(type=PETCT_ModalityProps)
-    fusion_ratio: FloatProperty(name="Fusion Ratio", min=0.0, max=1.0, default=0.5,
+    fusion_ratio: FloatProperty(update=_driven_changed, name="Fusion Ratio", min=0.0, max=1.0, default=0.5,
                                 description="PET weight: 0 shows CT alone, 1 PET alone")
-    unit_distance_mm: FloatProperty(name="Unit Distance (mm)", min=1e-4, default=1.0,
+    unit_distance_mm: FloatProperty(update=_driven_changed, name="Unit Distance (mm)", min=1e-4, default=1.0,
                                     description="Thickness whose opacity the spike gives")
     min_spacing_mm: FloatProperty(name="Smallest Voxel (mm)", default=1.0, min=1e-6,
                                   description="Smallest voxel spacing of the study's grids (set at import)")
@@ -83,9 +112,24 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     clip_plane_offset: FloatProperty(name="Offset", min=-1.0, max=1.0, default=0.0,
                                      description="Plane position from the study's centre, -1 to 1 across it")
 
+    # The LH classification (issue 6): regions over the classified modality's FL and FH.
+    lh_enabled: BoolProperty(update=_driven_changed, name="Use LH Regions", default=False,
+                             description="Colour the classified modality by its (FL, FH) regions "
+                                         "instead of its spike and lookup table")
+    lh_modality: EnumProperty(name="Classified", default="ct",
+                              items=[("ct", "CT", "FL/FH grids ct_fl, ct_fh"),
+                                     ("pet", "PET", "FL/FH grids pet_fl, pet_fh")])
+    lh_regions: CollectionProperty(type=PETCT_LHRegionProps)
+    lh_active_region: IntProperty(name="Active Region", default=0)
+
+    def lh_tfs(self) -> tuple:
+        return tuple(r.to_tf() for r in self.lh_regions[:MAX_LH_REGIONS])
+
     def to_params(self) -> FusionParams:
-        return FusionParams(self.ct.to_style(), self.pet.to_style(), self.fusion_ratio,
-                            self.unit_distance_mm)
+        ct, pet = self.ct.to_style(), self.pet.to_style()
+        if self.lh_enabled and len(self.lh_regions):
+            (ct if self.lh_modality == "ct" else pet).regions = self.lh_tfs()
+        return FusionParams(ct, pet, self.fusion_ratio, self.unit_distance_mm)
 
     def set_params(self, p: FusionParams):
         self.ct.set_style(p.ct)
@@ -93,7 +137,7 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
         self.fusion_ratio, self.unit_distance_mm = p.ratio, p.unit_distance_mm
 
 
-CLASSES = (PETCT_ModalityProps, PETCT_StudyProps)
+CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_StudyProps)
 
 
 def register_props():

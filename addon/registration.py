@@ -3,9 +3,11 @@ import bpy
 
 from . import preview, properties
 from ..operators import OPERATOR_CLASSES
+from .histogram_ui import HISTOGRAM_CLASSES
 from .panel import PANEL_CLASSES
+from .presets_ui import PRESET_CLASSES
 
-CLASSES = (*properties.CLASSES, *OPERATOR_CLASSES, *PANEL_CLASSES)
+CLASSES = (*properties.CLASSES, *OPERATOR_CLASSES, *PRESET_CLASSES, *HISTOGRAM_CLASSES, *PANEL_CLASSES)
 _cli_handle = None
 
 
@@ -27,6 +29,8 @@ def unregister():
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
     preview.unregister()
+    from .histogram_ui import clear_cache
+    clear_cache()
     properties.unregister_props()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

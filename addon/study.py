@@ -201,8 +201,11 @@ def configure_eevee(scene, samples=None):
     obj = find_study(scene)
     near, far = camera_depth_range(scene, obj)
     r = scene.render
-    settings = eevee_volume_settings(r.resolution_x, r.resolution_y, far - near,
-                                     obj.petct.min_spacing_mm)
+    spacing_mm = obj.petct.min_spacing_mm
+    if obj.petct.lh_enabled and len(obj.petct.lh_regions):
+        from .core.slicing import LH_PLANES_FACTOR  # LH regions need finer depth sampling
+        spacing_mm /= LH_PLANES_FACTOR
+    settings = eevee_volume_settings(r.resolution_x, r.resolution_y, far - near, spacing_mm)
     for key, value in settings.items():
         setattr(e, key, value)
     e.use_volume_custom_range = True
@@ -251,11 +254,18 @@ def study_grids(obj) -> dict[str, Grid]:
     return grids
 
 
+def lh_grids(grids: dict) -> dict:
+    """Modality key -> (FL, FH) grids, for each modality the study has classified."""
+    return {k: (grids[f"{k}_fl"], grids[f"{k}_fh"]) for k in ("ct", "pet")
+            if f"{k}_fl" in grids and f"{k}_fh" in grids}
+
+
 def render_reference(scene, obj, size=None, step_m=None) -> np.ndarray:
     bpy.context.view_layer.update()  # object and camera matrices as the engines see them
     grids = study_grids(obj)
     cam = camera_model(scene, size=size)
-    return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m)
+    lh = {grids[k].modality: pair for k, pair in lh_grids(grids).items() if k in grids}
+    return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m, lh=lh)
 
 
 def save_blend(path: str):

@@ -84,6 +84,11 @@ def accuracy_records():
 def timed(label, grid):
     values = grid.sanitized()
     t_mean, _ = median_seconds(lambda: lh.box_mean(values, 1), repeats=3)
+    try:   # a well-kept library's 3x3x3 mean as a second baseline (scipy: tests and benchmarks only)
+        from scipy import ndimage
+        t_scipy, _ = median_seconds(lambda: ndimage.uniform_filter(values, size=3, mode="nearest"), repeats=3)
+    except ImportError:
+        t_scipy = None
     for method in ("gradient", "region"):
         tracemalloc.start()
         t, res = median_seconds(lambda: lh.classify(grid, lh.LHSettings(method=method)), repeats=1)
@@ -91,13 +96,17 @@ def timed(label, grid):
         tracemalloc.stop()
         emit({"bench": "lh", "case": f"{label}: {method}", "shape": list(grid.shape), "method": method,
               "seconds": round(t, 2), "mean_filter_3x3x3_seconds": round(t_mean, 3),
-              "ratio_to_mean_filter": round(t / t_mean, 1), "peak_traced_mb": round(peak / 2 ** 20, 1),
+              "ratio_to_mean_filter": round(t / t_mean, 1),
+              "scipy_uniform_filter_seconds": None if t_scipy is None else round(t_scipy, 3),
+              "ratio_to_scipy_uniform_filter": None if t_scipy is None else round(t / t_scipy, 1),
+              "peak_traced_mb": round(peak / 2 ** 20, 1),
               "volume_mb": round(values.nbytes / 2 ** 20, 1),
               "boundary_fraction": round(float(res.boundary.mean()), 4)})
 
 
 def main():
-    accuracy_records()
+    if "--speed-only" not in sys.argv:
+        accuracy_records()
     grid, _, _ = lh.nested_spheres(shape=(256, 256, 161), noise=5.0)
     timed("nested spheres 256x256x161", grid)
     ibsi = os.path.join(SHARED, "ibsi_sts001_petct_mr", "dicom", "CT", "image")

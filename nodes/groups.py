@@ -7,9 +7,9 @@ one copy and materials that use it keep working.
 import bpy
 
 from ..addon.core.reference import EXTENT_PAD_VOXELS
-from ..addon.core.transfer import ALPHA_CLAMP, LUTS, WIDTH_EPS
+from ..addon.core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS
 
-GROUP_VERSION = 3  # 2: Opacity to Extinction group; 3: In Grid mask
+GROUP_VERSION = 4  # 2: Opacity to Extinction group; 3: In Grid mask; 4: LH Region
 PREFIX = "PETCT "
 
 
@@ -165,7 +165,44 @@ def _build_fusion(ng):
     ng.links.new(_vmath(ng, "SCALE", premult, scale=per_alpha), o["Emission"])
 
 
+LH_SLOT_INPUTS = ("FL Low", "FL High", "FH Low", "FH High", "Colour", "Opacity")
+
+
+def _build_lh_region(ng):
+    """transfer.region_alpha_colour: MAX_LH_REGIONS rectangles over (FL, FH); alpha is the
+    largest opacity of the rectangles holding the sample, colour their opacity-weighted mean.
+    An unused slot has opacity 0."""
+    _socket(ng, "FL", "INPUT", default=0.0)
+    _socket(ng, "FH", "INPUT", default=0.0)
+    for n in range(1, MAX_LH_REGIONS + 1):
+        for name in LH_SLOT_INPUTS:
+            kind = "NodeSocketColor" if name == "Colour" else "NodeSocketFloat"
+            _socket(ng, f"R{n} {name}", "INPUT", kind=kind, default=0.0 if kind == "NodeSocketFloat" else None)
+    _socket(ng, "Alpha", "OUTPUT")
+    _socket(ng, "Colour", "OUTPUT", kind="NodeSocketColor")
+    i, o = _io(ng)
+    alpha = weight = premult = None
+    for n in range(1, MAX_LH_REGIONS + 1):
+        r = lambda name: i[f"R{n} {name}"]
+        # x >= lo is 1 - (x < lo); x <= hi is 1 - (x > hi): edges belong to the region.
+        tests = [_math(ng, "SUBTRACT", 1.0, _math(ng, "LESS_THAN", i["FL"], r("FL Low"))),
+                 _math(ng, "SUBTRACT", 1.0, _math(ng, "GREATER_THAN", i["FL"], r("FL High"))),
+                 _math(ng, "SUBTRACT", 1.0, _math(ng, "LESS_THAN", i["FH"], r("FH Low"))),
+                 _math(ng, "SUBTRACT", 1.0, _math(ng, "GREATER_THAN", i["FH"], r("FH High")))]
+        inside = _math(ng, "MULTIPLY", _math(ng, "MULTIPLY", tests[0], tests[1]),
+                       _math(ng, "MULTIPLY", tests[2], tests[3]))
+        w = _math(ng, "MULTIPLY", inside, _math(ng, "ADD", r("Opacity"), 0.0, clamp=True))
+        c = _vmath(ng, "SCALE", r("Colour"), scale=w)
+        alpha = w if alpha is None else _math(ng, "MAXIMUM", alpha, w)
+        weight = w if weight is None else _math(ng, "ADD", weight, w)
+        premult = c if premult is None else _vmath(ng, "ADD", premult, c)
+    ng.links.new(alpha, o["Alpha"])
+    inv = _math(ng, "DIVIDE", 1.0, _math(ng, "MAXIMUM", weight, 1e-12))
+    ng.links.new(_vmath(ng, "SCALE", premult, scale=inv), o["Colour"])
+
+
 BUILDERS = {
+    "LH Region": _build_lh_region,
     "Spike TF": _build_spike,
     "Opacity to Extinction": _build_extinction,
     "In Grid": _build_in_grid,

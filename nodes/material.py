@@ -8,16 +8,20 @@ import bpy
 
 from . import groups
 
-MATERIAL_VERSION = 2  # 2: each modality masked to its own grid
+MATERIAL_VERSION = 3  # 2: each modality masked to its own grid; 3: LH regions
 MODALITIES = (("ct", "ct"), ("pet", "pet"))   # (property group name, grid name)
 SPIKE_INPUTS = (("Centre", "centre"), ("Left Width", "left_width"), ("Right Width", "right_width"),
                 ("Alpha Min", "alpha_min"), ("Alpha Max", "alpha_max"), ("Empty Below", "empty_below"))
 
 
-def _drive(socket, obj, data_path):
-    """Drive socket.default_value by a property of obj (a plain driver, no Python expression)."""
-    socket.driver_remove("default_value")
-    fc = socket.driver_add("default_value")
+def _drive(socket, obj, data_path, index=None):
+    """Drive socket.default_value (or one channel of it) by a property of obj (a plain
+    driver, no Python expression)."""
+    if index is None:
+        socket.driver_remove("default_value")
+        fc = socket.driver_add("default_value")
+    else:
+        fc = socket.driver_add("default_value", index)
     drv = fc.driver
     drv.type = "AVERAGE"
     var = drv.variables.new()
@@ -70,11 +74,13 @@ def build_study_material(obj) -> bpy.types.Material:
         _drive(lut.inputs["Low"], obj, f"petct.{prop}.window_lo")
         _drive(lut.inputs["High"], obj, f"petct.{prop}.window_hi")
         label = "CT" if prop == "ct" else "PET"
-        alpha = spike.outputs["Alpha"]
+        alpha, colour = spike.outputs["Alpha"], lut.outputs["Colour"]
+        if prop == props.lh_modality and "petct_lh" in obj:  # classified: FL/FH grids exist
+            alpha, colour = _lh_branch(nt, obj, prop, alpha, colour, y)
         if grid in index_maps:
             alpha = _mask_to_grid(nt, coords, alpha, index_maps[grid], f"{label} In Grid", y)
         nt.links.new(alpha, fusion.inputs[f"{label} Alpha"])
-        nt.links.new(lut.outputs["Colour"], fusion.inputs[f"{label} Colour"])
+        nt.links.new(colour, fusion.inputs[f"{label} Colour"])
     _drive(fusion.inputs["Ratio"], obj, "petct.fusion_ratio")
     _drive(fusion.inputs["Unit Distance mm"], obj, "petct.unit_distance_mm")
     emission = nt.nodes.new("ShaderNodeEmission")
@@ -93,7 +99,86 @@ def build_study_material(obj) -> bpy.types.Material:
     if mat.name not in [m.name for m in data.materials if m]:
         data.materials.clear()
         data.materials.append(mat)
+    drive_lh_regions(obj)
     return mat
+
+
+def _lh_branch(nt, obj, prop, spike_alpha, lut_colour, y):
+    """(alpha, colour) of the modality: the spike and LUT, or, with LH regions on, the LH
+    Region group over its FL/FH grids. The switch is a factor (0 or 1) set by
+    drive_lh_regions, so turning regions on or off needs no rebuild."""
+    attrs = []
+    for n, suffix in enumerate(("fl", "fh")):
+        a = nt.nodes.new("ShaderNodeAttribute")
+        a.attribute_name = f"{prop}_{suffix}"
+        a.name = a.label = f"{prop.upper()} {suffix.upper()} grid"
+        a.location = (-500, y - 150 - 150 * n)
+        attrs.append(a)
+    region = _group_node(nt, "LH Region", f"{prop.upper()} LH Region", -100, y - 450)
+    nt.links.new(attrs[0].outputs["Fac"], region.inputs["FL"])
+    nt.links.new(attrs[1].outputs["Fac"], region.inputs["FH"])
+    use = nt.nodes.new("ShaderNodeValue")
+    use.name = use.label = "Use LH Regions"
+    use.location = (-100, y - 650)
+    mix_a = nt.nodes.new("ShaderNodeMix")
+    mix_a.data_type = "FLOAT"
+    mix_c = nt.nodes.new("ShaderNodeMix")
+    mix_c.data_type = "RGBA"
+    mix_a.location, mix_c.location = (150, y - 100), (150, y - 300)
+    for mix, a, b in ((mix_a, spike_alpha, region.outputs["Alpha"]),
+                      (mix_c, lut_colour, region.outputs["Colour"])):
+        nt.links.new(use.outputs[0], mix.inputs["Factor"])
+        kind = "FLOAT" if mix is mix_a else "RGBA"
+        nt.links.new(a, _mix_socket(mix, "A", kind))
+        nt.links.new(b, _mix_socket(mix, "B", kind))
+    return _mix_socket(mix_a, "Result", "FLOAT", out=True), _mix_socket(mix_c, "Result", "RGBA", out=True)
+
+
+def _mix_socket(node, name, kind, out=False):
+    """The Mix node's socket of its data type (it has one per type, all named alike)."""
+    sockets = node.outputs if out else node.inputs
+    for sock in sockets:
+        if sock.name == name and sock.enabled and (sock.type == "VALUE") == (kind == "FLOAT"):
+            return sock
+    raise KeyError(name)
+
+
+def drive_lh_regions(obj):
+    """Point the LH Region slots at the study's regions (drivers, so edits and keyframes
+    reach the render); unused slots get opacity 0. The switch follows lh_enabled when there
+    are regions and is 0 otherwise. Call after regions are added or removed."""
+    from ..addon.core.transfer import MAX_LH_REGIONS
+    mat = obj.data.materials[0] if obj.data.materials else None
+    if mat is None:
+        return
+    props = obj.petct
+    nodes = mat.node_tree.nodes
+    region = nodes.get(f"{props.lh_modality.upper()} LH Region")
+    use = nodes.get("Use LH Regions")
+    if region is None or use is None:
+        return
+    count = min(len(props.lh_regions), MAX_LH_REGIONS)
+    for n in range(MAX_LH_REGIONS):
+        for name, path in (("FL Low", "fl_lo"), ("FL High", "fl_hi"), ("FH Low", "fh_lo"),
+                           ("FH High", "fh_hi"), ("Opacity", "opacity"), ("Colour", "colour")):
+            sock = region.inputs[f"R{n + 1} {name}"]
+            if name == "Colour":
+                sock.driver_remove("default_value")
+                if n < count:
+                    for ch in range(3):
+                        _drive(sock, obj, f"petct.lh_regions[{n}].colour[{ch}]", index=ch)
+                continue
+            if n < count:
+                _drive(sock, obj, f"petct.lh_regions[{n}].{path}")
+            else:
+                sock.driver_remove("default_value")
+                sock.default_value = 0.0
+    out = use.outputs[0]
+    out.driver_remove("default_value")
+    if count:
+        _drive(out, obj, "petct.lh_enabled")
+    else:
+        out.default_value = 0.0
 
 
 def _mask_to_grid(nt, coords, alpha, index_map, name, y):

@@ -1,18 +1,22 @@
-"""LH classification of the active study, with its histogram shown as a Blender image."""
+"""LH classification of the active study, with its histogram shown as a Blender image.
+
+From the UI the classification runs in a worker thread with progress; Esc cancels and
+leaves the study as it was (operators/common.py JobOperator).
+"""
 import os
 
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
-from ..addon.core.errors import InputError
-from .common import StudyOperator
+from .common import JobOperator, StudyOperator
 
 
-class PETCT_OT_classify_lh(StudyOperator, bpy.types.Operator):
-    """Find boundaries by LH histogram (FL/FH along the gradient) and propose a 2D transfer function"""
+class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
+    """Find boundaries by LH histogram (FL/FH along the gradient) and propose a 2D transfer function (Esc cancels)"""
     bl_idname = "petct.classify_lh"
     bl_label = "Classify (LH)"
     bl_options = {"REGISTER", "UNDO"}
+    what = "LH classification"
 
     method: EnumProperty(name="Method", default="region", items=[
         ("region", "Region Space", "Inner/boundary by neighbourhood deviation (paper eq. 3-5)"),
@@ -20,29 +24,70 @@ class PETCT_OT_classify_lh(StudyOperator, bpy.types.Operator):
     modality: EnumProperty(name="Modality", default="ct", items=[("ct", "CT", ""), ("pet", "PET", "")])
     depth_groups: IntProperty(name="Depth Groups", min=1, max=16, default=1)
 
-    def execute(self, context):
+    def _paths(self, obj):
+        vdb_path = bpy.path.abspath(obj.data.filepath)
+        return vdb_path, os.path.splitext(vdb_path)[0] + f"_lh_{self.modality}.png"
+
+    def prepare(self, context):
+        from ..addon import commands, study
+        obj = context.active_object
+        commands.check_lh_request(obj, self.method, self.modality)
+        grid = commands.lh_source_grid(study.study_grids(obj), self.modality)  # read on the main thread
+        method, groups = self.method, self.depth_groups
+        return lambda progress: commands.classify_grids(grid, method, groups, progress)
+
+    def apply(self, context, computed):
         from ..addon import commands
         obj = context.active_object
-        vdb_path = bpy.path.abspath(obj.data.filepath)
-        image_path = os.path.splitext(vdb_path)[0] + f"_lh_{self.modality}.png"
-        wm = context.window_manager
-        wm.progress_begin(0, 100)
-        try:
-            record = commands.classify_object(obj, self.method, self.modality, self.depth_groups,
-                                              vdb_path, image_path,
-                                              progress=lambda f: wm.progress_update(int(100 * f)))
-        except (InputError, OSError, ValueError) as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        finally:
-            wm.progress_end()
+        vdb_path, image_path = self._paths(obj)
+        record = commands.apply_classification(obj, self.modality, self.method, computed, vdb_path, image_path)
         name = os.path.basename(image_path)
         image = bpy.data.images.get(name)
         if image is None:
             image = bpy.data.images.load(image_path)
         else:
             image.reload()
+        obj["petct_lh_image"] = image.name   # the panel shows it
         n = sum(1 for r in record["regions"] if r["kind"] == "boundary")
         self.report({"INFO"}, f"LH: {record['boundary_fraction']:.1%} boundary voxels, "
                               f"{n} boundary regions proposed; histogram image {name}")
+        return {"FINISHED"}
+
+
+class PETCT_OT_lh_region_add(StudyOperator, bpy.types.Operator):
+    """Add a region to the LH transfer function (a rectangle in FL, FH)"""
+    bl_idname = "petct.lh_region_add"
+    bl_label = "Add LH Region"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..addon.core.transfer import MAX_LH_REGIONS
+        from ..nodes.material import drive_lh_regions
+        props = context.active_object.petct
+        if len(props.lh_regions) >= MAX_LH_REGIONS:
+            self.report({"ERROR"}, f"at most {MAX_LH_REGIONS} LH regions render")
+            return {"CANCELLED"}
+        item = props.lh_regions.add()
+        mod = getattr(props, props.lh_modality)
+        item.fl_lo, item.fl_hi = mod.window_lo, mod.window_hi
+        item.fh_lo, item.fh_hi = mod.window_lo, mod.window_hi
+        props.lh_active_region = len(props.lh_regions) - 1
+        drive_lh_regions(context.active_object)
+        return {"FINISHED"}
+
+
+class PETCT_OT_lh_region_remove(StudyOperator, bpy.types.Operator):
+    """Remove the active LH region"""
+    bl_idname = "petct.lh_region_remove"
+    bl_label = "Remove LH Region"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..nodes.material import drive_lh_regions
+        props = context.active_object.petct
+        if not 0 <= props.lh_active_region < len(props.lh_regions):
+            return {"CANCELLED"}
+        props.lh_regions.remove(props.lh_active_region)
+        props.lh_active_region = max(0, min(props.lh_active_region, len(props.lh_regions) - 1))
+        drive_lh_regions(context.active_object)
         return {"FINISHED"}

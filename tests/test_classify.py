@@ -73,3 +73,89 @@ def test_operator_reports_a_missing_grid_and_changes_nothing(study_blend):
         assert obj.data.filepath == path and "petct_lh" not in obj
     finally:
         os.rename(bpy.path.abspath(path) + ".away", bpy.path.abspath(path))
+
+
+@pytest.fixture(scope="module")
+def classified(study_blend, tmp_path_factory):
+    """The phantom study classified (gradient criterion), CT only in the fusion."""
+    from petct_fusion.addon import commands
+    out = str(tmp_path_factory.mktemp("classified") / "lh.blend")
+    commands.classify_study(study_blend, out, method="gradient")
+    return out
+
+
+def _open_ct_only(blend):
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(blend)
+    obj = study.find_study(scene)
+    obj.petct.fusion_ratio = 0.0
+    return scene, obj
+
+
+def test_classified_study_renders_its_regions_alike_in_every_renderer(classified):
+    """The LH regions through the LH Region node group (Cycles, EEVEE), the preview shader's
+    LH variant and the reference, on the same camera."""
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.core.imageio import compare
+    scene, obj = _open_ct_only(classified)
+    p = obj.petct
+    assert p.lh_enabled and p.lh_modality == "ct" and 0 < len(p.lh_regions) <= 8
+    assert any(r.kind == "boundary" and r.opacity > 0 for r in p.lh_regions)
+    ref, _ = commands.render_image(scene, "reference", (48, 48))
+    assert ref.max() > 0.2
+    # Measured: 0.025, 0.038, 0.056 (Cycles: the stochastic grid lookups of the README at
+    # hard region edges, as with opaque spikes).
+    for engine, samples, bound in (("preview", None, 0.035), ("eevee", 1, 0.05), ("cycles", 32, 0.07)):
+        image, _ = commands.render_image(scene, engine, (48, 48), samples)
+        assert compare(image, ref)["rmse"] <= bound, engine
+    p.lh_enabled = False
+    spike_only, _ = commands.render_image(scene, "reference", (48, 48))
+    assert compare(spike_only, ref)["rmse"] > 0.05
+
+
+def test_region_edits_reach_the_node_inputs_and_the_preview(classified):
+    bpy = pytest.importorskip("bpy")
+    from petct_fusion.addon import commands
+    scene, obj = _open_ct_only(classified)
+    p = obj.petct
+    mat = obj.data.materials[0]
+
+    def evaluated(name):
+        """The node as the renderers see it: drivers are applied to the evaluated copy."""
+        return mat.evaluated_get(bpy.context.evaluated_depsgraph_get()).node_tree.nodes[name]
+    r = p.lh_regions[1]
+    r.opacity, r.fl_lo, r.colour = 0.7, -123.0, (0.1, 0.2, 0.3)
+    bpy.context.view_layer.update()
+    node = evaluated("CT LH Region")
+    assert node.inputs["R2 Opacity"].default_value == pytest.approx(0.7)
+    assert node.inputs["R2 FL Low"].default_value == pytest.approx(-123.0)
+    assert tuple(node.inputs["R2 Colour"].default_value)[:3] == pytest.approx((0.1, 0.2, 0.3))
+    if len(p.lh_regions) < 8:   # unused slots are off
+        assert node.inputs[f"R{len(p.lh_regions) + 1} Opacity"].default_value == 0.0
+    for enabled in (False, True):   # the switch follows lh_enabled
+        p.lh_enabled = enabled
+        bpy.context.view_layer.update()
+        assert evaluated("Use LH Regions").outputs[0].default_value == float(enabled)
+    # The preview follows the same properties: zero every opacity and the study vanishes.
+    before, _ = commands.render_image(scene, "preview", (32, 32))
+    for region in p.lh_regions:
+        region.opacity = 0.0
+    after, _ = commands.render_image(scene, "preview", (32, 32))
+    assert before.max() > 0.1 and after.max() < 1e-6
+
+
+def test_region_operators_add_and_remove(classified):
+    bpy = pytest.importorskip("bpy")
+    scene, obj = _open_ct_only(classified)
+    p = obj.petct
+    n = len(p.lh_regions)
+    with bpy.context.temp_override(active_object=obj, object=obj):
+        p.lh_active_region = 0
+        assert bpy.ops.petct.lh_region_remove() == {"FINISHED"}
+        assert len(p.lh_regions) == n - 1
+        assert bpy.ops.petct.lh_region_add() == {"FINISHED"}
+        assert len(p.lh_regions) == n
+        while len(p.lh_regions) < 8:
+            bpy.ops.petct.lh_region_add()
+        with pytest.raises(RuntimeError, match="at most 8"):
+            bpy.ops.petct.lh_region_add()

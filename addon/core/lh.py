@@ -110,36 +110,20 @@ def region_deviation(values: np.ndarray, radius: int = 1) -> tuple[np.ndarray, n
     m = box_mean(v, radius)
     p = np.pad(v, radius, mode="edge")
     dev = np.zeros(v.shape, dtype=np.float32)
+    tmp = np.empty(v.shape, dtype=np.float32)   # one scratch volume: no temporaries per shift
     size = 2 * radius + 1
     nx, ny, nz = v.shape
     for i in range(size):
         for j in range(size):
             for k in range(size):
-                dev += np.abs(p[i:i + nx, j:j + ny, k:k + nz] - m)
-    return m, dev / np.float32(size ** 3)
+                np.subtract(p[i:i + nx, j:j + ny, k:k + nz], m, out=tmp)
+                np.abs(tmp, out=tmp)
+                dev += tmp
+    dev /= np.float32(size ** 3)
+    return m, dev
 
 
 # ---------------------------------------------------------------- tracking
-
-def trilinear(volume: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Trilinear samples at index-space points (N, 3), clamped to the volume."""
-    shape = np.array(volume.shape)
-    q = np.clip(points, 0.0, shape - 1.0)
-    i0 = np.minimum(np.floor(q).astype(np.int64), np.maximum(shape - 2, 0))
-    f = q - i0
-    out = np.zeros(len(q), dtype=np.float64)
-    for dx in (0, 1):
-        wx = f[:, 0] if dx else 1.0 - f[:, 0]
-        ix = np.minimum(i0[:, 0] + dx, shape[0] - 1)
-        for dy in (0, 1):
-            wy = f[:, 1] if dy else 1.0 - f[:, 1]
-            iy = np.minimum(i0[:, 1] + dy, shape[1] - 1)
-            for dz in (0, 1):
-                wz = f[:, 2] if dz else 1.0 - f[:, 2]
-                iz = np.minimum(i0[:, 2] + dz, shape[2] - 1)
-                out += wx * wy * wz * volume[ix, iy, iz]
-    return out
-
 
 @dataclass
 class TrackSettings:
@@ -148,37 +132,73 @@ class TrackSettings:
     epsilon: float | None = None     # gradient magnitude where a track stops (default: the threshold)
 
 
+def packed_field(values: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """(nx, ny, nz, 4) float32: the gradient (3) and the value side by side, so one
+    trilinear lookup gathers all four at each corner (16 contiguous bytes)."""
+    field = np.empty(values.shape + (4,), dtype=np.float32)
+    field[..., :3] = np.moveaxis(grad, 0, -1)
+    field[..., 3] = values
+    return field
+
+
+def trilinear_packed(field: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Trilinear samples (N, 4) of a packed field at index-space points, clamped to it."""
+    shape = np.array(field.shape[:3])
+    q = np.clip(points, 0.0, shape - 1.0)
+    i0 = np.minimum(np.floor(q).astype(np.int64), np.maximum(shape - 2, 0))
+    f = (q - i0).astype(np.float32)
+    flat = field.reshape(-1, 4)
+    stride = np.array([shape[1] * shape[2], shape[2], 1])
+    base = i0 @ stride
+    step = [np.where(i0[:, a] + 1 < shape[a], stride[a], 0) for a in range(3)]  # 1-voxel axes
+    out = np.zeros((len(q), 4), dtype=np.float32)
+    for dx in (0, 1):
+        wx = f[:, 0] if dx else 1.0 - f[:, 0]
+        for dy in (0, 1):
+            wy = wx * (f[:, 1] if dy else 1.0 - f[:, 1])
+            for dz in (0, 1):
+                w = wy * (f[:, 2] if dz else 1.0 - f[:, 2])
+                out += w[:, None] * flat[base + dx * step[0] + dy * step[1] + dz * step[2]]
+    return out
+
+
 def track(values: np.ndarray, grad: np.ndarray, spacing_mm, seeds: np.ndarray, direction: float,
-          epsilon: float, settings: TrackSettings) -> np.ndarray:
+          epsilon: float, settings: TrackSettings, progress=None, field=None) -> np.ndarray:
     """Value where tracks from `seeds` (N, 3 index points) along +/- the gradient stop.
-    Heun's method on dx/ds = g/|g| in mm, converted to index units per axis."""
+    Heun's method on dx/ds = g/|g| in mm, converted to index units per axis. `field` is
+    packed_field(values, grad) when the caller has it already. `progress(fraction)` is
+    called after each step (raising from it cancels)."""
+    field = packed_field(values, grad) if field is None else field
     spacing = np.asarray(spacing_mm, float)
     shape = np.array(values.shape, float)
     pos = seeds.astype(np.float64).copy()
-    value = trilinear(values, pos)
+    here = trilinear_packed(field, pos)       # (g, value) at each track's current point
+    value = here[:, 3].astype(np.float64)
     alive = np.ones(len(pos), dtype=bool)
-    last_mag = np.full(len(pos), -np.inf)  # no previous step yet
-    falling = np.zeros(len(pos), dtype=bool)   # |g| has started to fall along the track
+    last_mag = np.full(len(pos), -np.inf)     # no previous step yet
+    falling = np.zeros(len(pos), dtype=bool)  # |g| has started to fall along the track
     h = settings.step_mm
 
-    def velocity(p):
-        g = np.stack([trilinear(grad[a], p) for a in range(3)], axis=1)
+    def velocity(sample):
+        g = sample[:, :3].astype(np.float64)
         mag = np.linalg.norm(g, axis=1)
         unit = np.where(mag[:, None] > 0, g / np.maximum(mag, 1e-30)[:, None], 0.0)
         return direction * unit / spacing, mag   # index units per mm of path
 
-    for _ in range(settings.max_steps):
+    for step in range(settings.max_steps):
         idx = np.nonzero(alive)[0]
         if not len(idx):
             break
+        if progress is not None:
+            progress(step / settings.max_steps)
         p = pos[idx]
-        k1, mag = velocity(p)
+        k1, mag = velocity(here[idx])
         stop = mag < epsilon
-        p_mid = p + h * k1
-        k2, _ = velocity(p_mid)
+        k2, _ = velocity(trilinear_packed(field, p + h * k1))
         p_new = p + 0.5 * h * (k1 + k2)
         outside = np.any((p_new < 0) | (p_new > shape - 1), axis=1)
-        v_new = trilinear(values, p_new)
+        there = trilinear_packed(field, p_new)  # the next step's start, if the track goes on
+        v_new = there[:, 3].astype(np.float64)
         # Monotonic: up the gradient the value must rise, down it must fall.
         not_monotonic = direction * (v_new - value[idx]) <= 0
         # Past the plateau: |g| fell and now rises again (the next boundary's slope).
@@ -189,6 +209,7 @@ def track(values: np.ndarray, grad: np.ndarray, spacing_mm, seeds: np.ndarray, d
         move = ~ends
         pos[idx[move]] = p_new[move]
         value[idx[move]] = v_new[move]
+        here[idx[move]] = there[move]
         alive[idx[ends]] = False
     return value
 
@@ -221,7 +242,8 @@ class LHResult:
 
 def _noise_scale(values: np.ndarray) -> float:
     """Robust noise estimate: median absolute deviation of first differences / 0.6745 / sqrt 2."""
-    d = np.diff(values, axis=0).ravel()
+    step = max(1, int(values.shape[2] // 32)) if values.ndim == 3 else 1
+    d = np.diff(values[:, :, ::step] if values.ndim == 3 else values, axis=0).ravel()  # 32 slices suffice
     d = d[np.isfinite(d)]
     if not d.size:
         return 0.0
@@ -288,9 +310,10 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> L
     seeds = np.argwhere(boundary).astype(np.float64)
     eps = s.track.epsilon if s.track.epsilon is not None else g_thr
     if len(seeds):
-        low = track(values, grad, spacing, seeds, -1.0, eps, s.track)
+        field = packed_field(values, grad)
+        low = track(values, grad, spacing, seeds, -1.0, eps, s.track, lambda f: report(0.5 + 0.25 * f), field)
         report(0.75)
-        high = track(values, grad, spacing, seeds, +1.0, eps, s.track)
+        high = track(values, grad, spacing, seeds, +1.0, eps, s.track, lambda f: report(0.75 + 0.25 * f), field)
         b = tuple(seeds.astype(np.int64).T)
         fl[b], fh[b] = np.minimum(low, high), np.maximum(low, high)
     report(1.0)
@@ -396,10 +419,17 @@ _PALETTE = [(0.9, 0.3, 0.2), (0.2, 0.6, 0.9), (0.95, 0.8, 0.2), (0.4, 0.85, 0.4)
             (0.8, 0.4, 0.9), (0.95, 0.55, 0.2), (0.3, 0.9, 0.85), (0.9, 0.9, 0.9)]
 
 
+MATERIAL_OPACITY = 0.0    # materials listed (editable) but clear: the boundaries are what LH adds
+BOUNDARY_OPACITY = 0.3
+MAX_MATERIALS = 4
+
+
 def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
             min_fraction: float = 0.02) -> list[Region]:
     """Materials as peaks on the diagonal, boundaries as off-diagonal clusters: each peak
-    of the smoothed log histogram becomes a rectangle reaching halfway to the next peaks."""
+    of the smoothed log histogram becomes a rectangle reaching halfway to the next peaks.
+    At most `max_regions` in all (the renderers' slots): the MAX_MATERIALS strongest
+    materials, then the strongest boundaries."""
     fl, fh = result.fl.ravel(), result.fh.ravel()
     lo, hi = float(fl.min()), float(fh.max())
     if not hi > lo:
@@ -415,25 +445,45 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
     d_peaks = [i for i in range(bins) if diag[i] > 0 and diag[i] >= diag[max(i - 1, 0)]
                and diag[i] >= diag[min(i + 1, bins - 1)] and diag[i] >= min_fraction * diag.max()]
     d_peaks = _merge_close(d_peaks, diag, 3)
+    d_peaks = sorted(sorted(d_peaks, key=lambda i: -diag[i])[:MAX_MATERIALS])
     for n, i in enumerate(d_peaks):
         prev = d_peaks[n - 1] if n else None
         nxt = d_peaks[n + 1] if n + 1 < len(d_peaks) else None
         a = centres[i] - (centres[i] - centres[prev]) / 2 if prev is not None else lo
         b = centres[i] + (centres[nxt] - centres[i]) / 2 if nxt is not None else hi
         sel = (fl == fh) & (fl >= a) & (fl <= b)
-        regions.append(Region("material", (a, b), (a, b), _PALETTE[len(regions) % 8], 0.05, int(sel.sum())))
+        opacity = 0.0 if n == 0 else MATERIAL_OPACITY   # the lowest (air, background) always clear
+        regions.append(Region("material", (a, b), (a, b), _PALETTE[len(regions) % 8], opacity, int(sel.sum())))
     # Boundaries: off-diagonal peaks (FH > FL).
     off = np.where(diag_band | (np.subtract.outer(np.arange(bins), np.arange(bins)) > 0), 0.0, smooth)
     peaks = _peaks(off, min_fraction)
-    peaks = sorted(peaks.tolist(), key=lambda ij: -off[ij[0], ij[1]])[:max_regions]
+    # A boundary lies between two materials: a peak whose FL and FH fall in the same
+    # material's interval is noise or texture within that material (air's noise in a CT).
+    spans = [r.fl for r in regions]
+
+    def material_of(v):
+        return next((n for n, (a, b) in enumerate(spans) if a <= v <= b), None)
+    peaks = [(i, j) for i, j in peaks.tolist()
+             if not spans or material_of(centres[i]) != material_of(centres[j])]
+    peaks = sorted(peaks, key=lambda ij: -off[ij[0], ij[1]])[:max(max_regions - len(regions), 0)]
     for i, j in peaks:
         w = 3
         a0, a1 = edges[max(i - w, 0)], edges[min(i + w + 1, bins)]
         b0, b1 = edges[max(j - w, 0)], edges[min(j + w + 1, bins)]
         sel = result.boundary.ravel() & (fl >= a0) & (fl <= a1) & (fh >= b0) & (fh <= b1)
         regions.append(Region("boundary", (float(a0), float(a1)), (float(b0), float(b1)),
-                              _PALETTE[len(regions) % 8], 0.3, int(sel.sum())))
-    return regions
+                              _PALETTE[len(regions) % 8], BOUNDARY_OPACITY, int(sel.sum())))
+    return [_pad_ends(r, lo, hi, (hi - lo) / bins) for r in regions]
+
+
+def _pad_ends(region: Region, lo: float, hi: float, pad: float) -> Region:
+    """Rectangles that reach the data's lowest or highest value reach a bin beyond it: a
+    GPU's filtered sample of a plateau at exactly that value can land a rounding error
+    outside, and an edge there would make the renderers disagree."""
+    def grow(a, b):
+        return (a - pad if a <= lo else a, b + pad if b >= hi else b)
+    return Region(region.kind, grow(*region.fl), grow(*region.fh), region.colour, region.opacity,
+                  region.voxels)
 
 
 def _merge_close(peaks, heights, min_gap):

@@ -154,3 +154,60 @@ def make_phantom(ct_spacing_mm=(1.0, 1.0, 1.0), pet_spacing_mm=(4.0, 4.0, 4.0), 
     pet = Grid(suv, scaled_affine(pet_sp, pet_origin), "PT", "SUVbw",
                background=DEFAULT_BACKGROUND["PT"], empty_below=DEFAULT_EMPTY_BELOW["PT"])
     return Phantom(ct, pet, sphere_centres_mm(), ratio)
+
+
+# ---------------------------------------------------------------- a head: PET brain in a CT skull
+
+HEAD_SEMI_AXES_MM = (72.0, 92.0, 88.0)   # left-right, anterior-posterior, inferior-superior
+SKULL_MM = (5.0, 11.0)                    # the skull from 5 to 11 mm inside the skin surface
+
+
+def _ellipsoid_depth_mm(x, y, z, semi_axes):
+    """Approximate depth (mm) below the ellipsoid's surface (negative outside)."""
+    r = np.sqrt((x / semi_axes[0]) ** 2 + (y / semi_axes[1]) ** 2 + (z / semi_axes[2]) ** 2)
+    return (1.0 - r) * min(semi_axes)
+
+
+def head_phantom(ct_spacing_mm=(1.5, 1.5, 1.5), pet_spacing_mm=(3.0, 3.0, 3.0), seed=0):
+    """CT: a scalp of soft tissue (40 HU) over a skull (1200 HU) around the brain (35 HU),
+    with lateral ventricles (5 HU), in air; PET (SUVbw): cortex 8 (the 6 mm under the skull),
+    white matter 3, ventricles 0.3, scalp 0.8, blurred to the scanner's resolution. For the
+    paper's figure of PET brain in CT skull; (CT grid, PET grid)."""
+    rng = np.random.default_rng(seed)
+    half = np.array(HEAD_SEMI_AXES_MM) + 8.0
+
+    def axes(spacing):
+        sp = np.asarray(spacing, float)
+        n = np.ceil(2 * half / sp).astype(int) + 1
+        origin = -(n - 1) * sp / 2
+        grid_axes = [origin[a] + sp[a] * np.arange(n[a]) for a in range(3)]
+        return np.meshgrid(*grid_axes, indexing="ij"), origin, sp
+
+    def tissue_depth(x, y, z):
+        return _ellipsoid_depth_mm(x, y, z, HEAD_SEMI_AXES_MM)
+
+    def ventricles(x, y, z):
+        return sum(((x - s) / 9.0) ** 2 + ((y + 5.0) / 30.0) ** 2 + ((z - 10.0) / 14.0) ** 2 < 1 for s in (-12.0, 12.0))
+
+    (x, y, z), ct_origin, ct_sp = axes(ct_spacing_mm)
+    d = tissue_depth(x, y, z)
+    hu = np.where(d < 0, -1000.0, 40.0)
+    hu = np.where((d >= SKULL_MM[0]) & (d < SKULL_MM[1]), 1200.0, hu)
+    hu = np.where(d >= SKULL_MM[1], 35.0, hu)
+    hu = np.where((d >= SKULL_MM[1]) & (ventricles(x, y, z) > 0), 5.0, hu)
+    # Blur relative to air: the blur's zero padding must be air, not water.
+    hu = gaussian_blur((hu + 1000.0).astype(np.float32), (0.6, 0.6, 0.6)) - 1000.0
+    hu = (hu + rng.normal(0, CT_NOISE_HU, hu.shape)).astype(np.float32)
+    ct = Grid(hu, scaled_affine(ct_sp, ct_origin), "CT", "HU",
+              background=DEFAULT_BACKGROUND["CT"], empty_below=DEFAULT_EMPTY_BELOW["CT"])
+    (x, y, z), pet_origin, pet_sp = axes(pet_spacing_mm)
+    d = tissue_depth(x, y, z)
+    suv = np.where(d < 0, 0.0, np.where(d < SKULL_MM[0], 0.8, 0.0))
+    brain = d >= SKULL_MM[1]
+    suv = np.where(brain, np.where(d < SKULL_MM[1] + 6.0, 8.0, 3.0), suv)
+    suv = np.where(brain & (ventricles(x, y, z) > 0), 0.3, suv)
+    suv = gaussian_blur(suv.astype(np.float32), (PET_FWHM_MM / 2.3548) / pet_sp)
+    suv = np.clip(suv + rng.normal(0, 0.2, suv.shape) * np.sqrt(np.maximum(suv, 0) / 8.0), 0, None)
+    pet = Grid(suv.astype(np.float32), scaled_affine(pet_sp, pet_origin), "PT", "SUVbw",
+               background=DEFAULT_BACKGROUND["PT"], empty_below=DEFAULT_EMPTY_BELOW["PT"])
+    return ct, pet

@@ -12,7 +12,8 @@ import numpy as np
 
 from .camera import CameraModel
 from .grid import Grid
-from .transfer import FusionParams, ModalityStyle, extinction_per_m, fuse, lut_colour, spike_alpha
+from .transfer import (FusionParams, ModalityStyle, extinction_per_m, fuse, lut_colour, region_alpha_colour,
+                       spike_alpha)
 
 TRANSMITTANCE_CUTOFF = 1e-6  # rays this opaque are finished (error <= 1e-6 of the background)
 # A grid's extent: its voxel centres' box grown by this many voxels on every side (SPEC 1:
@@ -88,8 +89,10 @@ def default_step_m(grids: list[Grid]) -> float:
 
 
 def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: CameraModel,
-           step_m: float | None = None, background=(0.0, 0.0, 0.0)) -> np.ndarray:
-    """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top."""
+           step_m: float | None = None, background=(0.0, 0.0, 0.0), lh: dict | None = None) -> np.ndarray:
+    """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top.
+    `lh` maps a modality ("CT" or "PT") to its (FL, FH) grids: where that modality's style
+    has LH regions, they give its opacity and colour (region_alpha_colour)."""
     grids = [(g, s) for g, s in ((ct, params.ct), (pet, params.pet)) if g is not None]
     if not grids:
         raise ValueError("nothing to render: no CT and no PET grid")
@@ -98,6 +101,8 @@ def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: Came
         raise ValueError("ray-marching step must be > 0")
     origins, dirs, near, far = camera.rays()
     samplers = [GridSampler(g) for g, _ in grids]
+    lh_samplers = {g.modality: tuple(GridSampler(x) for x in (lh or {})[g.modality])
+                   for g, style in grids if style.regions and g.modality in (lh or {})}
     t0 = np.full(len(origins), np.inf)
     t1 = np.full(len(origins), -np.inf)
     for s in samplers:
@@ -119,7 +124,11 @@ def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: Came
         pts = origins[live] + dirs[live] * t[:, None]
         per_mod = {}
         for sampler, (g, style) in zip(samplers, grids):
-            alpha, colour = modality_alpha_colour(sampler.sample(pts), g, style)
+            if g.modality in lh_samplers:
+                fl_s, fh_s = lh_samplers[g.modality]
+                alpha, colour = region_alpha_colour(fl_s.sample(pts), fh_s.sample(pts), style.regions)
+            else:
+                alpha, colour = modality_alpha_colour(sampler.sample(pts), g, style)
             per_mod[g.modality] = (np.where(sampler.inside(pts), alpha, 0.0), colour)
         zero = (np.zeros(len(live)), np.zeros((len(live), 3)))
         a_ct, c_ct = per_mod.get("CT", zero)

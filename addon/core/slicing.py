@@ -47,6 +47,21 @@ QUALITIES = {
 }
 
 
+# LH regions select FL/FH intervals; FL and FH jump by the whole contrast from one voxel to
+# the next (an inner voxel's FL is its value, its boundary neighbour's is the lower
+# material's), so a region's membership changes within a voxel and needs more samples than
+# a spike over smooth values. Measured on the 4 mm phantom against the reference (48x48):
+# RMSE 0.060 / 0.042 / 0.025 / 0.019 at 1 / 2 / 4 / 8 planes per voxel.
+LH_PLANES_FACTOR = 4
+
+
+def lh_quality(q: "Quality") -> "Quality":
+    """The quality for drawing LH regions: LH_PLANES_FACTOR times the planes (and cap)."""
+    from dataclasses import replace
+    return replace(q, name=f"{q.name}+lh", planes_per_voxel=q.planes_per_voxel * LH_PLANES_FACTOR,
+                   max_planes=q.max_planes * LH_PLANES_FACTOR)
+
+
 def quality(name_or_quality) -> Quality:
     if isinstance(name_or_quality, Quality):
         return name_or_quality

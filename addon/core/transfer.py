@@ -11,6 +11,7 @@ import numpy as np
 
 ALPHA_CLAMP = 1.0 - 1e-6  # SPEC 4: opaque TFs give a large, finite extinction
 WIDTH_EPS = 1e-6          # node groups divide by max(width, WIDTH_EPS); see spike_alpha
+MAX_LH_REGIONS = 8        # region slots of the LH Region node group and the preview shader
 
 
 @dataclass
@@ -33,12 +34,25 @@ class SpikeTF:
 
 
 @dataclass
+class LHRegionTF:
+    """One rectangle of the 2D transfer function over (FL, FH), the LH classification."""
+    fl_lo: float
+    fl_hi: float
+    fh_lo: float
+    fh_hi: float
+    colour: tuple = (1.0, 1.0, 1.0)   # linear RGB
+    opacity: float = 0.3              # per unit distance, as the spike's alpha
+
+
+@dataclass
 class ModalityStyle:
-    """How one modality looks: its spike, lookup table and colour window."""
+    """How one modality looks: its spike, lookup table and colour window. With LH regions
+    (and the modality's FL/FH grids) the regions give its opacity and colour instead."""
     spike: SpikeTF
     lut: str = "grayscale"
     window_lo: float = 0.0
     window_hi: float = 1.0
+    regions: tuple = ()               # of LHRegionTF, at most MAX_LH_REGIONS
 
 
 @dataclass
@@ -55,7 +69,8 @@ class FusionParams:
     @classmethod
     def from_dict(cls, d: dict) -> "FusionParams":
         def style(s):
-            return ModalityStyle(SpikeTF(**s["spike"]), s["lut"], s["window_lo"], s["window_hi"])
+            regions = tuple(LHRegionTF(**r) for r in s.get("regions", ()))
+            return ModalityStyle(SpikeTF(**s["spike"]), s["lut"], s["window_lo"], s["window_hi"], regions)
         return cls(style(d["ct"]), style(d["pet"]), d["ratio"], d["unit_distance_mm"])
 
 
@@ -136,3 +151,24 @@ def fuse(alpha_ct, rgb_ct, alpha_pet, rgb_pet, ratio: float):
     safe = np.where(alpha_f > 0, alpha_f, 1.0)
     colour = np.where(alpha_f[..., None] > 0, premult / safe[..., None], 0.0)
     return alpha_f, colour
+
+
+def region_alpha_colour(fl, fh, regions):
+    """Opacity and colour of the 2D (FL, FH) transfer function. A sample belongs to each
+    rectangle that contains it (edges included); its opacity is the largest opacity of
+    those, its colour their opacity-weighted mean. Outside all, and for non-finite FL or FH,
+    the opacity is 0. Only the first MAX_LH_REGIONS regions count (the GPU has that many)."""
+    fl = np.asarray(fl, dtype=np.float64)
+    fh = np.asarray(fh, dtype=np.float64)
+    alpha = np.zeros(fl.shape)
+    weight = np.zeros(fl.shape)
+    premult = np.zeros(fl.shape + (3,))
+    with np.errstate(invalid="ignore"):
+        for r in tuple(regions)[:MAX_LH_REGIONS]:
+            inside = (fl >= r.fl_lo) & (fl <= r.fl_hi) & (fh >= r.fh_lo) & (fh <= r.fh_hi)
+            w = np.where(inside, float(np.clip(r.opacity, 0.0, 1.0)), 0.0)
+            alpha = np.maximum(alpha, w)
+            weight += w
+            premult += w[..., None] * np.asarray(r.colour, float)
+    colour = np.where(weight[..., None] > 0, premult / np.where(weight > 0, weight, 1.0)[..., None], 0.0)
+    return alpha, colour

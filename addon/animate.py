@@ -1,0 +1,170 @@
+"""Rendered animations: turntable, TF sweep, fusion sweep and clip fly-through (core/animation.py
+says what each frame changes), as PNG frames and an MP4 through Blender's FFmpeg.
+
+Each frame sets the study's properties (or the camera) and renders a still with the chosen
+engine, so a frame shows exactly what `render` shows for those settings. Frames already on
+disk are kept: an interrupted run resumes where it stopped. The study and its camera are
+restored afterwards.
+"""
+from __future__ import annotations
+
+import os
+import struct
+
+import bpy
+import numpy as np
+
+from . import bundled, commands, study
+from .core import animation
+from .core.errors import InputError
+
+ENGINES = ("cycles", "eevee", "preview", "reference")
+PREVIEW_ONLY_KINDS = ("clip",)   # box clipping is drawn by the preview only (see README)
+
+
+def animate_file(blend: str, kind: str, frames: int, out_dir: str, engine: str = "preview", size=None,
+                 samples=None, start=None, end=None, modality: str = "ct", axis: str = "y", fps: int = 24,
+                 mp4: bool = True, progress=None) -> dict:
+    scene = commands.open_blend(blend)
+    return animate_scene(scene, kind, frames, out_dir, engine, size, samples, start, end, modality, axis,
+                         fps, mp4, progress)
+
+
+def check_request(kind, frames, engine, modality, axis, fps):
+    if kind not in animation.KINDS:
+        raise InputError(f"unknown animation kind {kind!r}; choose one of {', '.join(animation.KINDS)}")
+    if engine not in ENGINES:
+        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if kind in PREVIEW_ONLY_KINDS and engine != "preview":
+        raise InputError(f"a {kind} animation needs --engine preview: box clipping is drawn by the preview only")
+    if frames < 1 or fps < 1:
+        raise InputError("--frames and --fps must be >= 1")
+    if modality not in ("ct", "pet") or axis not in animation.CLIP_AXES:
+        raise InputError("--modality is ct or pet, --axis x, y or z")
+
+
+def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, samples=None, start=None,
+                  end=None, modality="ct", axis="y", fps=24, mp4=True, progress=None) -> dict:
+    check_request(kind, frames, engine, modality, axis, fps)
+    obj = study.find_study(scene)
+    size = tuple(size or (scene.render.resolution_x, scene.render.resolution_y))
+    style = getattr(obj.petct, modality)
+    if kind == "tf-sweep":   # default sweep: the modality's window
+        start = style.window_lo if start is None else start
+        end = style.window_hi if end is None else end
+    values = animation.schedule(kind, frames, start, end)
+    settings = {"kind": kind, "frames": frames, "engine": engine, "size": list(size), "samples": samples,
+                "start": start, "end": end, "modality": modality, "axis": axis}
+    out_dir = os.path.abspath(out_dir)
+    todo = animation.prepare_folder(out_dir, settings)
+    saved = _save_state(scene, obj, modality)
+    try:
+        for n, index in enumerate(todo):
+            _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
+            image, _ = commands.render_image(scene, engine, size, samples)
+            _write_frame(image, out_dir, index)
+            if progress is not None:
+                progress((n + 1) / len(todo))
+    finally:
+        _restore_state(scene, obj, modality, saved)
+    paths = [os.path.join(out_dir, animation.frame_name(i)) for i in range(1, frames + 1)]
+    record = {"frames": paths[0].replace("0001", "####"), "count": frames, "rendered": len(todo),
+              "resumed_from": frames - len(todo), "kind": kind, "engine": engine, "size": list(size)}
+    if mp4:
+        movie = os.path.join(out_dir, f"{kind}.mp4")
+        encode_mp4(paths, movie, fps, size)
+        record.update(mp4=movie, fps=fps, duration_s=round(mp4_duration_s(movie), 3))
+    return record
+
+
+def _save_state(scene, obj, modality):
+    p = obj.petct
+    return {"camera": np.array(scene.camera.matrix_world), "centre": getattr(p, modality).centre,
+            "ratio": p.fusion_ratio, "clip_min": tuple(p.clip_min),
+            "study_centre": np.mean([obj.matrix_world @ _vec(c) for c in obj.bound_box], axis=0)}
+
+
+def _vec(c):
+    from mathutils import Vector
+    return Vector(c)
+
+
+def _restore_state(scene, obj, modality, saved):
+    from mathutils import Matrix
+    p = obj.petct
+    scene.camera.matrix_world = Matrix(saved["camera"].tolist())
+    getattr(p, modality).centre = saved["centre"]
+    p.fusion_ratio = saved["ratio"]
+    p.clip_min = saved["clip_min"]
+
+
+def _apply(scene, obj, kind, value, modality, axis, saved):
+    from mathutils import Matrix
+    p = obj.petct
+    if kind == "turntable":
+        scene.camera.matrix_world = Matrix(animation.orbit(saved["camera"], saved["study_centre"], value).tolist())
+    elif kind == "tf-sweep":
+        getattr(p, modality).centre = value
+    elif kind == "fusion-sweep":
+        p.fusion_ratio = value
+    else:
+        lo = list(saved["clip_min"])
+        lo[animation.CLIP_AXES[axis]] = value
+        p.clip_min = lo
+
+
+def _write_frame(image, out_dir, index):
+    """Write under a temporary name, then rename: a frame on disk is always complete."""
+    final = os.path.join(out_dir, animation.frame_name(index))
+    tmp = os.path.join(out_dir, f".tmp_{animation.frame_name(index)}")
+    bundled.write_png(image, tmp)
+    os.replace(tmp, final)
+
+
+def encode_mp4(frame_paths, out_path, fps, size):
+    """H.264 MP4 of the frames through Blender's FFmpeg (a temporary sequencer scene)."""
+    scene = bpy.data.scenes.new("petct_encode")
+    tmp = os.path.join(os.path.dirname(out_path), ".tmp_" + os.path.basename(out_path))
+    try:
+        editor = scene.sequence_editor_create()
+        strips = editor.strips if hasattr(editor, "strips") else editor.sequences
+        strip = strips.new_image("frames", frame_paths[0], channel=1, frame_start=1)
+        for path in frame_paths[1:]:
+            strip.elements.append(os.path.basename(path))
+        r = scene.render
+        r.resolution_x, r.resolution_y = size
+        r.resolution_percentage = 100
+        r.fps, r.fps_base = fps, 1.0
+        scene.frame_start, scene.frame_end = 1, len(frame_paths)
+        settings = r.image_settings
+        if hasattr(settings, "media_type"):   # Blender 5: images and videos are separate kinds
+            settings.media_type = "VIDEO"
+        settings.file_format = "FFMPEG"
+        r.ffmpeg.format, r.ffmpeg.codec = "MPEG4", "H264"
+        r.ffmpeg.constant_rate_factor = "HIGH"
+        r.use_file_extension = False
+        r.filepath = tmp
+        with bundled.quiet_stdout():
+            bpy.ops.render.render(animation=True, scene=scene.name)
+        if not os.path.isfile(tmp):
+            raise InputError("Blender's FFmpeg wrote no MP4 (is this Blender built with FFmpeg?)")
+        os.replace(tmp, out_path)
+    finally:
+        bpy.data.scenes.remove(scene)
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
+def mp4_duration_s(path: str) -> float:
+    """Duration from the MP4's movie header (moov/mvhd): duration / timescale."""
+    with open(path, "rb") as f:
+        data = f.read()
+    i = data.find(b"mvhd")
+    if i < 0:
+        raise InputError(f"{path} has no movie header")
+    version = data[i + 4]
+    if version == 1:
+        timescale, duration = struct.unpack(">IQ", data[i + 24:i + 36])
+    else:
+        timescale, duration = struct.unpack(">II", data[i + 16:i + 24])
+    return duration / timescale

@@ -1,0 +1,84 @@
+"""What each frame of a rendered animation changes (bpy-free), and the frame files.
+
+Kinds:
+- "turntable": the camera orbits the study's centre about the vertical (world Z) axis,
+  360 degrees over the N frames (the last frame stops one step short of the first, so the
+  loop has no repeated frame);
+- "tf-sweep": the spike centre of one modality from A to B (both ends included);
+- "fusion-sweep": the fusion ratio from 0 (CT) to 1 (PET);
+- "clip": a fly-through: the box clip's lower bound along one axis from 0 to 0.95 of the study
+  (front to back for the default axis, anterior-posterior).
+
+Frames are frame_0001.png ... in the output folder, each written under a temporary name and
+renamed, so a file that exists is complete: an interrupted run resumes by skipping them. A
+manifest (animation.json) records what the folder holds; resuming with other settings is
+refused rather than mixing two animations.
+"""
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+
+KINDS = ("turntable", "tf-sweep", "fusion-sweep", "clip")
+MANIFEST = "animation.json"
+CLIP_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def frame_name(index: int) -> str:
+    """1-based frame file name."""
+    return f"frame_{index:04d}.png"
+
+
+def schedule(kind: str, frames: int, start: float | None = None, end: float | None = None) -> np.ndarray:
+    """The animated value of each frame: degrees (turntable), the spike centre
+    (tf-sweep, from start to end), the ratio (fusion-sweep) or the clip fraction (clip)."""
+    if kind not in KINDS:
+        raise ValueError(f"unknown animation kind {kind!r}; choose one of {', '.join(KINDS)}")
+    if frames < 1:
+        raise ValueError("an animation needs at least 1 frame")
+    if kind == "turntable":
+        return 360.0 * np.arange(frames) / frames
+    if kind == "tf-sweep":
+        if start is None or end is None:
+            raise ValueError("a TF sweep needs a start and an end centre")
+        return np.linspace(float(start), float(end), frames)
+    if kind == "fusion-sweep":
+        return np.linspace(0.0, 1.0, frames)
+    return np.linspace(0.0, 0.95, frames)
+
+
+def orbit(camera_matrix: np.ndarray, centre, degrees: float) -> np.ndarray:
+    """The camera's 4x4 world matrix turned by `degrees` about the vertical axis through centre."""
+    a = np.radians(degrees)
+    rot = np.eye(4)
+    rot[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    to_centre, back = np.eye(4), np.eye(4)
+    to_centre[:3, 3] = -np.asarray(centre, float)
+    back[:3, 3] = np.asarray(centre, float)
+    return back @ rot @ to_centre @ np.asarray(camera_matrix, float)
+
+
+def prepare_folder(out_dir: str, settings: dict) -> list[int]:
+    """Create or check the output folder; returns the 1-based frames still to render.
+    Leftover temporary files of an interrupted frame are removed."""
+    os.makedirs(out_dir, exist_ok=True)
+    path = os.path.join(out_dir, MANIFEST)
+    if os.path.exists(path):
+        with open(path) as f:
+            old = json.load(f)
+        if old != settings:
+            changed = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+            raise ValueError(f"{out_dir} holds frames of another animation (differs in "
+                             f"{', '.join(changed)}); choose another folder or empty it")
+    else:
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(settings, f, indent=1)
+        os.replace(tmp, path)
+    for name in os.listdir(out_dir):
+        if name.startswith(".tmp_"):
+            os.remove(os.path.join(out_dir, name))
+    return [i for i in range(1, settings["frames"] + 1)
+            if not os.path.isfile(os.path.join(out_dir, frame_name(i)))]

@@ -1,0 +1,96 @@
+"""Animations: frames and MP4, resume after an interruption, keyframes (Blender side)."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import import_phantom, run_python
+from petct_fusion.addon.core import animation
+
+
+@pytest.fixture(scope="module")
+def study_blend(blender, tmp_path_factory):
+    return import_phantom(tmp_path_factory, "animate", 4, 8)[0]
+
+
+def test_schedules():
+    np.testing.assert_allclose(animation.schedule("turntable", 4), [0, 90, 180, 270])
+    np.testing.assert_allclose(animation.schedule("tf-sweep", 3, -100, 100), [-100, 0, 100])
+    np.testing.assert_allclose(animation.schedule("fusion-sweep", 2), [0, 1])
+    with pytest.raises(ValueError):
+        animation.schedule("spin", 3)
+    m = np.eye(4)
+    m[:3, 3] = (1.0, 0.0, 0.5)
+    turned = animation.orbit(m, (0, 0, 0), 90)
+    np.testing.assert_allclose(turned[:3, 3], (0.0, 1.0, 0.5), atol=1e-12)
+
+
+def test_cli_writes_frames_and_an_mp4_of_the_expected_duration(study_blend, tmp_path):
+    out = tmp_path / "sweep"
+    proc = run_python(["-m", "petct_fusion", "animate", study_blend, "--kind", "fusion-sweep", "--frames", "6",
+                       "--out", str(out), "--engine", "preview", "--size", "32", "32", "--fps", "12"])
+    assert proc.returncode == 0, proc.stderr
+    record = json.loads(proc.stdout.strip().splitlines()[-1])
+    frames = sorted(n for n in os.listdir(out) if n.startswith("frame_"))
+    assert frames == [animation.frame_name(i) for i in range(1, 7)]
+    assert record["duration_s"] == pytest.approx(6 / 12, abs=0.02) and os.path.getsize(record["mp4"]) > 0
+    assert "100%" in proc.stderr   # progress
+    # The frames follow the fusion ratio: the first (CT only) and last (PET only) differ.
+    assert open(out / frames[0], "rb").read() != open(out / frames[-1], "rb").read()
+
+
+def test_an_interrupted_animation_resumes_without_redoing_frames(study_blend, tmp_path):
+    from petct_fusion.addon import animate, commands
+    scene = commands.open_blend(study_blend)
+    out = str(tmp_path / "turn")
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(fraction):
+        if fraction >= 2 / 5:
+            raise Stop()
+    with pytest.raises(Stop):
+        animate.animate_scene(scene, "turntable", 5, out, "preview", (24, 24), mp4=False, progress=stop_after_two)
+    assert sorted(os.listdir(out)) == ["animation.json", "frame_0001.png", "frame_0002.png"]
+    first = {n: os.path.getmtime(os.path.join(out, n)) for n in ("frame_0001.png", "frame_0002.png")}
+    camera = np.array(scene.camera.matrix_world)
+    record = animate.animate_scene(scene, "turntable", 5, out, "preview", (24, 24), mp4=False)
+    assert record["rendered"] == 3 and record["resumed_from"] == 2
+    assert all(os.path.getmtime(os.path.join(out, n)) == t for n, t in first.items())
+    assert len([n for n in os.listdir(out) if n.startswith("frame_")]) == 5
+    np.testing.assert_allclose(np.array(scene.camera.matrix_world), camera)   # restored
+    with pytest.raises(Exception, match="another animation"):
+        animate.animate_scene(scene, "turntable", 7, out, "preview", (24, 24), mp4=False)
+
+
+def test_clip_needs_the_preview(study_blend, tmp_path):
+    from petct_fusion.addon import animate, commands
+    scene = commands.open_blend(study_blend)
+    with pytest.raises(Exception, match="preview"):
+        animate.animate_scene(scene, "clip", 2, str(tmp_path / "c"), "cycles", (16, 16))
+
+
+def test_a_keyframed_centre_renders_as_the_tf_says(study_blend):
+    """Keyframes on the spike centre: frame 2 between keys at frames 1 and 3 renders as the
+    midpoint centre set by hand, and differs from frames 1 and 3."""
+    from petct_fusion.addon import commands, study
+    from petct_fusion.addon.core.imageio import compare
+    scene = commands.open_blend(study_blend)
+    obj = study.find_study(scene)
+    ct = obj.petct.ct
+    for frame, centre in ((1, -100.0), (3, 700.0)):
+        ct.centre = centre
+        obj.keyframe_insert(data_path="petct.ct.centre", frame=frame)
+    images = {}
+    for frame in (1, 2, 3):
+        scene.frame_set(frame)
+        images[frame], _ = commands.render_image(scene, "preview", (32, 32))
+    scene.frame_set(2)
+    assert ct.centre == pytest.approx(300.0, abs=1.0)   # two keys: Bezier's midpoint is the mean
+    obj.animation_data_clear()
+    ct.centre = float(ct.centre)
+    by_hand, _ = commands.render_image(scene, "preview", (32, 32))
+    assert compare(images[2], by_hand)["rmse"] < 1e-6
+    assert compare(images[1], images[2])["rmse"] > 1e-3 and compare(images[3], images[2])["rmse"] > 1e-3
