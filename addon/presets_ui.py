@@ -30,8 +30,8 @@ class PETCT_OT_apply_preset(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        obj = context.active_object
-        return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
+        from .study import is_study
+        return is_study(context.active_object)
 
     def execute(self, context):
         try:

@@ -50,6 +50,11 @@ def ensure_vdb_convention(obj):
         obj.data.grids.load()
 
 
+def is_study(obj) -> bool:
+    """Whether obj is a PET/CT study object (the operators' poll)."""
+    return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
+
+
 def find_study(scene=None):
     scene = scene or bpy.context.scene
     for obj in scene.objects:

@@ -12,8 +12,8 @@ class StudyOperator:
 
     @classmethod
     def poll(cls, context):
-        obj = context.active_object
-        return obj is not None and obj.type == "VOLUME" and obj.petct.is_study
+        from ..addon.study import is_study
+        return is_study(context.active_object)
 
 
 class JobOperator(StudyOperator):
