@@ -68,7 +68,7 @@ def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, sam
     finally:
         _restore_state(scene, obj, modality, saved)
     paths = [os.path.join(out_dir, animation.frame_name(i)) for i in range(1, frames + 1)]
-    record = {"frames": paths[0].replace("0001", "####"), "count": frames, "rendered": len(todo),
+    record = {"frames": os.path.join(out_dir, "frame_####.png"), "count": frames, "rendered": len(todo),
               "resumed_from": frames - len(todo), "kind": kind, "engine": engine, "size": list(size)}
     if mp4:
         movie = os.path.join(out_dir, f"{kind}.mp4")

@@ -197,8 +197,7 @@ def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, 
                     progress=None) -> dict:
     """Classify one modality of a study object and apply the result (classify_grids, then
     apply_classification); see those. Nothing changes on failure or cancel."""
-    check_lh_request(obj, method, modality)
-    grid = lh_source_grid(study.study_grids(obj), modality)
+    grid = lh_input_grid(study.study_grids(obj), method, modality)
     computed = classify_grids(grid, method, groups, progress)
     return apply_classification(obj, modality, method, computed, vdb_out, image_path)
 
@@ -209,12 +208,19 @@ def lh_source_grid(grids: dict, modality: str):
     return grids.get(modality + DENOISED_SUFFIX, grids[modality])
 
 
-def check_lh_request(obj, method: str, modality: str):
+def lh_input_grid(grids: dict, method: str, modality: str):
+    """The grid LH classification reads (lh_source_grid), after checking the request."""
     if method not in LH_METHODS:
         raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(LH_METHODS)}")
-    grids = study.study_grids(obj)
+    require_grid(grids, modality)
+    return lh_source_grid(grids, modality)
+
+
+def require_grid(grids: dict, modality: str):
+    """The study's grid of that modality, or a clear error naming the ones it has."""
     if modality not in grids:
         raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
+    return grids[modality]
 
 
 def classify_grids(grid, method: str, groups: int = 1, progress=None):
@@ -305,13 +311,10 @@ def denoise_grid(grid, method: str, noise_sd: float | None = None, progress=None
 
 def denoise_object(obj, method: str, modality: str, noise_sd, vdb_out: str, progress=None) -> dict:
     """Denoise one modality of a study object and add it as a grid (apply_denoised)."""
-    grids = study.study_grids(obj)
-    if modality not in grids:
-        raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
-    import time as _time
-    t = _time.perf_counter()
-    values, sd = denoise_grid(grids[modality], method, noise_sd, progress)
-    return apply_denoised(obj, modality, method, values, sd, vdb_out, _time.perf_counter() - t)
+    grid = require_grid(study.study_grids(obj), modality)
+    t = time.perf_counter()
+    values, sd = denoise_grid(grid, method, noise_sd, progress)
+    return apply_denoised(obj, modality, method, values, sd, vdb_out, time.perf_counter() - t)
 
 
 def apply_denoised(obj, modality: str, method: str, values, noise_sd: float, vdb_out: str,

@@ -17,13 +17,11 @@ def image_name(modality: str) -> str:
 
 
 def _histogram_of(obj, modality):
+    from .commands import require_grid
     from .study import study_grids
     key = (obj.name, bpy.path.abspath(obj.data.filepath), modality)
     if key not in _counts:
-        grids = study_grids(obj)
-        if modality not in grids:
-            raise InputError(f"the study has no {modality} grid")
-        g = grids[modality]
+        g = require_grid(study_grids(obj), modality)
         _counts[key] = histogram.value_histogram(g.sanitized(), g.empty_below)
     return _counts[key]
 
@@ -50,15 +48,14 @@ def draw(obj, modality: str, create: bool = False):
     return image
 
 
-def redraw_if_shown(obj):
-    """From the property update callbacks: refresh the images the user has opened."""
+def redraw_if_shown(obj, modality: str):
+    """From the property update callbacks: refresh the modality's image if the user opened it."""
     if obj is None or not getattr(obj, "petct", None) or not obj.petct.is_study:
         return
-    for modality in ("ct", "pet"):
-        try:
-            draw(obj, modality)
-        except (InputError, OSError):
-            pass
+    try:
+        draw(obj, modality)
+    except (InputError, OSError):
+        pass
 
 
 def clear_cache():

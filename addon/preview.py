@@ -70,13 +70,13 @@ float sample_value(sampler3D vol, mat4 index_from_world, vec4 size, vec4 decode,
 float lh_regions(mat4 index_from_world, vec4 size, out vec3 colour)
 {
   colour = vec3(0.0);
-  vec3 idx = (index_from_world * vec4(worldPos, 1.0)).xyz;
-  if (any(lessThan(idx, vec3(0.0))) || any(greaterThan(idx, size.xyz - 1.0))) {
+  bool inside;
+  vec4 as_is = vec4(0.0, 1.0, 0.0, 0.0);  /* full float: no decoding */
+  float fl = sample_value(flVolume, index_from_world, size, as_is, worldPos, inside);
+  float fh = sample_value(fhVolume, index_from_world, size, as_is, worldPos, inside);
+  if (!inside) {
     return 0.0;
   }
-  vec3 uvw = (idx + 0.5) / size.xyz;
-  float fl = texture(flVolume, uvw).r;
-  float fh = texture(fhVolume, uvw).r;
   float a = 0.0, weight = 0.0;
   vec3 premult = vec3(0.0);
   for (int n = 0; n < MAX_LH_REGIONS; n++) {
@@ -432,8 +432,8 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
     if not len(plan.triangles):
         return plan
     lh_slot = {"ct": 1, "pet": 2}.get(lh_key, 0)
-    shader = _shader(preintegrate and not lh_slot, lh_slot)  # LH regions are not pre-integrated
-    preintegrate = preintegrate and not lh_slot
+    preintegrate = preintegrate and not lh_slot   # LH regions are not pre-integrated
+    shader = _shader(preintegrate, lh_slot)
     batch = batch_for_shader(shader, "TRIS", {"pos": plan.triangles})
     shader.bind()
     shader.uniform_float("ViewProjectionMatrix", _matrix(view.projection @ view.view_matrix))

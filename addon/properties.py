@@ -18,9 +18,9 @@ def _driven_changed(self, context):
     obj = self.id_data
     if obj is not None:
         obj.update_tag()
-        if isinstance(self, PETCT_ModalityProps):
+        if isinstance(self, PETCT_ModalityProps):   # its path is "petct.ct" or "petct.pet"
             from .histogram_ui import redraw_if_shown
-            redraw_if_shown(obj)
+            redraw_if_shown(obj, self.path_from_id().rsplit(".", 1)[-1])
 
 
 def _lut_changed(self, context):
@@ -122,12 +122,16 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     lh_regions: CollectionProperty(type=PETCT_LHRegionProps)
     lh_active_region: IntProperty(name="Active Region", default=0)
 
+    def lh_active(self) -> bool:
+        """The classified modality is drawn by its LH regions (switched on, and there are some)."""
+        return self.lh_enabled and len(self.lh_regions) > 0
+
     def lh_tfs(self) -> tuple:
         return tuple(r.to_tf() for r in self.lh_regions[:MAX_LH_REGIONS])
 
     def to_params(self) -> FusionParams:
         ct, pet = self.ct.to_style(), self.pet.to_style()
-        if self.lh_enabled and len(self.lh_regions):
+        if self.lh_active():
             (ct if self.lh_modality == "ct" else pet).regions = self.lh_tfs()
         return FusionParams(ct, pet, self.fusion_ratio, self.unit_distance_mm)
 

@@ -207,7 +207,7 @@ def configure_eevee(scene, samples=None):
     near, far = camera_depth_range(scene, obj)
     r = scene.render
     spacing_mm = obj.petct.min_spacing_mm
-    if obj.petct.lh_enabled and len(obj.petct.lh_regions):
+    if obj.petct.lh_active():
         from .core.slicing import LH_PLANES_FACTOR  # LH regions need finer depth sampling
         spacing_mm /= LH_PLANES_FACTOR
     settings = eevee_volume_settings(r.resolution_x, r.resolution_y, far - near, spacing_mm)

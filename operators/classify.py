@@ -31,8 +31,7 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
     def prepare(self, context):
         from ..addon import commands, study
         obj = context.active_object
-        commands.check_lh_request(obj, self.method, self.modality)
-        grid = commands.lh_source_grid(study.study_grids(obj), self.modality)  # read on the main thread
+        grid = commands.lh_input_grid(study.study_grids(obj), self.method, self.modality)  # main thread
         method, groups = self.method, self.depth_groups
         return lambda progress: commands.classify_grids(grid, method, groups, progress)
 

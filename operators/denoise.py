@@ -29,12 +29,8 @@ class PETCT_OT_denoise(JobOperator, bpy.types.Operator):
 
     def prepare(self, context):
         from ..addon import commands, study
-        from ..addon.core.errors import InputError
-        obj = context.active_object
-        grids = study.study_grids(obj)
-        if self.modality not in grids:
-            raise InputError(f"the study has no {self.modality} grid (it has {', '.join(sorted(grids))})")
-        grid, method = grids[self.modality], self.method
+        grid = commands.require_grid(study.study_grids(context.active_object), self.modality)
+        method = self.method
         sd = self.noise_sd or None
         return lambda progress: commands.denoise_grid(grid, method, sd, progress)
 

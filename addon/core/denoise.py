@@ -27,20 +27,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lh import _shift_sum, estimate_noise_sd, gaussian_kernels  # one noise estimate for LH and denoising
+
 METHODS = ("mlp", "diffusion", "gaussian", "nlm", "tv", "bilateral", "wavelet")
 SKIMAGE_METHODS = ("nlm", "tv", "bilateral", "wavelet")
 MODEL_PATH = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data", "denoise_mlp.npz")
-
-
-def estimate_noise_sd(values: np.ndarray) -> float:
-    """Robust noise sd: median absolute deviation of first differences along the fastest
-    in-slice axis / 0.6745 / sqrt 2 (edges are few, so they barely move the median)."""
-    v = np.asarray(values, np.float64)
-    d = np.diff(v, axis=0).ravel() if v.shape[0] > 1 else np.diff(v, axis=-1).ravel()
-    d = d[np.isfinite(d)]
-    if not d.size:
-        return 0.0
-    return float(np.median(np.abs(d - np.median(d))) / 0.6745 / np.sqrt(2))
 
 
 def _fill_non_finite(v: np.ndarray):
@@ -79,12 +70,13 @@ def denoise(values, spacing_mm=(1.0, 1.0, 1.0), settings: DenoiseSettings | None
     if s.method not in METHODS:
         raise ValueError(f"unknown denoising method {s.method!r}; choose one of {', '.join(METHODS)}")
     v, was_2d = _as_3d(values)
-    spacing = np.broadcast_to(np.asarray(spacing_mm, float), (3,)) if not was_2d else \
-        np.array([*np.broadcast_to(np.asarray(spacing_mm, float), (3,))[:2], 1.0])
+    spacing = np.broadcast_to(np.asarray(spacing_mm, float), (3,)).copy()
+    if was_2d:
+        spacing[2] = 1.0
     filled, bad = _fill_non_finite(v)
     report = progress or (lambda f: None)
     sd = s.noise_sd if s.noise_sd is not None else estimate_noise_sd(filled)
-    if not np.isfinite(filled).all() or filled.size == 0 or np.ptp(filled) == 0 or not sd > 0:
+    if filled.size == 0 or np.ptp(filled) == 0 or not sd > 0:
         out = filled.copy()        # constant, empty or noise-free: nothing to remove
     elif s.method == "diffusion":
         out = perona_malik(filled, spacing, s.iterations, s.kappa if s.kappa else 2.0 * sd, report)
@@ -106,7 +98,6 @@ def denoise(values, spacing_mm=(1.0, 1.0, 1.0), settings: DenoiseSettings | None
 # ---------------------------------------------------------------- classical
 
 def gaussian(values: np.ndarray, spacing_mm, sigma_mm: float) -> np.ndarray:
-    from .lh import _shift_sum, gaussian_kernels
     out = np.asarray(values, np.float32)
     for axis in range(3):
         if out.shape[axis] > 1:

@@ -240,10 +240,14 @@ class LHResult:
         return np.stack([self.fl[m], self.fh[m]], axis=1)
 
 
-def _noise_scale(values: np.ndarray) -> float:
-    """Robust noise estimate: median absolute deviation of first differences / 0.6745 / sqrt 2."""
-    step = max(1, int(values.shape[2] // 32)) if values.ndim == 3 else 1
-    d = np.diff(values[:, :, ::step] if values.ndim == 3 else values, axis=0).ravel()  # 32 slices suffice
+def estimate_noise_sd(values: np.ndarray) -> float:
+    """Robust noise sd: median absolute deviation of first differences / 0.6745 / sqrt 2
+    (edges are few, so they barely move the median). Along the first axis, or the last
+    for a single row; from at most 32 slices of a volume, which suffice."""
+    v = np.asarray(values)
+    if v.ndim == 3:
+        v = v[:, :, ::max(1, v.shape[2] // 32)]
+    d = np.diff(v, axis=0 if v.shape[0] > 1 else -1).ravel()
     d = d[np.isfinite(d)]
     if not d.size:
         return 0.0
@@ -288,7 +292,7 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> L
     value_range = float(values.max() - values.min()) if values.size else 0.0
     # Default thresholds: just above what noise alone gives, and a small fraction of the
     # value range so that a noise-free volume still has inner voxels.
-    noise = _noise_scale(values)
+    noise = estimate_noise_sd(values)
     g_thr = s.gradient_threshold
     if g_thr is None:
         g_thr = max(4.0 * noise_gradient_sd(noise, spacing, s.sigma_mm),
