@@ -1,15 +1,66 @@
-"""Blender-side helpers for modules Blender bundles (openvdb, OpenImageIO)."""
+"""Blender-side helpers for modules Blender bundles (openvdb, OpenImageIO).
+
+Official Blender builds bundle both. Linux distributions' builds (Debian, Ubuntu, Fedora,
+Arch) run Blender on the system Python and bundle neither: the user installs them from
+the distribution. Without them the extension says so once, in the panel and as the error
+of every command that needs them, and keeps working where it can.
+"""
 import contextlib
+import importlib
 import os
 import sys
 
+from .core.errors import InputError
 
-def ensure_bundled_modules():
-    """Make Blender's bundled openvdb and OpenImageIO importable (bpy module and app)."""
+# What each module is for, and how a distribution's user gets it.
+BUNDLED_MODULES = {
+    "openvdb": ("reading and writing the study's VDB grids", "python3-openvdb"),
+    "OpenImageIO": ("reading and writing images (PNG, EXR, TIFF)", "python3-openimageio"),
+}
+_missing: list | None = None
+
+
+def ensure_bundled_modules(*required: str):
+    """Make Blender's bundled openvdb and OpenImageIO importable (bpy module and app);
+    raise InputError naming what is missing among `required` and how to install it."""
     import bpy
     expose = getattr(bpy.utils, "expose_bundled_modules", None)
     if expose is not None:
         expose()
+    lacking = [name for name in required if name in missing_modules()]
+    if lacking:
+        raise InputError(missing_message(lacking))
+
+
+def missing_modules() -> list:
+    """The bundled modules this Blender cannot import (checked once per session)."""
+    global _missing
+    if _missing is None:
+        import bpy
+        expose = getattr(bpy.utils, "expose_bundled_modules", None)
+        if expose is not None:
+            expose()
+        _missing = []
+        for name in BUNDLED_MODULES:
+            try:
+                importlib.import_module(name)
+            except ImportError:
+                _missing.append(name)
+    return _missing
+
+
+def recheck_modules():
+    """Forget the check (after the user installed a module, and in tests)."""
+    global _missing
+    _missing = None
+
+
+def missing_message(names) -> str:
+    """One line: what is missing, what for, and how to get it."""
+    what = "; ".join(f"{n} ({BUNDLED_MODULES[n][0]})" for n in names)
+    packages = " ".join(BUNDLED_MODULES[n][1] for n in names)
+    return (f"this Blender lacks the Python module(s) {what}: official builds from blender.org "
+            f"include them; on Debian/Ubuntu/Fedora install {packages} for the Python Blender runs on")
 
 
 @contextlib.contextmanager
@@ -33,31 +84,45 @@ def quiet_stdout():
 
 
 def read_image_linear(path):
-    """Float RGB (height, width, 3), row 0 on top, as stored (EXR: scene linear)."""
-    ensure_bundled_modules()
+    """Float RGB (height, width, 3), row 0 on top, as stored (EXR: scene linear), read by
+    Blender's own image code (no Python module needed)."""
+    import bpy
     import numpy as np
-    import OpenImageIO as oiio
-    buf = oiio.ImageBuf(path)
-    if buf.has_error:
-        raise OSError(f"cannot read {path}: {buf.geterror()}")
-    px = np.asarray(buf.get_pixels(oiio.FLOAT))
-    return px[..., :3].astype(np.float64)
+    try:
+        image = bpy.data.images.load(path, check_existing=False)
+    except RuntimeError as e:
+        raise OSError(f"cannot read {path}: {e}") from None
+    try:
+        w, h = image.size
+        px = np.empty(w * h * image.channels, np.float32)
+        image.pixels.foreach_get(px)
+        channels = image.channels
+    finally:
+        bpy.data.images.remove(image)
+    return px.reshape(h, w, channels)[::-1, :, :3].astype(np.float64)
 
 
 def write_png(linear_rgb, path):
-    """Encode linear RGB with the sRGB curve (Standard view) and write an 8-bit PNG atomically."""
-    ensure_bundled_modules()
+    """Encode linear RGB with the sRGB curve (Standard view) and write an 8-bit PNG through
+    Blender's own image code, verified and renamed into place (core/safe_write.py)."""
+    import bpy
     import numpy as np
-    import OpenImageIO as oiio
+    from .core import safe_write
     from .core.imageio import srgb_encode
-    data = np.ascontiguousarray((srgb_encode(linear_rgb) * 255.0 + 0.5).astype(np.uint8))
-    h, w = data.shape[:2]
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = path + ".part.png"
-    out = oiio.ImageOutput.create(tmp)
-    if out is None:
-        raise OSError(f"cannot write {path}: {oiio.geterror()}")
-    out.open(tmp, oiio.ImageSpec(w, h, 3, oiio.UINT8))
-    out.write_image(data)
-    out.close()
-    os.replace(tmp, path)
+    encoded = srgb_encode(np.asarray(linear_rgb, float)[..., :3])
+    h, w = encoded.shape[:2]
+    rgba = np.ones((h, w, 4), np.float32)
+    rgba[..., :3] = encoded[::-1]        # Blender's rows run bottom to top
+    image = bpy.data.images.new("petct_png", w, h, alpha=False, float_buffer=False)
+    try:
+        image.colorspace_settings.name = "sRGB"   # values are display-encoded already
+        image.pixels.foreach_set(rgba.ravel())
+        image.file_format = "PNG"
+        with safe_write.replacing(path, lambda p: safe_write.check_png(p, w, h), "image") as tmp:
+            image.filepath_raw = tmp
+            try:
+                image.save()
+            except RuntimeError as e:
+                raise OSError(str(e)) from None
+    finally:
+        bpy.data.images.remove(image)

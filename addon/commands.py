@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 
 from . import bundled, study
-from .core import dicom_write, imageio, loaders, phantom
+from .core import dicom_write, imageio, loaders, phantom, volume_files
 from .core.errors import InputError
 
 ENGINES = ("cycles", "eevee", "reference", "preview")
@@ -46,7 +46,9 @@ def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
     The spacings are for TIFF stacks, which carry none."""
     if not out_blend.endswith(".blend"):
         raise InputError(f"--out must name a .blend file: {out_blend}")
-    bundled.ensure_bundled_modules()  # OpenImageIO for TIFF stacks
+    bundled.ensure_bundled_modules("openvdb")
+    if any(volume_files.is_tiff_source(p) for p in (ct_path, pet_path) if p):
+        bundled.ensure_bundled_modules("OpenImageIO")
     grids, notes = [], []
     ct, n = loaders.load_volume(ct_path, "ct", ct_series, spacing_mm=ct_spacing_mm)
     grids.append(ct)

@@ -19,7 +19,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from .core import preintegration, slicing
+from .core import bricks, preintegration, slicing
 from .core.camera import CameraModel
 from .core.errors import InputError
 from .core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS, lut_colour
@@ -298,6 +298,7 @@ class ModalityTexture:
         buf = gpu.types.Buffer("FLOAT", flat.size, flat.astype(np.float32))
         self.texture = gpu.types.GPUTexture((nx, ny, nz), format=fmt, data=buf)
         _linear_filtering(self.texture)
+        self.brick_ranges = bricks.brick_ranges(values)   # empty-space skipping (visible_box)
         self.size = (nx, ny, nz)
         self.bytes = flat.size * {"8": 1, "16": 2, LH_BITS: 4}[bits]
         self.index_from_world = np.linalg.inv(grid.affine)
@@ -350,6 +351,19 @@ class StudyTextures:
             self._pre[key] = cached = (style_key, tex)
             self.table_builds += 1
         return cached[1], (lo, hi)
+
+    def visible_box(self, params):
+        """World box where some modality with a nonzero fusion weight can show (the union
+        of bricks.visible_box), or None: the planes need not go anywhere else."""
+        ratio = float(np.clip(params.ratio, 0.0, 1.0))
+        weights = {"ct": 1.0 - ratio, "pet": ratio}
+        styles = {"ct": params.ct, "pet": params.pet}
+        boxes = [bricks.visible_box(self.grids[key], mod.brick_ranges, styles[key])
+                 for key, mod in self.modalities.items() if weights[key] > 0]
+        boxes = [b for b in boxes if b is not None]
+        if not boxes:
+            return None
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
 
     def lh(self, key: str):
         """The (FL, FH) textures of a classified modality, uploaded the first time LH
@@ -410,33 +424,52 @@ def _ubo_buffer(u: dict):
     return gpu.types.Buffer("FLOAT", flat.size, flat)
 
 
+def lh_key_of(textures: "StudyTextures", params):
+    """The modality drawn by its LH regions ("ct" or "pet"), or None."""
+    styles = {"ct": params.ct, "pet": params.pet}
+    return next((k for k in ("ct", "pet") if styles[k].regions and textures.lh(k)), None)
+
+
+def frame_quality(textures: "StudyTextures", params, q) -> slicing.Quality:
+    """The quality a frame is drawn at: LH regions need LH_PLANES_FACTOR times the planes."""
+    q = slicing.quality(q)
+    return slicing.lh_quality(q) if lh_key_of(textures, params) else q
+
+
 def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=(0, 0, 0),
                 clip_max=(1, 1, 1), clip_plane=(0.0, 0.0, 0.0, 0.0), spacing_m=None,
-                preintegrate=False):
-    """Draw the planes into the bound framebuffer (premultiplied, back to front).
-    Returns the slicing plan (plane count and spacing) for reports."""
+                preintegrate=False, occluders=()):
+    """Draw the planes into the bound framebuffer (premultiplied, back to front), behind
+    the occluders' depth (drawn first: (batch, 4x4 world matrix) pairs, see
+    occluder_batches). `q` is used as given (see frame_quality). Returns the slicing plan
+    (plane count and spacing) for reports."""
     grids = list(textures.grids.values())
     q = slicing.quality(q)
     styles = {"ct": params.ct, "pet": params.pet}
-    lh_key = next((k for k in ("ct", "pet") if styles[k].regions and textures.lh(k)), None)
-    if lh_key is not None:
-        q = slicing.lh_quality(q)
+    lh_key = lh_key_of(textures, params)
+    visible = textures.visible_box(params)
+    if visible is None:            # no transfer function can show anything
+        return slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
+                            (0, 0, 0), (0, 0, 0))
     pixels = None
     if q.max_fragments:
         fb = gpu.state.active_framebuffer_get()
         w, h = fb.viewport_get()[2:]
-        lo, hi = slicing.clip_box(*slicing.study_box(grids), clip_min, clip_max)
+        lo, hi = slicing.frame_box(grids, clip_min, clip_max, visible)
         pixels = slicing.covered_pixels(lo, hi, view.projection @ view.view_matrix, w, h)
     plan = slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
-                        clip_min, clip_max, spacing_m, pixels)
+                        clip_min, clip_max, spacing_m, pixels, visible)
     if not len(plan.triangles):
         return plan
+    view_projection = view.projection @ view.view_matrix
+    if occluders:
+        _draw_occluder_depth(occluders, view_projection)
     lh_slot = {"ct": 1, "pet": 2}.get(lh_key, 0)
     preintegrate = preintegrate and not lh_slot   # LH regions are not pre-integrated
     shader = _shader(preintegrate, lh_slot)
     batch = batch_for_shader(shader, "TRIS", {"pos": plan.triangles})
     shader.bind()
-    shader.uniform_float("ViewProjectionMatrix", _matrix(view.projection @ view.view_matrix))
+    shader.uniform_float("ViewProjectionMatrix", _matrix(view_projection))
     u = {}
     if lh_slot:
         _set_lh_regions(shader, u, textures.lh(lh_key), styles[lh_key].regions)
@@ -478,11 +511,111 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
     ubo = gpu.types.GPUUniformBuf(_ubo_buffer(u))
     shader.uniform_block("P", ubo)
     gpu.state.blend_set("ALPHA_PREMULT")
-    gpu.state.depth_test_set("NONE")
+    gpu.state.depth_test_set("LESS_EQUAL" if occluders else "NONE")
     gpu.state.depth_mask_set(False)
     batch.draw(shader)
     gpu.state.blend_set("NONE")
+    gpu.state.depth_test_set("NONE")
     return plan
+
+
+# ---------------------------------------------------------------- occluders
+
+_DEPTH_VERTEX = """
+void main()
+{
+  gl_Position = ModelViewProjectionMatrix * vec4(pos, 1.0);
+}
+"""
+_DEPTH_FRAGMENT = """
+void main()
+{
+  fragColor = vec4(0.0);
+}
+"""
+
+
+def _depth_shader():
+    if "depth" not in _shader_cache:
+        info = gpu.types.GPUShaderCreateInfo()
+        info.vertex_in(0, "VEC3", "pos")
+        info.push_constant("MAT4", "ModelViewProjectionMatrix")
+        info.fragment_out(0, "VEC4", "fragColor")
+        info.vertex_source(_DEPTH_VERTEX)
+        info.fragment_source(_DEPTH_FRAGMENT)
+        _shader_cache["depth"] = gpu.shader.create_from_info(info)
+    return _shader_cache["depth"]
+
+
+def _draw_occluder_depth(occluders, view_projection):
+    """The occluding meshes' depth into the bound framebuffer (no colour), so that the
+    planes behind them fail the depth test: a mesh in front hides the study, and opaque
+    tissue in front of a mesh hides the mesh (the planes composite over it)."""
+    shader = _depth_shader()
+    shader.bind()
+    gpu.state.color_mask_set(False, False, False, False)
+    gpu.state.depth_test_set("LESS_EQUAL")
+    gpu.state.depth_mask_set(True)
+    for batch, matrix in occluders:
+        shader.uniform_float("ModelViewProjectionMatrix", _matrix(view_projection @ np.asarray(matrix, float)))
+        batch.draw(shader)
+    gpu.state.color_mask_set(True, True, True, True)
+    gpu.state.depth_mask_set(False)
+
+
+OCCLUDER_TYPES = ("MESH", "CURVE", "SURFACE", "META", "FONT")
+_occluder_cache: dict = {}   # object name -> (data name, batch)
+
+
+def occluder_batches(context, studies) -> list:
+    """(batch, world matrix) of every visible object drawn solid in this viewport, other
+    than the studies: what can hide the study or be hidden by it. None in wireframe
+    shading or X-ray, where Blender draws meshes see-through."""
+    space = context.space_data
+    shading = getattr(space, "shading", None)
+    if shading is not None and (shading.type == "WIREFRAME" or shading.show_xray):
+        return []
+    names = {o.name for o in studies}
+    depsgraph = context.evaluated_depsgraph_get()
+    out = []
+    for obj in context.visible_objects:
+        if obj.type not in OCCLUDER_TYPES or obj.name in names or obj.display_type in ("WIRE", "BOUNDS"):
+            continue
+        data_name = obj.data.name if obj.data is not None else ""
+        cached = _occluder_cache.get(obj.name)
+        if cached is None or cached[0] != data_name:
+            batch = _mesh_batch(obj.evaluated_get(depsgraph))
+            cached = _occluder_cache[obj.name] = (data_name, batch)
+        if cached[1] is not None:
+            out.append((cached[1], np.array(obj.matrix_world)))
+    return out
+
+
+def _mesh_batch(obj_eval):
+    """The evaluated object's triangles as a depth-only batch (None if it has none)."""
+    try:
+        mesh = obj_eval.to_mesh()
+    except RuntimeError:
+        return None
+    try:
+        mesh.calc_loop_triangles()
+        if not len(mesh.loop_triangles):
+            return None
+        co = np.empty(len(mesh.vertices) * 3, np.float32)
+        mesh.vertices.foreach_get("co", co)
+        tri = np.empty(len(mesh.loop_triangles) * 3, np.int32)
+        mesh.loop_triangles.foreach_get("vertices", tri)
+    finally:
+        obj_eval.to_mesh_clear()
+    return batch_for_shader(_depth_shader(), "TRIS", {"pos": co.reshape(-1, 3)}, indices=tri.reshape(-1, 3))
+
+
+@bpy.app.handlers.persistent
+def _forget_changed_geometry(scene, depsgraph):
+    """depsgraph_update_post handler: drop the batches of objects whose geometry changed."""
+    for update in depsgraph.updates:
+        if update.is_updated_geometry and isinstance(update.id, bpy.types.Object):
+            _occluder_cache.pop(update.id.name, None)
 
 
 def _set_lh_regions(shader, u, fl_fh, regions):
@@ -514,9 +647,13 @@ class Target:
         self.offscreen = gpu.types.GPUOffScreen(width, height, format=fmt)
 
     def draw(self, textures, params, view, q="full", **kw):
+        """Draw a frame at q as given (the viewport fits it first) or, for a quality
+        name, at that quality (frame_quality)."""
+        if isinstance(q, str):
+            q = frame_quality(textures, params, q)
         with self.offscreen.bind():
             fb = gpu.state.active_framebuffer_get()
-            fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+            fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
             plan = draw_slices(textures, params, view, q, **kw)
         return plan
 
@@ -539,8 +676,9 @@ def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
     try:
         with offscreen.bind():
             fb = gpu.state.active_framebuffer_get()
-            fb.clear(color=(0.0, 0.0, 0.0, 0.0))
-            plan = draw_slices(textures, params, View.from_camera(camera), q, **kw)
+            fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            plan = draw_slices(textures, params, View.from_camera(camera),
+                               frame_quality(textures, params, q), **kw)
         pixels = _buffer_array(offscreen.texture_color.read())
     finally:
         offscreen.free()
@@ -574,6 +712,7 @@ def study_textures(obj, bits: str = "16") -> StudyTextures:
 def clear_cache():
     _study_cache.clear()
     _shader_cache.clear()
+    _occluder_cache.clear()
 
 
 def render_object(scene, obj, size=None, q="full", bits="16"):
@@ -613,7 +752,9 @@ def clip_plane_world(obj):
 
 INTERACTION_SETTLE_S = 0.25   # a view unchanged this long is "still": draw at full quality
 _handle = None
-_state = {"last_key": None, "last_change": 0.0, "timer": False}
+# Per viewport region and study: the last view key and when it changed (two viewports of
+# one study each refine on their own); the viewport targets; the measured fragment rate.
+_state = {"views": {}, "timer": False, "targets": {}, "rate": slicing.FragmentRate(), "last_frame": {}}
 
 
 def _view_key(context, obj):
@@ -635,43 +776,136 @@ def _draw_viewport():
     region, rv3d = context.region, context.region_data
     if region is None or rv3d is None:
         return
-    for obj in _studies(context):
+    from .bundled import missing_modules
+    studies = _studies(context)
+    if not studies or missing_modules():   # the panel says what is missing, once
+        return
+    occluders = occluder_batches(context, studies)
+    for obj in studies:
         try:
-            _draw_study(context, region, rv3d, obj)
+            _draw_study(context, region, rv3d, obj, occluders)
         except InputError:
             continue
 
 
-def _draw_study(context, region, rv3d, obj):
-    from gpu_extras.presets import draw_texture_2d
+def viewport_quality(setting: str, moving: bool) -> str:
+    """The quality name for the study's preview_quality setting and the view's state."""
+    if setting == "INTERACTIVE" or (setting == "ADAPTIVE" and moving):
+        return "interactive"
+    return "full"
+
+
+def _draw_study(context, region, rv3d, obj, occluders=()):
     p = obj.petct
     key = _view_key(context, obj)
     now = time.monotonic()
-    if key != _state["last_key"]:
-        _state["last_key"], _state["last_change"] = key, now
+    slot = (region.as_pointer(), obj.name)
+    last = _state["views"].get(slot)
+    if last is None or key != last[0]:
+        last = _state["views"][slot] = (key, now)
         _schedule_refine()
-    moving = now - _state["last_change"] < INTERACTION_SETTLE_S
-    q = slicing.quality("interactive" if (moving and p.preview_quality == "ADAPTIVE")
-                        else ("interactive" if p.preview_quality == "INTERACTIVE" else "full"))
-    w = max(1, int(region.width * q.resolution_scale))
-    h = max(1, int(region.height * q.resolution_scale))
+    moving = now - last[1] < INTERACTION_SETTLE_S
     space = context.space_data
     view = View(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
                 space.clip_start, space.clip_end, not rv3d.is_perspective)
     textures = study_textures(obj, p.preview_bits)
-    target = _viewport_target(w, h)
-    target.draw(textures, p.to_params(), view, q, **_draw_options(obj))
+    params = p.to_params()
+    options = _draw_options(obj)
+    q = frame_quality(textures, params, viewport_quality(p.preview_quality, moving))
+    if p.preview_quality == "ADAPTIVE":   # Interactive and Full are drawn as they say
+        q = _fit_to_time(textures, params, view, q, region.width, region.height, options)
+    w = max(1, int(region.width * q.resolution_scale))
+    h = max(1, int(region.height * q.resolution_scale))
+    target = _viewport_target(slot, w, h)
+    t = time.perf_counter()
+    plan = target.draw(textures, params, view, q, occluders=occluders, **options)
+    target.sync()   # the composite needs the frame anyway; timing it feeds the budget
+    seconds = time.perf_counter() - t
+    pixels, _ = _frame_cost(textures, params, view, q, w, h, options)
+    _state["rate"].add(seconds, pixels * plan.planes)
+    _state["last_frame"] = {"quality": q.name, "planes": plan.planes, "size": (w, h),
+                            "planes_per_voxel": q.planes_per_voxel, "seconds": seconds,
+                            "seconds_per_fragment": _state["rate"].seconds_per_fragment}
+    composite(target.offscreen.texture_color, region.width, region.height)
+
+
+_COMPOSITE_VERTEX = """
+void main()
+{
+  uv = pos;
+  gl_Position = vec4(pos * 2.0 - 1.0, 0.0, 1.0);
+}
+"""
+_COMPOSITE_FRAGMENT = """
+void main()
+{
+  /* Premultiplied scene-linear RGBA, written as it is: the viewport's overlay framebuffer
+   * is sRGB, so the hardware blends in linear and encodes with the sRGB curve, as
+   * `render --engine preview` encodes its PNG (Blender's built-in image shader would
+   * decode the texture as sRGB first and show it too dark). */
+  vec4 c = texture(image, uv);
+  fragColor = vec4(max(c.rgb, vec3(0.0)), clamp(c.a, 0.0, 1.0));
+}
+"""
+
+
+def _composite_shader():
+    if "composite" not in _shader_cache:
+        iface = gpu.types.GPUStageInterfaceInfo("petct_composite_iface")
+        iface.smooth("VEC2", "uv")
+        info = gpu.types.GPUShaderCreateInfo()
+        info.vertex_in(0, "VEC2", "pos")
+        info.vertex_out(iface)
+        info.sampler(0, "FLOAT_2D", "image")
+        info.fragment_out(0, "VEC4", "fragColor")
+        info.vertex_source(_COMPOSITE_VERTEX)
+        info.fragment_source(_COMPOSITE_FRAGMENT)
+        shader = gpu.shader.create_from_info(info)
+        quad = np.array([[0, 0], [1, 0], [1, 1], [0, 0], [1, 1], [0, 1]], np.float32)
+        _shader_cache["composite"] = (shader, batch_for_shader(shader, "TRIS", {"pos": quad}))
+    return _shader_cache["composite"]
+
+
+def composite(texture, width: int, height: int):
+    """The frame (premultiplied linear RGBA, any resolution: filtered up) over the whole
+    region: over black exactly what an offscreen render writes."""
+    shader, batch = _composite_shader()
+    shader.bind()
+    shader.uniform_sampler("image", texture)
     gpu.state.blend_set("ALPHA_PREMULT")
-    draw_texture_2d(target.offscreen.texture_color, (0, 0), region.width, region.height)
+    batch.draw(shader)
     gpu.state.blend_set("NONE")
 
 
-def _viewport_target(w: int, h: int) -> Target:
-    target = _state.get("target")
+def _frame_cost(textures, params, view, q, width, height, options):
+    grids = list(textures.grids.values())
+    visible = textures.visible_box(params)
+    if visible is None:
+        return 0.0, 0.0
+    return slicing.frame_cost(grids, view.cam_pos, view.view_dir, view.projection @ view.view_matrix,
+                              q, width, height, options["clip_min"], options["clip_max"], visible)
+
+
+def _fit_to_time(textures, params, view, q, width, height, options):
+    """The quality fitted to its time budget at the measured fragment rate (fit_to_time)."""
+    pixels, planes = _frame_cost(textures, params, view, q, width, height, options)
+    planes = min(planes, q.max_planes)
+    if q.max_fragments and pixels:
+        planes = min(planes, max(8.0, q.max_fragments / max(pixels * q.resolution_scale ** 2, 1.0)))
+    return slicing.fit_to_time(q, pixels, planes, _state["rate"].seconds_per_fragment)
+
+
+def last_frame() -> dict:
+    """What the viewport drew last (quality, planes, size, seconds): for tests and the panel."""
+    return dict(_state["last_frame"])
+
+
+def _viewport_target(slot, w: int, h: int) -> Target:
+    target = _state["targets"].get(slot)
     if target is None or (target.width, target.height) != (w, h):
         if target is not None:
             target.free()
-        target = _state["target"] = Target(w, h)
+        target = _state["targets"][slot] = Target(w, h)
     return target
 
 
@@ -682,7 +916,8 @@ def _schedule_refine():
     _state["timer"] = True
 
     def refine():
-        if time.monotonic() - _state["last_change"] < INTERACTION_SETTLE_S:
+        latest = max((changed for _key, changed in _state["views"].values()), default=0.0)
+        if time.monotonic() - latest < INTERACTION_SETTLE_S:
             return INTERACTION_SETTLE_S
         _state["timer"] = False
         for window in getattr(bpy.context.window_manager, "windows", []):
@@ -697,6 +932,8 @@ def register():
     global _handle
     if _handle is None:
         _handle = bpy.types.SpaceView3D.draw_handler_add(_draw_viewport, (), "WINDOW", "POST_PIXEL")
+    if _forget_changed_geometry not in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.append(_forget_changed_geometry)
 
 
 def unregister():
@@ -704,11 +941,14 @@ def unregister():
     if _handle is not None:
         bpy.types.SpaceView3D.draw_handler_remove(_handle, "WINDOW")
         _handle = None
+    if _forget_changed_geometry in bpy.app.handlers.depsgraph_update_post:
+        bpy.app.handlers.depsgraph_update_post.remove(_forget_changed_geometry)
     clear_cache()
-    target = _state.pop("target", None)
-    if target is not None:
+    for target in _state["targets"].values():
         target.free()
-    _state.update(last_key=None, last_change=0.0, timer=False)
+    _state["targets"].clear()
+    _state["views"].clear()
+    _state.update(timer=False, last_frame={})
 
 
 def is_registered() -> bool:

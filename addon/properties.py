@@ -31,6 +31,11 @@ def _lut_changed(self, context):
         obj.update_tag()
 
 
+def _preview_toggled(self, context):
+    from .study import sync_viewport_display
+    sync_viewport_display(self.id_data)
+
+
 class PETCT_ModalityProps(bpy.types.PropertyGroup):
     centre: FloatProperty(update=_driven_changed, name="Centre", description="Spike centre (HU for CT, SUVbw for PET)")
     left_width: FloatProperty(update=_driven_changed, name="Left Width", min=0.0, default=100.0,
@@ -88,8 +93,9 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
                                   description="Smallest voxel spacing of the study's grids (set at import)")
 
     # The real-time preview (addon/preview.py) and its clipping.
-    preview_enabled: BoolProperty(name="Preview", default=True,
-                                  description="Draw the fused study in the viewport with the slicing preview")
+    preview_enabled: BoolProperty(name="Preview", default=True, update=_preview_toggled,
+                                  description="Draw the fused study in the viewport with the slicing preview "
+                                              "(instead of Blender's own volume display)")
     preview_quality: EnumProperty(
         name="Quality", default="ADAPTIVE",
         items=[("ADAPTIVE", "Adaptive", "Interactive while the view or a setting changes, full when still"),

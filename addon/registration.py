@@ -1,5 +1,8 @@
-"""Register and unregister every class, property and CLI command; leave nothing behind."""
+"""Register and unregister every class, property, handler and CLI command; leave nothing behind."""
+import sys
+
 import bpy
+from bpy.app.handlers import persistent
 
 from . import preview, properties
 from ..operators import OPERATOR_CLASSES
@@ -17,6 +20,8 @@ def register():
         bpy.utils.register_class(cls)
     properties.register_props()
     preview.register()
+    if _on_load not in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.append(_on_load)
     register_cli = getattr(bpy.utils, "register_cli_command", None)
     if register_cli is not None:
         from .cli import blender_cli_command
@@ -28,9 +33,29 @@ def unregister():
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
+    if _on_load in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_on_load)
     preview.unregister()
     from .histogram_ui import clear_cache
     clear_cache()
     properties.unregister_props()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
+
+
+@persistent
+def _on_load(_filepath=None):
+    """Files across Blender lines: a study saved by another Blender may open without parts
+    of its material or drivers; rebuild them from the study's own properties (the single
+    source of truth) and say so once. Then make the viewport show the preview."""
+    from ..nodes.material import build_study_material, material_is_intact
+    from .study import sync_viewport_display
+    for obj in bpy.data.objects:
+        if obj.type != "VOLUME" or not obj.petct.is_study:
+            continue
+        if not material_is_intact(obj):
+            build_study_material(obj)
+            print(f"PET/CT Fusion: rebuilt the material of {obj.name!r} from its settings "
+                  f"(the file was saved by Blender {'.'.join(map(str, bpy.data.version))})",
+                  file=sys.stderr)
+        sync_viewport_display(obj)

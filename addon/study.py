@@ -40,7 +40,7 @@ def sample_offset_voxels() -> float:
 
 def ensure_vdb_convention(obj):
     """Rewrite the study's VDB transforms if they were written for another Blender line."""
-    bundled.ensure_bundled_modules()
+    bundled.ensure_bundled_modules("openvdb")
     path = bpy.path.abspath(obj.data.filepath)
     if not os.path.isfile(path):
         raise InputError(f"the study's VDB file is missing: {path}")
@@ -66,7 +66,7 @@ def find_study(scene=None):
 def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME):
     """Write grids to vdb_path and load them as one Volume object with the fused material."""
     from ..nodes.material import build_study_material
-    bundled.ensure_bundled_modules()
+    bundled.ensure_bundled_modules("openvdb")
     params = default_params()
     for g in grids:  # the grid's display window travels in its metadata (scanner's, else ours)
         style = params.ct if g.modality == "CT" else params.pet
@@ -90,7 +90,21 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
         mod.units = g.units
     props.min_spacing_mm = float(min(g.spacing_mm.min() for g in grids))
     build_study_material(obj)
+    sync_viewport_display(obj)
     return obj
+
+
+def sync_viewport_display(obj):
+    """With the preview on, the viewport shows the study through the preview only: the
+    viewport proxy (nodes/viewport.py) stands in for the volume there, displayed as its
+    bounds; with it off, Blender's own display. Final renders do not depend on this."""
+    from ..nodes.viewport import sync_viewport_proxy
+    if obj is not None and getattr(obj, "petct", None) is not None and obj.petct.is_study:
+        on = obj.petct.preview_enabled
+        sync_viewport_proxy(obj, on)
+        wanted = "BOUNDS" if on else "TEXTURED"
+        if obj.display_type != wanted:
+            obj.display_type = wanted
 
 
 def index_map(grid: Grid) -> dict:
@@ -247,7 +261,7 @@ def camera_model(scene, cam_obj=None, size=None) -> CameraModel:
 
 def study_grids(obj) -> dict[str, Grid]:
     """The grids as Blender loads them: read back from the object's VDB file."""
-    bundled.ensure_bundled_modules()
+    bundled.ensure_bundled_modules("openvdb")
     path = bpy.path.abspath(obj.data.filepath)
     if not os.path.isfile(path):
         raise InputError(f"the study's VDB file is missing: {path}")

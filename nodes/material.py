@@ -103,6 +103,24 @@ def build_study_material(obj) -> bpy.types.Material:
     return mat
 
 
+def material_is_intact(obj) -> bool:
+    """Whether the study's material is the one build_study_material makes, with every
+    group at its version and every driver valid (a file from another Blender line may
+    come without some of them)."""
+    mat = obj.data.materials[0] if obj.data.materials else None
+    if mat is None or mat.get("petct_version") != MATERIAL_VERSION or mat.node_tree is None:
+        return False
+    nodes = mat.node_tree.nodes
+    for name in ("Fusion", "CT Spike", "PET Spike", "CT LUT", "PET LUT"):
+        node = nodes.get(name)
+        if node is None or node.node_tree is None or node.node_tree.get("petct_version", 0) < groups.GROUP_VERSION:
+            return False
+    anim = mat.node_tree.animation_data
+    drivers = list(anim.drivers) if anim else []
+    expected = 2 * (len(SPIKE_INPUTS) + 2) + 2    # spike and window per modality, fusion
+    return len(drivers) >= expected and all(fc.driver.is_valid for fc in drivers)
+
+
 def _lh_branch(nt, obj, prop, spike_alpha, lut_colour, y):
     """(alpha, colour) of the modality: the spike and LUT, or, with LH regions on, the LH
     Region group over its FL/FH grids. The switch is a factor (0 or 1) set by

@@ -24,10 +24,21 @@ def blender_ext_tool() -> str:
     return found[0]
 
 
-PYTHONS = ("3.11", "3.13")  # Blender 4.5 LTS and 5.x: requirements/wheels-cp311.txt, -cp313.txt
-# linux-x64, windows-x64, macos-arm64; each with the tags its wheels may carry, newest last.
-PLATFORMS = (("manylinux_2_17_x86_64", "manylinux_2_28_x86_64"), ("win_amd64",),
-             ("macosx_11_0_arm64", "macosx_14_0_arm64"))
+# Every Python a supported Blender runs on, and who runs it; each has its
+# requirements/wheels-cp3XX.txt. Official builds bundle their Python; Linux distributions
+# build Blender on the system Python (Debian sid, Fedora 43, Arch: 3.14).
+PYTHONS = {
+    "3.11": "Blender 4.5 LTS (official builds)",
+    "3.13": "Blender 5.x (official builds)",
+    "3.14": "Blender in Linux distributions (Debian, Fedora, Arch)",
+}
+# Blender platform -> the wheel platform tags its wheels may carry, newest last.
+PLATFORMS = {
+    "linux-x64": ("manylinux_2_17_x86_64", "manylinux_2_28_x86_64"),
+    "linux-arm64": ("manylinux_2_17_aarch64", "manylinux_2_28_aarch64"),
+    "windows-x64": ("win_amd64",),
+    "macos-arm64": ("macosx_11_0_arm64", "macosx_14_0_arm64"),
+}
 
 
 def _pip_download(dest, req_file, extra=(), check=True) -> bool:
@@ -45,7 +56,9 @@ def fetch_wheels() -> set[str]:
     _pip_download(wheels, os.path.join(ROOT, "requirements", "wheels.txt"))
     for py in PYTHONS:
         req = os.path.join(ROOT, "requirements", f"wheels-cp{py.replace('.', '')}.txt")
-        for tags in PLATFORMS:
+        if not os.path.isfile(req):
+            sys.exit(f"build: no {os.path.basename(req)} for Python {py} ({PYTHONS[py]})")
+        for tags in PLATFORMS.values():
             extra = ["--python-version", py]
             for tag in tags:
                 extra += ["--platform", tag]
@@ -55,14 +68,44 @@ def fetch_wheels() -> set[str]:
 
 
 def check_manifest(fetched: set[str]):
-    """The manifest must list exactly the wheels fetched: nothing missing, nothing stale."""
+    """The manifest must list exactly the wheels fetched (nothing missing, nothing stale),
+    its platforms must be PLATFORMS, and each binary wheel set must cover every Python of
+    PYTHONS on every platform (Blender refuses an extension whose wheels leave out its
+    Python: "This Python version (3.14) isn't compatible with (3.13, 3.11)")."""
     import tomllib
     with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as f:
-        listed = set(tomllib.load(f).get("wheels", []))
+        manifest = tomllib.load(f)
+    listed = set(manifest.get("wheels", []))
+    if sorted(manifest.get("platforms", [])) != sorted(PLATFORMS):
+        sys.exit(f"build: manifest platforms {manifest.get('platforms')} differ from {sorted(PLATFORMS)}")
+    missing = uncovered(listed)
+    if missing:
+        sys.exit("build: binary wheels do not cover every supported Python and platform:\n  "
+                 + "\n  ".join(missing))
     if listed != fetched:
         sys.exit("build: blender_manifest.toml wheels differ from the fetched wheels:\n"
                  f"  missing from the manifest: {sorted(fetched - listed)}\n"
                  f"  listed but not fetched: {sorted(listed - fetched)}")
+
+
+def uncovered(wheel_paths) -> list[str]:
+    """'project: Python X on platform' for each binary project lacking a wheel there."""
+    binary = {}
+    for path in wheel_paths:
+        parts = os.path.basename(path)[:-4].split("-")
+        name, (py_tag, _abi, plat) = parts[0], parts[-3:]
+        if plat == "any":
+            continue
+        for tag in plat.split("."):
+            binary.setdefault(name, set()).add((py_tag, tag))
+    out = []
+    for name, have in sorted(binary.items()):
+        for py in PYTHONS:
+            cp = "cp" + py.replace(".", "")
+            for platform, tags in PLATFORMS.items():
+                if not any((cp, t) in have for t in tags):
+                    out.append(f"{name}: Python {py} ({PYTHONS[py]}) on {platform}")
+    return out
 
 
 def build(out_dir: str) -> list[str]:

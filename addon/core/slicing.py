@@ -28,23 +28,79 @@ class Quality:
     """How finely the preview samples: planes per voxel along the view, a cap on the
     plane count, the fraction of the viewport's resolution it renders at, and optionally
     a budget of fragments per frame (planes x pixels the study covers), so that a view
-    filled by the study (zoomed in) gets fewer planes instead of a lower frame rate."""
+    filled by the study (zoomed in) gets fewer planes instead of a lower frame rate.
+
+    In the viewport a quality also has a time budget (`budget_s`): `fit_to_time` lowers
+    the planes per voxel, then the resolution, down to the given floors, until the
+    fragments the frame needs fit the budget at the measured fragment rate. Offscreen
+    renders (tests, `render --engine preview`) use the quality as it is."""
     name: str
     planes_per_voxel: float
     max_planes: int
     resolution_scale: float
     max_fragments: int | None = None
+    budget_s: float | None = None
+    min_planes_per_voxel: float = 0.25
+    min_resolution_scale: float = 0.125
 
 
 QUALITIES = {
     # While the view or a parameter changes: a plane every two voxels (at most 96), a
     # quarter of the viewport's resolution. On this project's CPU OpenGL (llvmpipe) that
     # is the setting that keeps 500x500 at >= 25 fps; bench/preview reports its RMSE.
-    "interactive": Quality("interactive", 0.5, 96, 0.25, max_fragments=900_000),
+    # In the viewport: at most 25 ms of fragments a frame.
+    "interactive": Quality("interactive", 0.5, 96, 0.25, max_fragments=900_000, budget_s=0.025,
+                           min_planes_per_voxel=0.25, min_resolution_scale=0.125),
     # Still: a plane per voxel footprint along the view, full resolution (RMSE against
     # the reference 0.001-0.003 in bench/preview; four planes per voxel halve it again).
-    "full": Quality("full", 1.0, 1024, 1.0),
+    # In the viewport: at most 0.6 s of fragments, never below half a plane per voxel at
+    # half resolution (on a real GPU the budget never binds).
+    "full": Quality("full", 1.0, 1024, 1.0, budget_s=0.6, min_planes_per_voxel=0.5,
+                    min_resolution_scale=0.5),
 }
+
+# Seconds per fragment assumed before the first frame is timed: Mesa llvmpipe on two cores
+# with this shader (measured: 12-17 ns); a real GPU is timed faster at once.
+DEFAULT_SECONDS_PER_FRAGMENT = 15e-9
+
+
+def fit_to_time(q: "Quality", pixels_full: float, planes_full: float,
+                seconds_per_fragment: float) -> "Quality":
+    """The quality with its planes per voxel and resolution lowered until the frame fits
+    q.budget_s. pixels_full: pixels the study covers at the viewport's full resolution;
+    planes_full: planes at q.planes_per_voxel (after the plane cap). Planes go first (down
+    to q.min_planes_per_voxel), then resolution (to q.min_resolution_scale), then planes
+    again, never below 8 planes. Without a budget, q as it is."""
+    from dataclasses import replace
+    if not q.budget_s or pixels_full <= 0 or planes_full <= 0:
+        return q
+    budget = q.budget_s / max(seconds_per_fragment, 1e-15)
+
+    def fragments(scale, ppv):
+        return pixels_full * scale * scale * max(8.0, planes_full * ppv / q.planes_per_voxel)
+    scale, ppv = q.resolution_scale, q.planes_per_voxel
+    if fragments(scale, ppv) > budget:
+        ppv = max(q.min_planes_per_voxel, min(ppv, ppv * budget / fragments(scale, ppv)))
+    if fragments(scale, ppv) > budget:
+        scale = max(q.min_resolution_scale, min(scale, scale * (budget / fragments(scale, ppv)) ** 0.5))
+    if fragments(scale, ppv) > budget:
+        ppv = max(8.0 * q.planes_per_voxel / planes_full, ppv * budget / fragments(scale, ppv))
+    if (scale, ppv) == (q.resolution_scale, q.planes_per_voxel):
+        return q
+    return replace(q, name=f"{q.name} (fitted)", planes_per_voxel=ppv, resolution_scale=scale,
+                   max_fragments=None, budget_s=None)
+
+
+class FragmentRate:
+    """Seconds per fragment of the last frames (an exponential mean), for fit_to_time."""
+
+    def __init__(self, seconds_per_fragment: float = DEFAULT_SECONDS_PER_FRAGMENT, weight: float = 0.3):
+        self.seconds_per_fragment = seconds_per_fragment
+        self.weight = weight
+
+    def add(self, seconds: float, fragments: float):
+        if fragments > 1e4 and seconds > 0:   # tiny frames time the overhead, not fragments
+            self.seconds_per_fragment += self.weight * (seconds / fragments - self.seconds_per_fragment)
 
 
 # LH regions select FL/FH intervals; FL and FH jump by the whole contrast from one voxel to
@@ -59,7 +115,8 @@ def lh_quality(q: "Quality") -> "Quality":
     """The quality for drawing LH regions: LH_PLANES_FACTOR times the planes (and cap)."""
     from dataclasses import replace
     return replace(q, name=f"{q.name}+lh", planes_per_voxel=q.planes_per_voxel * LH_PLANES_FACTOR,
-                   max_planes=q.max_planes * LH_PLANES_FACTOR)
+                   max_planes=q.max_planes * LH_PLANES_FACTOR,
+                   min_planes_per_voxel=q.min_planes_per_voxel * LH_PLANES_FACTOR)
 
 
 def quality(name_or_quality) -> Quality:
@@ -287,16 +344,42 @@ def covered_pixels(lo, hi, view_projection, width: int, height: int) -> float:
     return float((x1 - x0) / 2 * width * (y1 - y0) / 2 * height)
 
 
+def frame_box(grids: list[Grid], clip_min=(0, 0, 0), clip_max=(1, 1, 1), visible=None):
+    """The box the planes fill: the study box, clipped, and cut to the box where the
+    transfer functions can show anything (`visible`, from core/bricks), if given."""
+    lo, hi = clip_box(*study_box(grids), clip_min, clip_max)
+    if visible is not None:
+        lo, hi = np.maximum(lo, visible[0]), np.minimum(hi, visible[1])
+    return lo, hi
+
+
+def frame_cost(grids: list[Grid], cam_pos, view_dir, view_projection, q, width: int, height: int,
+               clip_min=(0, 0, 0), clip_max=(1, 1, 1), visible=None) -> tuple[float, float]:
+    """(pixels the frame's box covers at width x height, planes at quality q): what
+    fit_to_time needs to choose a quality before the target is sized."""
+    q = quality(q)
+    lo, hi = frame_box(grids, clip_min, clip_max, visible)
+    if not np.all(hi > lo):
+        return 0.0, 0.0
+    view_dir = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
+    depth = (_box_corners(lo, hi) - np.asarray(cam_pos, float)) @ view_dir
+    depth_range = float(depth.max() - depth.min())
+    spacing = plane_spacing_m(grids, view_dir, q, depth_range)
+    return covered_pixels(lo, hi, view_projection, width, height), depth_range / spacing
+
+
 def plan(grids: list[Grid], cam_pos, view_dir, near_m: float, far_m: float, q="full",
          clip_min=(0, 0, 0), clip_max=(1, 1, 1), spacing_m: float | None = None,
-         pixels: float | None = None) -> SlicePlan:
-    """The planes for one frame: box (clipped), spacing from the data and view, polygons.
+         pixels: float | None = None, visible=None) -> SlicePlan:
+    """The planes for one frame: box (frame_box), spacing from the data and view, polygons.
     near_m and far_m are the clip depths along the view axis (Blender's clip range);
     `pixels` (covered by the box, at the quality's resolution) applies its fragment budget."""
     q = quality(q)
-    lo, hi = clip_box(*study_box(grids), clip_min, clip_max)
+    lo, hi = frame_box(grids, clip_min, clip_max, visible)
     cam_pos, view_dir = np.asarray(cam_pos, float), np.asarray(view_dir, float)
     view_dir = view_dir / np.linalg.norm(view_dir)
+    if not np.all(hi > lo):
+        return SlicePlan(np.zeros((0, 3), np.float32), float(spacing_m or 0.0), 0, lo, hi)
     depth = (_box_corners(lo, hi) - cam_pos) @ view_dir
     if spacing_m is None:
         depth_range = float(depth.max() - depth.min())

@@ -1,0 +1,174 @@
+"""Writes that never replace a good file with a bad one (one helper for every writer).
+
+Every output is written to a temporary file in its target folder, flushed and fsynced,
+checked (size, and a read-back of the format's own structure: a PNG's header and end
+chunk, a .blend's end block, a VDB's grids, an MP4's movie header), and only then
+renamed over the final name; the folder is fsynced after the rename. Any failure (a
+full disk, an I/O error, a library that wrote a short file without saying so) is an
+InputError naming the file, the temporary file is removed, and whatever was at the
+final name before is untouched. Temporary names carry a random token and the suffix
+TEMP_MARK, so the command removes only what it created.
+"""
+from __future__ import annotations
+
+import contextlib
+import errno
+import json
+import os
+import secrets
+import struct
+
+from .errors import InputError
+
+TEMP_MARK = ".petct-part"
+_DOUBLE_SUFFIXES = (".nii.gz", ".tar.gz")
+
+
+def split_suffix(name: str) -> tuple[str, str]:
+    """('study', '.nii.gz') and ('frame_0001', '.png'): the suffix a writer picks its format by."""
+    lower = name.lower()
+    for suffix in _DOUBLE_SUFFIXES:
+        if lower.endswith(suffix):
+            return name[:-len(suffix)], name[-len(suffix):]
+    return os.path.splitext(name)
+
+
+def temp_path(final: str) -> str:
+    """A fresh hidden name beside `final` with the same suffix (writers go by the suffix)."""
+    folder, name = os.path.split(os.path.abspath(final))
+    stem, suffix = split_suffix(name)
+    return os.path.join(folder, f".{stem}.{secrets.token_hex(4)}{TEMP_MARK}{suffix}")
+
+
+def is_temp_name(name: str) -> bool:
+    return TEMP_MARK in name and name.startswith(".")
+
+
+def describe(err: BaseException) -> str:
+    """A short reason for an OS error: 'no space left on device' rather than a traceback."""
+    if isinstance(err, OSError) and err.errno is not None:
+        return os.strerror(err.errno).lower()
+    return str(err) or type(err).__name__
+
+
+def fsync_file(path: str):
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def fsync_folder(folder: str):
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return   # some systems cannot open folders; the rename itself is still atomic
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def replacing(final: str, verify=None, what: str = "file"):
+    """Yield a temporary path to write `final`'s content to; then fsync it, run
+    verify(tmp) (raises on a bad file), and rename it over `final`. On any failure the
+    temporary file goes and `final` is as it was."""
+    final = os.path.abspath(final)
+    folder = os.path.dirname(final)
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as e:
+        raise InputError(f"cannot create the folder for {what} {final}: {describe(e)}") from None
+    tmp = temp_path(final)
+    try:
+        yield tmp
+        if not os.path.isfile(tmp):
+            raise InputError(f"writing {what} {final} failed: nothing was written")
+        fsync_file(tmp)
+        if os.path.getsize(tmp) == 0:
+            raise InputError(f"writing {what} {final} failed: the file is empty (is the disk full?)")
+        if verify is not None:
+            try:
+                verify(tmp)
+            except (InputError, OSError, ValueError, RuntimeError, struct.error) as e:
+                raise InputError(f"writing {what} {final} failed: {describe(e)} "
+                                 "(is the disk full?); the previous file is unchanged") from None
+        os.replace(tmp, final)
+        fsync_folder(folder)
+    except OSError as e:
+        raise InputError(f"writing {what} {final} failed: {describe(e)}; "
+                         "the previous file is unchanged") from None
+    finally:
+        with contextlib.suppress(OSError):
+            if os.path.lexists(tmp):
+                os.remove(tmp)
+
+
+def write_bytes(final: str, data: bytes, what: str = "file", verify=None):
+    """Write bytes through `replacing`: short writes and ENOSPC are errors, not silence."""
+    with replacing(final, verify, what) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        if os.path.getsize(tmp) != len(data):
+            raise OSError(errno.EIO, "short write")
+
+
+def write_json(final: str, obj, what: str = "record"):
+    text = json.dumps(obj, indent=1, sort_keys=True)
+    write_bytes(final, text.encode(), what, verify=lambda p: json.loads(open(p, "rb").read()))
+
+
+# ------------------------------------------------------------ format checks (read-back)
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def check_png(path: str, width: int | None = None, height: int | None = None):
+    """The PNG's signature, its IHDR size, and an IEND chunk at its very end."""
+    with open(path, "rb") as f:
+        head = f.read(24)
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 12))
+        tail = f.read(12)
+    if head[:8] != PNG_SIGNATURE or head[12:16] != b"IHDR":
+        raise ValueError("not a complete PNG")
+    w, h = struct.unpack(">II", head[16:24])
+    if (width is not None and w != width) or (height is not None and h != height):
+        raise ValueError(f"PNG is {w}x{h}, expected {width}x{height}")
+    if tail[4:8] != b"IEND":
+        raise ValueError("the PNG is truncated (no end chunk)")
+
+
+def check_blend(path: str):
+    """An uncompressed .blend starts with 'BLENDER' and ends with its ENDB block; a
+    compressed one (zstd, gzip) is checked by its magic and a nonzero size only."""
+    with open(path, "rb") as f:
+        head = f.read(12)
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(0, size - 64))
+        tail = f.read()
+    if head.startswith(b"BLENDER"):
+        if b"ENDB" not in tail:
+            raise ValueError("the .blend is truncated (no end block)")
+    elif not head.startswith((b"\x28\xb5\x2f\xfd", b"\x1f\x8b")):
+        raise ValueError("not a .blend file")
+
+
+def check_npy(path: str):
+    import numpy as np
+    np.load(path, mmap_mode="r").shape   # the header and the data's full size
+
+
+def check_mp4(path: str):
+    with open(path, "rb") as f:
+        data = f.read()
+    if b"moov" not in data or b"mvhd" not in data:
+        raise ValueError("the MP4 has no movie header")

@@ -1,0 +1,97 @@
+"""Helpers of the application tests: running commands and scripts in blender-app, and
+reading what they leave (see conftest.py)."""
+import json
+import os
+import shutil
+import subprocess
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+SHARED_DATA = os.path.join(os.path.dirname(ROOT), "shared", "data")
+IN_CI = os.environ.get("CI", "").lower() == "true"
+TOOL = os.path.join(os.path.dirname(ROOT), "shared", "tools", "blender-app")
+OUT = os.path.join(ROOT, "out", "app-tests")
+SCRIPTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "scripts")
+
+
+class App:
+    def __init__(self, profile: str, zip_path: str):
+        self.profile, self.zip_path = profile, zip_path
+
+    def env(self, extra=None) -> list:
+        pairs = {"BLENDER_USER_RESOURCES": self.profile, **(extra or {})}
+        return ["env", *[f"{k}={v}" for k, v in pairs.items()]]
+
+    def run(self, args, timeout=600, env=None, check=False) -> subprocess.CompletedProcess:
+        """Any command in the application's chroot, in the checkout, with the profile."""
+        proc = subprocess.run([TOOL, "run", *self.env(env), *args], capture_output=True, text=True,
+                              timeout=timeout, cwd=ROOT)
+        if check and proc.returncode:
+            raise AssertionError(f"{args} exited {proc.returncode}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
+        return proc
+
+    def blender_cli(self, *args, timeout=600, env=None) -> subprocess.CompletedProcess:
+        """`blender -b -c petct ARGS` in the application."""
+        return self.run(["blender", "-b", "-c", "petct", *args], timeout=timeout, env=env)
+
+    def script(self, name: str, blend: str | None = None, out: str | None = None, timeout=600,
+               env=None, background=False, args=()) -> dict:
+        """Run tests/app/scripts/NAME.py in the application (with its window unless
+        background); returns result.json (the driver's) with 'stdout' and 'stderr' added."""
+        out = out or os.path.join(OUT, name)
+        shutil.rmtree(out, ignore_errors=True)
+        os.makedirs(out)
+        cmd = ["blender", *(["-b"] if background else [])]
+        if blend:
+            cmd.append(blend)
+        cmd += ["--python", os.path.join(SCRIPTS, f"{name}.py"), "--", *args]
+        proc = self.run(cmd, timeout=timeout, env={"PETCT_APP_OUT": out, **(env or {})})
+        path = os.path.join(out, "result.json")
+        result = json.load(open(path)) if os.path.isfile(path) else {"ok": False, "error": "no result.json"}
+        result.update(stdout=proc.stdout, stderr=proc.stderr, returncode=proc.returncode, out=out)
+        return result
+
+
+def unavailable() -> str | None:
+    if not os.path.isfile(TOOL):
+        return f"the blender-app tool is missing ({TOOL})"
+    if os.geteuid() != 0:
+        return "blender-app needs root (chroot and mounts)"
+    return None
+
+
+def read_png(path: str):
+    import imageio.v3 as iio
+    import numpy as np
+    return np.asarray(iio.imread(path))[..., :3].astype(np.float64) / 255.0
+
+
+def crop(image, rect):
+    x, y, w, h = rect
+    return image[y:y + h, x:x + w]
+
+
+def shared(*parts) -> str:
+    path = os.path.join(SHARED_DATA, *parts)
+    if not os.path.exists(path):
+        if IN_CI:
+            pytest.fail(f"shared data missing: {path}")
+        pytest.skip(f"shared data missing: {path}")
+    return path
+
+
+def display_decoder(result: dict):
+    """A function from screenshot values (0-1) to linear values, from the calibration ramp
+    the app script drew (driver.calibrate_display): monotone interpolation per channel."""
+    import numpy as np
+    cal = result["calibration"]
+    img = read_png(result["screenshots"][cal["screenshot"]]["path"])
+    shown = np.array([img[y, x].mean() for x, y in cal["points"]])
+    linear = np.array(cal["values"])
+    shown = np.maximum.accumulate(shown)          # monotone (8-bit plateaus at the dark end)
+    keep = np.r_[True, np.diff(shown) > 0]
+
+    def decode(values):
+        return np.interp(values, shown[keep], linear[keep])
+    return decode, shown

@@ -1,0 +1,187 @@
+"""The fused preview in the live viewport: what it shows against an offscreen render of the
+same view and projection matrices, in Solid and Material Preview, perspective,
+orthographic and camera views; meshes in front of and behind the study; controls
+changing the image. Each case: a screenshot of the background (study hidden), one with
+the study, and the offscreen RGBA; the test composites the offscreen over the background."""
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import bpy  # noqa: E402
+import numpy as np  # noqa: E402
+from mathutils import Vector  # noqa: E402
+
+import driver as d  # noqa: E402
+
+mod = d.preview_module()
+REDRAWS = 20     # Material Preview accumulates its samples over redraws
+
+
+def offscreen(name):
+    """The preview of the viewport's own view and projection matrices, offscreen, RGBA."""
+    _win, _area, region, space = d.view3d()
+    rv3d = space.region_3d
+    obj = d.study()
+    view = mod.View(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix), space.clip_start,
+                    space.clip_end, not rv3d.is_perspective)
+    textures = mod.study_textures(obj, obj.petct.preview_bits)
+    w, h = region.width, region.height
+    target = mod.Target(w, h, "RGBA32F")
+    try:
+        target.draw(textures, obj.petct.to_params(), view, "full", **mod._draw_options(obj))
+        px = mod._buffer_array(target.offscreen.texture_color.read()).reshape(h, w, 4)[::-1]
+    finally:
+        target.free()
+    d.RESULT.setdefault("offscreen", {})[name] = d.save_array(name, px)
+
+
+def case(name):
+    """Background (all as it is but the preview's composite), study and offscreen of the
+    current view."""
+    composite = mod.composite
+    mod.composite = lambda *args, **kw: None
+    try:
+        d.screenshot(f"{name}_background", redraws=REDRAWS)
+    finally:
+        mod.composite = composite
+    d.screenshot(name, redraws=REDRAWS)
+    offscreen(name)
+    d.RESULT.setdefault("last_frames", {})[name] = mod.last_frame()
+
+
+def setup():
+    d.plain_viewport("SOLID")
+    d.study().hide_set(True)
+    return 0.3
+
+
+def calibrate():
+    d.calibrate_display()
+    obj = d.study()
+    obj.hide_set(False)
+    obj.petct.preview_quality = "FULL"
+    d.frame_study(obj)
+    d.RESULT["display_type"] = obj.display_type
+    d.RESULT["modifiers"] = [(m.name, m.show_viewport, m.show_render) for m in obj.modifiers]
+    return 1.0
+
+
+def solid_perspective():
+    case("solid_persp")
+
+
+def material_preview():
+    _win, _area, _region, space = d.view3d()
+    space.shading.type = "MATERIAL"
+    space.shading.use_scene_world = True
+    return 2.0
+
+
+def material_shot():
+    case("material_persp")
+    _win, _area, _region, space = d.view3d()
+    space.shading.type = "SOLID"
+
+
+def ortho():
+    _win, _area, _region, space = d.view3d()
+    with d.override():
+        bpy.ops.view3d.view_axis(type="FRONT")
+    space.region_3d.view_perspective = "ORTHO"
+    d.frame_study()
+    return 0.5
+
+
+def ortho_shot():
+    case("solid_ortho")
+
+
+def camera_view():
+    _win, _area, _region, space = d.view3d()
+    space.region_3d.view_perspective = "CAMERA"
+    return 0.5
+
+
+def camera_shot():
+    case("camera")
+    _win, _area, _region, space = d.view3d()
+    space.region_3d.view_perspective = "PERSP"
+    with d.override():
+        bpy.ops.view3d.view_axis(type="FRONT")
+        bpy.ops.view3d.view_orbit(angle=0.5, type="ORBITUP")
+    space.region_3d.view_perspective = "PERSP"
+    d.frame_study()
+
+
+def _study_centre():
+    obj = d.study()
+    return sum((obj.matrix_world @ Vector(c) for c in obj.bound_box), Vector()) / 8
+
+
+def mesh_in_front():
+    """A small cube between the eye and the study's centre."""
+    from bpy_extras.view3d_utils import location_3d_to_region_2d
+    _win, _area, region, space = d.view3d()
+    rv3d = space.region_3d
+    centre = _study_centre()
+    eye = rv3d.view_matrix.inverted().translation
+    at = centre + (eye - centre).normalized() * 0.2
+    bpy.ops.mesh.primitive_cube_add(size=0.03, location=at)
+    win = d.view3d()[0]
+    d.RESULT["cube_screen"] = list(d.to_screen(region, win, *location_3d_to_region_2d(region, rv3d, at)))
+    return 0.3
+
+
+def mesh_in_front_shot():
+    d.screenshot("cube_front", redraws=2)
+    obj = bpy.context.active_object
+    obj.hide_set(True)
+    d.screenshot("cube_hidden", redraws=2)
+    bpy.data.objects.remove(obj)
+
+
+def opaque_with_plane_behind():
+    """Opaque CT tissue: a large plane behind the study must not show through it."""
+    ct = d.study().petct.ct
+    ct.alpha_min = ct.alpha_max = 1.0
+    d.screenshot("opaque", redraws=2)
+    _win, _area, _region, space = d.view3d()
+    eye = space.region_3d.view_matrix.inverted().translation
+    centre = _study_centre()
+    direction = (centre - eye).normalized()
+    bpy.ops.mesh.primitive_plane_add(size=3.0, location=centre + direction * 0.4)
+    plane = bpy.context.active_object
+    plane.rotation_mode = "QUATERNION"
+    plane.rotation_quaternion = direction.to_track_quat("Z", "Y")
+    return 0.3
+
+
+def plane_shot():
+    d.screenshot("opaque_plane_behind", redraws=2)
+    bpy.data.objects.remove(bpy.context.active_object)
+    ct = d.study().petct.ct
+    ct.alpha_min, ct.alpha_max = 0.0, 0.12
+
+
+def controls_change_image():
+    """The fusion ratio, the spike centre, the LUT and the clip plane, one at a time."""
+    p = d.study().petct
+    d.screenshot("control_default", redraws=2)
+    p.fusion_ratio = 0.0                      # CT alone: the PET hot spots go
+    d.screenshot("control_ct_only", redraws=2)
+    p.fusion_ratio = 0.7
+    centre = p.pet.centre
+    p.pet.centre = 40.0                       # a spike above every uptake: PET goes
+    d.screenshot("control_pet_spike", redraws=2)
+    p.pet.centre = centre
+    p.pet.lut = "grayscale"                   # hot spots grey instead of orange
+    d.screenshot("control_lut", redraws=2)
+    p.pet.lut = "hot"
+    p.clip_max = (0.5, 1.0, 1.0)              # the patient's left half removed
+    d.screenshot("control_clip", redraws=2)
+    p.clip_max = (1.0, 1.0, 1.0)
+
+
+d.run([setup, calibrate, solid_perspective, material_preview, material_shot, ortho, ortho_shot,
+       camera_view, camera_shot, mesh_in_front, mesh_in_front_shot, opaque_with_plane_behind,
+       plane_shot, controls_change_image])
