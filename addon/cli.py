@@ -6,6 +6,7 @@ returns a non-zero code; set PETCT_DEBUG=1 to see tracebacks of unexpected error
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -34,6 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
     _size(d)
     d.add_argument("--samples", type=int, default=64, help="Cycles samples (default 64)")
     d.add_argument("--ct-spacing", type=float, default=1.0, help="phantom CT voxel size in mm")
+    d.add_argument("--engine", choices=("cycles", "eevee", "preview"), default="cycles",
+                   help="the engine compared with the reference (default cycles)")
     i = sub.add_parser("import", help="import a CT (and PET) study into a .blend with its VDB cache")
     i.add_argument("--ct", required=True, help="CT: DICOM folder or file, NIfTI (.nii/.nii.gz) or NRRD (.nrrd/.nhdr)")
     i.add_argument("--pet", help="PET: DICOM folder or file, NIfTI or NRRD")
@@ -97,7 +100,7 @@ def run(args) -> dict:
         size = tuple(args.size) if args.size else (256, 256)
         sp = args.ct_spacing
         return commands.demo(args.out, size, args.samples, (sp, sp, sp),
-                             log=lambda m: print(m, file=sys.stderr))
+                             log=lambda m: print(m, file=sys.stderr), engine=args.engine)
     if args.command == "import":
         if args.list:
             from .core import loaders
@@ -133,26 +136,54 @@ def _stderr_progress(label):
     return report
 
 
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Standard output carries only the JSON record: whatever Blender and the libraries print
+    meanwhile (render progress, GPU and logging lines) goes to standard error."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+        os.dup2(2, 1)
+    except OSError:       # no file descriptors (an embedded interpreter): leave as it is
+        yield
+        return
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        return _main(argv)[0]
+    with stdout_to_stderr():
+        code, result = _main(argv)
+    if result is not None:
+        print(json.dumps(result), flush=True)
+    return code
+
+
+def _main(argv) -> tuple[int, dict | None]:
     try:
         args = build_parser().parse_args(argv)
         _check_positive(args)
         result = run(args)
     except SystemExit as e:  # --help
-        return int(e.code or 0)
+        return int(e.code or 0), None
     except _UsageError as e:
         print(str(e), file=sys.stderr)
-        return 2
+        return 2, None
     except Exception as e:  # noqa: BLE001 - one clear line, not a traceback
         if os.environ.get("PETCT_DEBUG"):
             raise
         from .core.errors import InputError
         kind = "error" if isinstance(e, (InputError, OSError)) else f"internal error ({type(e).__name__})"
         print(f"{PROG}: {kind}: {e}".splitlines()[0], file=sys.stderr)
-        return 1
-    print(json.dumps(result), flush=True)
-    return 0
+        return 1, None
+    return 0, result
 
 
 def blender_cli_command(argv) -> int:

@@ -34,50 +34,63 @@ def clear_scene():
     return scene
 
 
-def vdb_path_for(blend_path: str) -> str:
-    stem, _ = os.path.splitext(os.path.abspath(blend_path))
-    return stem + ".vdb"
+def import_steps(ct_path: str, pet_path: str | None = None, ct_series: str | None = None,
+                 pet_series: str | None = None, ct_spacing_mm=None, pet_spacing_mm=None):
+    """The one import path (CLI and operator): read CT (and PET) as a generator that yields
+    the fraction done and returns (grids, notes); nothing is written, so stopping it (the
+    operator's Esc) leaves everything as it was. The spacings are for TIFF stacks."""
+    bundled.ensure_bundled_modules("openvdb")
+    if any(volume_files.is_tiff_source(p) for p in (ct_path, pet_path) if p):
+        bundled.ensure_bundled_modules("OpenImageIO")
+    ct_share = 0.5 if pet_path else 1.0
+    ct, notes = yield from _scaled(loaders.load_volume_steps(ct_path, "ct", ct_series, ct_spacing_mm),
+                                   0.0, ct_share)
+    grids = [ct]
+    if pet_path:
+        pet, more = yield from _scaled(loaders.load_volume_steps(pet_path, "pet", pet_series, pet_spacing_mm),
+                                       ct_share, 1.0 - ct_share)
+        grids.append(pet)
+        notes += more
+        if pet.metadata.get("frame_of_reference_hash") != ct.metadata.get("frame_of_reference_hash"):
+            notes.append("warning: CT and PET have different FrameOfReferenceUIDs; "
+                         "they are placed by their own headers - align by the object transform if needed")
+    return grids, notes
+
+
+def _scaled(steps, offset: float, scale: float):
+    """A sub-generator's fractions mapped to [offset, offset + scale]; returns its value."""
+    while True:
+        try:
+            fraction = next(steps)
+        except StopIteration as done:
+            return done.value
+        yield offset + scale * fraction
 
 
 def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
                  ct_series: str | None = None, pet_series: str | None = None,
                  ct_spacing_mm=None, pet_spacing_mm=None) -> dict:
-    """Read CT (and PET), write the VDB beside out_blend, build the scene and save it.
-    The spacings are for TIFF stacks, which carry none."""
+    """Read CT (and PET) through import_steps, write the VDB beside out_blend, build the
+    study's own scene and save it."""
     if not out_blend.endswith(".blend"):
         raise InputError(f"--out must name a .blend file: {out_blend}")
-    bundled.ensure_bundled_modules("openvdb")
-    if any(volume_files.is_tiff_source(p) for p in (ct_path, pet_path) if p):
-        bundled.ensure_bundled_modules("OpenImageIO")
-    grids, notes = [], []
-    ct, n = loaders.load_volume(ct_path, "ct", ct_series, spacing_mm=ct_spacing_mm)
-    grids.append(ct)
-    notes += n
-    if pet_path:
-        pet, n = loaders.load_volume(pet_path, "pet", pet_series, spacing_mm=pet_spacing_mm)
-        grids.append(pet)
-        notes += n
-        if pet.metadata.get("frame_of_reference_hash") != ct.metadata.get("frame_of_reference_hash"):
-            notes.append("warning: CT and PET have different FrameOfReferenceUIDs; "
-                         "they are placed by their own headers - align by the object transform if needed")
+    from .core.dicom_read import drive
+    grids, notes = drive(import_steps(ct_path, pet_path, ct_series, pet_series, ct_spacing_mm, pet_spacing_mm))
     for line in notes:
         log(line)
     obj = build_study(grids, out_blend)
-    return {"blend": os.path.abspath(out_blend), "vdb": vdb_path_for(out_blend),
+    return {"blend": os.path.abspath(out_blend), "vdb": bpy.path.abspath(obj.data.filepath),
             "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
 
 
 def build_study(grids, out_blend: str):
     """A new scene with the grids as a study object, its camera and render settings, saved
     as out_blend with the VDB beside it; on failure nothing half-written stays behind."""
-    vdb_path = vdb_path_for(out_blend)
+    vdb_path = study.vdb_path_for(out_blend)
     new_files = [p for p in (vdb_path, os.path.abspath(out_blend)) if not os.path.exists(p)]
     try:
         scene = clear_scene()
-        obj = study.create_study_object(grids, vdb_path)
-        lo, hi = study.study_bounds(grids)
-        study.setup_camera(scene, lo, hi)
-        study.setup_world_and_colour(scene)
+        obj = add_study(scene, grids, vdb_path)
         study.configure_render(scene, "cycles", size=(256, 256), samples=64)
         study.save_blend(out_blend)
     except BaseException:
@@ -85,7 +98,19 @@ def build_study(grids, out_blend: str):
             if os.path.exists(p):
                 os.remove(p)
         raise
-    return study.find_study(bpy.context.scene)
+    return obj
+
+
+def add_study(scene, grids, vdb_path: str):
+    """The grids as a study object in `scene` (the CLI's new scene, or the user's scene for
+    the operator), with a camera framing it when the scene has none, a black world and the
+    Standard view (the look is defined in linear values, SPEC 7)."""
+    obj = study.create_study_object(grids, vdb_path, scene=scene)
+    if scene.camera is None:
+        lo, hi = study.study_bounds(grids)
+        study.setup_camera(scene, lo, hi)
+    study.setup_world_and_colour(scene)
+    return obj
 
 
 def open_blend(path: str):
@@ -118,7 +143,20 @@ def render_image(scene, engine: str, size=None, samples=None,
     else:
         study.ensure_vdb_convention(obj)
         image = study.render_array(scene, engine, size, samples)
+        check_not_empty(scene, obj, engine, image)
     return image, time.perf_counter() - t
+
+
+def check_not_empty(scene, obj, engine: str, image: np.ndarray):
+    """An engine's image that is background everywhere while a coarse reference of the same
+    view shows the study is an engine failure, not a picture: refuse it."""
+    if float(np.abs(image).max()) > 1e-4:
+        return
+    small = study.render_reference(scene, obj, size=(32, 32), coarse=True)
+    if float(small.max()) > 1e-3:
+        raise InputError(f"the {engine} image is empty where the reference shows the study: this "
+                         f"Blender's {engine} did not render the volume; use --engine preview or "
+                         f"{'eevee' if engine == 'cycles' else 'cycles'}")
 
 
 def write_image(image: np.ndarray, path: str):
@@ -154,28 +192,34 @@ def write_phantom_dicom(folder: str, **phantom_kw) -> tuple[str, str, phantom.Ph
 
 
 def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(1.0, 1.0, 1.0),
-         log=print) -> dict:
-    """Phantom -> DICOM -> import -> Cycles and reference renders -> RMSE record."""
+         log=print, engine: str = "cycles") -> dict:
+    """Phantom -> DICOM -> import -> a render with `engine` and the reference -> RMSE record."""
+    if engine not in ("cycles", "eevee", "preview"):
+        raise InputError(f"unknown demo engine {engine!r}; choose cycles, eevee or preview")
     t0 = time.perf_counter()
     out_dir = os.path.abspath(out_dir)
     ct_dir, pet_dir, _ = write_phantom_dicom(os.path.join(out_dir, "dicom"), ct_spacing_mm=ct_spacing_mm)
     blend = os.path.join(out_dir, "phantom.blend")
     imported = import_study(ct_dir, pet_dir, blend, log=log)
     scene = bpy.context.scene
-    cycles, t_cycles = render_image(scene, "cycles", size, samples)
+    image, t_engine = render_image(scene, engine, size, samples)
     ref, t_ref = render_image(scene, "reference", size)
-    write_image(cycles, os.path.join(out_dir, "fused_cycles.png"))
-    write_image(ref, os.path.join(out_dir, "fused_reference.png"))
-    stats = imageio.compare(cycles, ref)
-    log(f"demo: images and study written to {out_dir} (fused_cycles.png, fused_reference.png, phantom.blend)")
-    return {"bench": "demo", "case": "phantom fused, Cycles vs reference",
-            "blender": bpy.app.version_string, "size": list(size), "cycles_samples": samples,
-            "rmse": round(stats["rmse"], 5), "max_abs_error": round(stats["max_abs_error"], 4),
-            "psnr_db": round(stats["psnr_db"], 2), "cycles_seconds": round(t_cycles, 2),
-            "reference_seconds": round(t_ref, 2), "total_seconds": round(time.perf_counter() - t0, 1),
-            "ct_voxels": imported["grids"]["CT"], "pet_voxels": imported["grids"]["PT"],
-            "files": {"blend": blend, "cycles": os.path.join(out_dir, "fused_cycles.png"),
-                      "reference": os.path.join(out_dir, "fused_reference.png")}}
+    files = {"blend": blend, engine: os.path.join(out_dir, f"fused_{engine}.png"),
+             "reference": os.path.join(out_dir, "fused_reference.png")}
+    write_image(image, files[engine])
+    write_image(ref, files["reference"])
+    stats = imageio.compare(image, ref)
+    log(f"demo: images and study written to {out_dir} ({os.path.basename(files[engine])}, "
+        "fused_reference.png, phantom.blend)")
+    record = {"bench": "demo", "case": f"phantom fused, {engine} vs reference",
+              "blender": bpy.app.version_string, "engine": engine, "size": list(size),
+              "rmse": round(stats["rmse"], 5), "max_abs_error": round(stats["max_abs_error"], 4),
+              "psnr_db": round(stats["psnr_db"], 2), f"{engine}_seconds": round(t_engine, 2),
+              "reference_seconds": round(t_ref, 2), "total_seconds": round(time.perf_counter() - t0, 1),
+              "ct_voxels": imported["grids"]["CT"], "pet_voxels": imported["grids"]["PT"], "files": files}
+    if engine == "cycles":
+        record["cycles_samples"] = samples
+    return record
 
 
 LH_METHODS = ("region", "gradient")
@@ -189,7 +233,7 @@ def classify_study(blend: str, out_blend: str | None = None, method: str = "regi
     obj = study.find_study(scene)
     out_blend = os.path.abspath(out_blend or blend)
     stem = os.path.splitext(out_blend)[0]
-    record = classify_object(obj, method, modality, groups, vdb_path_for(out_blend),
+    record = classify_object(obj, method, modality, groups, study.vdb_path_for(out_blend),
                              f"{stem}_lh_{modality}.png", progress)
     study.save_blend(out_blend)
     return {"blend": out_blend, **record}
@@ -292,7 +336,7 @@ def denoise_study(blend: str, out_blend: str | None = None, method: str = "mlp",
     scene = open_blend(blend)
     obj = study.find_study(scene)
     out_blend = os.path.abspath(out_blend or blend)
-    record = denoise_object(obj, method, modality, noise_sd, vdb_path_for(out_blend), progress)
+    record = denoise_object(obj, method, modality, noise_sd, study.vdb_path_for(out_blend), progress)
     study.save_blend(out_blend)
     return {"blend": out_blend, **record}
 

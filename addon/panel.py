@@ -1,103 +1,199 @@
-"""Sidebar panel (View3D > Sidebar > PET/CT): the study's TF, LUT and fusion settings."""
+"""Sidebar panels (View3D > Sidebar > PET/CT): the study's import, transfer functions,
+fusion, preview and clipping, classification, and renders, as collapsible sub-panels in
+Blender's convention. Every control is a property of the study object (the single source
+of truth that drivers carry to the node inputs and the preview reads), so edits are
+undoable and keyframes work."""
 import bpy
+
+CATEGORY = "PET/CT"
+
+
+def _study(context):
+    from .study import is_study
+    obj = context.active_object
+    return obj if is_study(obj) else None
 
 
 class PETCT_PT_study(bpy.types.Panel):
-    """Everything from one place: import, the TF of each modality (presets, histogram),
-    fusion, the preview and its clipping, denoising and LH classification, stills and
-    animations. Every control is a property of the study object (the single source of truth
-    that drivers carry to the node inputs and the preview reads), so edits are undoable and
-    keyframes work."""
+    """Import, and what the extension needs from this Blender"""
     bl_label = "PET/CT Fusion"
+    bl_idname = "PETCT_PT_study"
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
-    bl_category = "PET/CT"
+    bl_category = CATEGORY
 
     def draw(self, context):
-        from .presets_ui import draw_preset_row
+        from .bundled import missing_message, missing_modules
         layout = self.layout
+        missing = missing_modules()
+        if missing:
+            col = layout.column(align=True)
+            col.alert = True
+            for n, line in enumerate(_wrap(missing_message(missing), 44)):
+                col.label(text=line, icon="ERROR" if n == 0 else "BLANK1")
         layout.operator("petct.import_study", icon="IMPORT")
-        obj = context.active_object
-        if obj is None or obj.type != "VOLUME" or not obj.petct.is_study:
+        obj = _study(context)
+        if obj is None:
             layout.label(text="Select a PET/CT study object")
             return
         props = obj.petct
         col = layout.column(align=True)
+        for key, mod in (("CT", props.ct), ("PET", props.pet)):
+            if mod.units:
+                col.label(text=f"{key}: {mod.units}", icon="INFO")
+
+
+def _wrap(text: str, width: int) -> list:
+    """Words in lines of at most `width` characters (a panel label does not wrap)."""
+    lines, line = [], ""
+    for word in text.split():
+        if line and len(line) + 1 + len(word) > width:
+            lines.append(line)
+            line = word
+        else:
+            line = f"{line} {word}".strip()
+    return lines + ([line] if line else [])
+
+
+class _StudySubPanel:
+    bl_space_type = "VIEW_3D"
+    bl_region_type = "UI"
+    bl_category = CATEGORY
+    bl_parent_id = "PETCT_PT_study"
+
+    @classmethod
+    def poll(cls, context):
+        return _study(context) is not None
+
+
+def _draw_modality(layout, obj, key: str):
+    from .presets_ui import draw_preset_row
+    mod = getattr(obj.petct, key)
+    row = layout.row()
+    row.label(text=f"Units: {mod.units or '?'}")
+    row.operator("petct.show_histogram", text="", icon="IMAGE_DATA").modality = key
+    draw_preset_row(layout, key)
+    col = layout.column(align=True)
+    for name in ("centre", "left_width", "right_width", "alpha_min", "alpha_max"):
+        col.prop(mod, name)
+    for warning in mod.to_style().spike.warnings():
+        layout.label(text=warning, icon="ERROR")
+    layout.prop(mod, "lut")
+    row = layout.row(align=True)
+    row.prop(mod, "window_lo")
+    row.prop(mod, "window_hi")
+    _draw_image(layout, bpy.data.images.get(f"PETCT {key.upper()} Histogram"))
+
+
+def _draw_image(layout, image):
+    """An image (histogram, LH histogram) in the panel, through its preview icon."""
+    if image is None:
+        return
+    preview = image.preview_ensure() if hasattr(image, "preview_ensure") else image.preview
+    if preview is not None:
+        layout.template_icon(icon_value=preview.icon_id, scale=6.0)
+
+
+class PETCT_PT_ct(_StudySubPanel, bpy.types.Panel):
+    bl_label = "CT"
+    bl_idname = "PETCT_PT_ct"
+
+    def draw(self, context):
+        _draw_modality(self.layout, _study(context), "ct")
+
+
+class PETCT_PT_pet(_StudySubPanel, bpy.types.Panel):
+    bl_label = "PET"
+    bl_idname = "PETCT_PT_pet"
+
+    def draw(self, context):
+        _draw_modality(self.layout, _study(context), "pet")
+
+
+class PETCT_PT_fusion(_StudySubPanel, bpy.types.Panel):
+    bl_label = "Fusion"
+    bl_idname = "PETCT_PT_fusion"
+
+    def draw(self, context):
+        props = _study(context).petct
+        col = self.layout.column(align=True)
         col.prop(props, "fusion_ratio", slider=True)
         col.prop(props, "unit_distance_mm")
-        for key, label, mod in (("ct", "CT", props.ct), ("pet", "PET", props.pet)):
-            box = layout.box()
-            row = box.row()
-            row.label(text=f"{label} ({mod.units})")
-            row.operator("petct.show_histogram", text="", icon="IMAGE_DATA").modality = key
-            draw_preset_row(box, key)
-            col = box.column(align=True)
-            for name in ("centre", "left_width", "right_width", "alpha_min", "alpha_max"):
-                col.prop(mod, name)
-            for warning in mod.to_style().spike.warnings():
-                box.label(text=warning, icon="ERROR")
-            box.prop(mod, "lut")
-            row = box.row(align=True)
-            row.prop(mod, "window_lo")
-            row.prop(mod, "window_hi")
-            image = bpy.data.images.get(f"PETCT {label} Histogram")
-            if image is not None and image.preview is not None:
-                box.template_icon(icon_value=image.preview.icon_id, scale=6.0)
-        self.draw_preview(layout, props)
-        self.draw_lh(layout, props)
-        row = layout.row(align=True)
-        row.operator("petct.render_reference", icon="RENDER_STILL")
-        row.operator("petct.animate", icon="RENDER_ANIMATION")
 
-    @staticmethod
-    def draw_lh(layout, props):
-        box = layout.box()
-        row = box.row(align=True)
+
+class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):
+    bl_label = "Preview and Clipping"
+    bl_idname = "PETCT_PT_preview"
+
+    def draw(self, context):
+        props = _study(context).petct
+        layout = self.layout
+        layout.prop(props, "preview_enabled")
+        row = layout.row(align=True)
+        row.prop(props, "preview_quality", text="")
+        row.prop(props, "preview_bits", text="")
+        layout.prop(props, "preview_preintegrated")
+        col = layout.column(align=True)
+        col.prop(props, "clip_min")
+        col.prop(props, "clip_max")
+        layout.prop(props, "use_clip_plane")
+        if props.use_clip_plane:
+            layout.prop(props, "clip_plane_normal")
+            layout.prop(props, "clip_plane_offset", slider=True)
+        row = layout.row(align=True)
+        for view in ("axial", "coronal", "sagittal"):
+            row.operator("petct.orthogonal_view", text=view.title()).view = view
+        layout.operator("petct.clear_clip", icon="X")
+        from .preview import last_frame
+        frame = last_frame()
+        if frame:
+            layout.label(text=f"Last frame: {frame['quality']}, {frame['planes']} planes, "
+                              f"{frame['size'][0]}x{frame['size'][1]}, {1000 * frame['seconds']:.0f} ms")
+
+
+class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
+    bl_label = "Classification"
+    bl_idname = "PETCT_PT_classification"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        props = _study(context).petct
+        layout = self.layout
+        row = layout.row(align=True)
         row.operator("petct.denoise", icon="MOD_SMOOTH")
         row.operator("petct.classify_lh", icon="MOD_EDGESPLIT")
         if not len(props.lh_regions):
             return
-        box.prop(props, "lh_enabled")
-        row = box.row()
+        layout.prop(props, "lh_enabled")
+        row = layout.row()
         row.template_list("PETCT_UL_lh_regions", "", props, "lh_regions", props, "lh_active_region", rows=3)
         col = row.column(align=True)
         col.operator("petct.lh_region_add", icon="ADD", text="")
         col.operator("petct.lh_region_remove", icon="REMOVE", text="")
         if 0 <= props.lh_active_region < len(props.lh_regions):
             r = props.lh_regions[props.lh_active_region]
-            col = box.column(align=True)
+            col = layout.column(align=True)
             row = col.row(align=True)
             row.prop(r, "fl_lo")
             row.prop(r, "fl_hi")
             row = col.row(align=True)
             row.prop(r, "fh_lo")
             row.prop(r, "fh_hi")
-            row = box.row(align=True)
+            row = layout.row(align=True)
             row.prop(r, "colour", text="")
             row.prop(r, "opacity", slider=True)
-        image = bpy.data.images.get(props.id_data.get("petct_lh_image", ""))
-        if image is not None and image.preview is not None:
-            box.template_icon(icon_value=image.preview.icon_id, scale=6.0)
+        _draw_image(layout, bpy.data.images.get(props.id_data.get("petct_lh_image", "")))
 
-    @staticmethod
-    def draw_preview(layout, props):
-        box = layout.box()
-        box.prop(props, "preview_enabled")
-        row = box.row(align=True)
-        row.prop(props, "preview_quality", text="")
-        row.prop(props, "preview_bits", text="")
-        box.prop(props, "preview_preintegrated")
-        col = box.column(align=True)
-        col.prop(props, "clip_min")
-        col.prop(props, "clip_max")
-        box.prop(props, "use_clip_plane")
-        if props.use_clip_plane:
-            box.prop(props, "clip_plane_normal")
-            box.prop(props, "clip_plane_offset", slider=True)
-        row = box.row(align=True)
-        for view in ("axial", "coronal", "sagittal"):
-            row.operator("petct.orthogonal_view", text=view.title()).view = view
-        box.operator("petct.clear_clip", icon="X")
+
+class PETCT_PT_render(_StudySubPanel, bpy.types.Panel):
+    bl_label = "Render and Animate"
+    bl_idname = "PETCT_PT_render"
+    bl_options = {"DEFAULT_CLOSED"}
+
+    def draw(self, context):
+        row = self.layout.row(align=True)
+        row.operator("petct.render_reference", icon="RENDER_STILL")
+        row.operator("petct.animate", icon="RENDER_ANIMATION")
 
 
 class PETCT_UL_lh_regions(bpy.types.UIList):
@@ -110,4 +206,5 @@ class PETCT_UL_lh_regions(bpy.types.UIList):
         row.prop(item, "opacity", text="", slider=True)
 
 
-PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_PT_study)
+PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_PT_study, PETCT_PT_ct, PETCT_PT_pet, PETCT_PT_fusion,
+                 PETCT_PT_preview, PETCT_PT_classification, PETCT_PT_render)

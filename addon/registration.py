@@ -22,6 +22,8 @@ def register():
     preview.register()
     if _on_load not in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.append(_on_load)
+    if _on_save not in bpy.app.handlers.save_pre:
+        bpy.app.handlers.save_pre.append(_on_save)
     register_cli = getattr(bpy.utils, "register_cli_command", None)
     if register_cli is not None:
         from .cli import blender_cli_command
@@ -35,6 +37,8 @@ def unregister():
         _cli_handle = None
     if _on_load in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.remove(_on_load)
+    if _on_save in bpy.app.handlers.save_pre:
+        bpy.app.handlers.save_pre.remove(_on_save)
     preview.unregister()
     from .histogram_ui import clear_cache
     clear_cache()
@@ -59,3 +63,10 @@ def _on_load(_filepath=None):
                   f"(the file was saved by Blender {'.'.join(map(str, bpy.data.version))})",
                   file=sys.stderr)
         sync_viewport_display(obj)
+
+
+@persistent
+def _on_save(filepath=None, *_args):
+    """A study imported into an unsaved file keeps its VDB when the file is saved."""
+    from .study import relocate_vdbs
+    relocate_vdbs(filepath if isinstance(filepath, str) and filepath else bpy.data.filepath)

@@ -63,8 +63,9 @@ def find_study(scene=None):
     raise InputError("no PET/CT study object in this scene")
 
 
-def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME):
-    """Write grids to vdb_path and load them as one Volume object with the fused material."""
+def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME, scene=None):
+    """Write grids to vdb_path and load them as one Volume object (linked to `scene`, the
+    current one by default) with the fused material."""
     from ..nodes.material import build_study_material
     bundled.ensure_bundled_modules("openvdb")
     params = default_params()
@@ -79,7 +80,7 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     obj.scale = (1.0 / vdb.VDB_UNITS_PER_M,) * 3  # grids are in mm, the world in metres
     vol.render.space = "WORLD"  # extinction and emission per metre (SPEC 6), not per mm
     obj["petct_index_from_object"] = {vdb.GRID_NAMES[g.modality]: index_map(g) for g in grids}
-    bpy.context.scene.collection.objects.link(obj)
+    (scene or bpy.context.scene).collection.objects.link(obj)
     vol.grids.load()
     props = obj.petct
     props.is_study = True
@@ -92,6 +93,43 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     build_study_material(obj)
     sync_viewport_display(obj)
     return obj
+
+
+def vdb_path_for(blend_path: str) -> str:
+    """A study's VDB cache: beside its .blend, named after it (study.blend -> study.vdb)."""
+    stem, _ = os.path.splitext(os.path.abspath(blend_path))
+    return stem + ".vdb"
+
+
+def new_vdb_path(blend_path: str = "") -> str:
+    """The VDB for a study added to an open file: vdb_path_for the .blend (study_2.vdb and
+    on when taken by a volume of this file or by a file on disk); an unsaved file's
+    studies go to Blender's temporary folder until it is saved (see relocate_vdbs)."""
+    base = vdb_path_for(blend_path) if blend_path else os.path.join(bpy.app.tempdir, "petct_study.vdb")
+    used = {os.path.normcase(bpy.path.abspath(v.filepath)) for v in bpy.data.volumes if v.filepath}
+    stem, ext = os.path.splitext(base)
+    candidate, n = base, 1
+    while os.path.normcase(candidate) in used or os.path.exists(candidate):
+        n += 1
+        candidate = f"{stem}_{n}{ext}"
+    return candidate
+
+
+def relocate_vdbs(blend_path: str):
+    """Before a save: studies whose VDB sits in Blender's temporary folder (imported into an
+    unsaved file) get it beside the .blend, or it would vanish when Blender quits."""
+    import shutil
+    temp = os.path.normcase(os.path.abspath(bpy.app.tempdir)) if bpy.app.tempdir else None
+    if not temp or not blend_path:
+        return
+    for obj in bpy.data.objects:
+        if not is_study(obj):
+            continue
+        path = os.path.abspath(bpy.path.abspath(obj.data.filepath))
+        if os.path.normcase(path).startswith(temp) and os.path.isfile(path):
+            target = new_vdb_path(blend_path)
+            shutil.copy2(path, target)
+            obj.data.filepath = target
 
 
 def sync_viewport_display(obj):
@@ -232,8 +270,91 @@ def configure_eevee(scene, samples=None):
     e.use_volumetric_shadows = False  # SPEC 6: no lighting
 
 
+_volume_support: dict = {}
+
+
+def engine_renders_volumes(engine: str) -> bool:
+    """Whether this Blender's engine shows a VDB volume at all, found once per session by
+    rendering a tiny emitting grid (8x8 pixels, 1 sample) in a scene of its own. Measured:
+    Debian's Blender 5.2 builds Cycles without NanoVDB, and its Cycles renders every
+    volume grid as empty space (black) without a word."""
+    if engine not in _volume_support:
+        _volume_support[engine] = _probe_volume_render(engine)
+    return _volume_support[engine]
+
+
+def _probe_volume_render(engine: str) -> bool:
+    bundled.ensure_bundled_modules("openvdb")
+    import openvdb
+    scene = bpy.data.scenes.new("petct_volume_probe")
+    made = []
+    try:
+        with tempfile.TemporaryDirectory(prefix="petct_probe_") as tmp:
+            grid = openvdb.FloatGrid(0.0)
+            grid.copyFromArray(np.ones((4, 4, 4), np.float32), ijk=(0, 0, 0))
+            grid.name = "density"
+            grid.transform = openvdb.createLinearTransform(voxelSize=0.25)
+            path = os.path.join(tmp, "probe.vdb")
+            openvdb.write(path, grids=[grid])
+            del grid
+            vol = bpy.data.volumes.new("petct_volume_probe")
+            vol.filepath = path
+            mat = bpy.data.materials.new("petct_volume_probe")
+            nt = mat.node_tree if mat.node_tree is not None else (setattr(mat, "use_nodes", True) or mat.node_tree)
+            nt.nodes.clear()
+            attr = nt.nodes.new("ShaderNodeAttribute")
+            attr.attribute_name = "density"
+            emit = nt.nodes.new("ShaderNodeEmission")
+            out = nt.nodes.new("ShaderNodeOutputMaterial")
+            nt.links.new(attr.outputs["Fac"], emit.inputs["Strength"])
+            nt.links.new(emit.outputs[0], out.inputs["Volume"])
+            vol.materials.append(mat)
+            obj = bpy.data.objects.new("petct_volume_probe", vol)
+            cam = bpy.data.objects.new("petct_volume_probe_cam", bpy.data.cameras.new("petct_volume_probe_cam"))
+            made += [obj, cam, vol, mat, cam.data]
+            scene.collection.objects.link(obj)
+            scene.collection.objects.link(cam)
+            cam.data.type, cam.data.ortho_scale = "ORTHO", 1.0
+            cam.location, cam.rotation_euler = (0.5, -3.0, 0.5), (np.pi / 2, 0.0, 0.0)
+            scene.camera = cam
+            if scene.world is not None:
+                scene.world = None
+            scene.render.engine = engine_id(engine)
+            scene.render.resolution_x = scene.render.resolution_y = 8
+            if engine == "cycles":
+                scene.cycles.device, scene.cycles.samples = "CPU", 1
+            else:
+                scene.eevee.taa_render_samples = 1
+            settings = scene.render.image_settings
+            settings.file_format, settings.color_depth = "OPEN_EXR", "32"
+            scene.render.filepath = os.path.join(tmp, "probe.exr")
+            with bundled.quiet_stdout():
+                bpy.ops.render.render(write_still=True, scene=scene.name)
+            image = bundled.read_image_linear(scene.render.filepath)
+        return float(image.max()) > 0.1
+    finally:
+        bpy.data.scenes.remove(scene)
+        for datablock in made:
+            collection = {bpy.types.Object: bpy.data.objects, bpy.types.Volume: bpy.data.volumes,
+                          bpy.types.Material: bpy.data.materials, bpy.types.Camera: bpy.data.cameras}
+            for kind, coll in collection.items():
+                if isinstance(datablock, kind) and datablock.name in coll:
+                    coll.remove(datablock)
+
+
+def require_volume_engine(engine: str):
+    """Refuse, with one line saying why and what to use, a Cycles that renders no volumes
+    (probed; EEVEE's first render compiles shaders for seconds, so EEVEE is checked by
+    its result instead: commands.check_not_empty)."""
+    if engine == "cycles" and not engine_renders_volumes(engine):
+        raise InputError("cycles in this Blender build renders no volume grids (Linux distributions' "
+                         "builds may lack NanoVDB, which Cycles needs); render with --engine eevee or "
+                         "preview, or use an official build from blender.org")
+
+
 def render_array(scene, engine: str, size=None, samples=None) -> np.ndarray:
     """Render with Blender's engine; linear RGB (h, w, 3), row 0 on top."""
+    require_volume_engine(engine)
     setup_world_and_colour(scene)
     configure_render(scene, engine, size, samples)
     settings = scene.render.image_settings
@@ -279,10 +400,14 @@ def lh_grids(grids: dict) -> dict:
             if f"{k}_fl" in grids and f"{k}_fh" in grids}
 
 
-def render_reference(scene, obj, size=None, step_m=None) -> np.ndarray:
+def render_reference(scene, obj, size=None, step_m=None, coarse=False) -> np.ndarray:
+    """The reference ray marcher from the scene camera; `coarse` marches at a voxel per
+    step (a quick look, not SPEC 7's quarter voxel)."""
     bpy.context.view_layer.update()  # object and camera matrices as the engines see them
     grids = study_grids(obj)
     cam = camera_model(scene, size=size)
+    if coarse:
+        step_m = 4.0 * reference.default_step_m([g for k, g in grids.items() if k in ("ct", "pet")])
     lh = {grids[k].modality: pair for k, pair in lh_grids(grids).items() if k in grids}
     return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m, lh=lh)
 

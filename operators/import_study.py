@@ -1,12 +1,17 @@
+"""Import a study from the UI: the file browser (or a file dropped on the viewport), the
+series choice, progress in the status bar, Esc cancels. The reading is commands.import_steps,
+the CLI's own path, run a few slices per timer tick; the study then goes into the user's
+scene through commands.add_study."""
 import os
 import time
 
 import bpy
-from bpy.props import EnumProperty, StringProperty
+from bpy.props import CollectionProperty, EnumProperty, StringProperty
 
 from ..addon.core.errors import InputError
 
 _series_cache: dict[str, list] = {}
+DICOM_SUFFIXES = (".dcm", ".ima")
 
 
 def _series_items(self, context):
@@ -32,9 +37,10 @@ class PETCT_OT_import_study(bpy.types.Operator):
     bl_label = "Import PET/CT Study"
     bl_options = {"REGISTER", "UNDO"}
 
-    directory: StringProperty(subtype="DIR_PATH", name="CT Folder")
-    filepath: StringProperty(subtype="FILE_PATH", name="CT File",
+    directory: StringProperty(subtype="DIR_PATH", name="CT Folder", options={"SKIP_SAVE"})
+    filepath: StringProperty(subtype="FILE_PATH", name="CT File", options={"SKIP_SAVE"},
                              description="A NIfTI/NRRD/TIFF/DICOM file instead of a folder")
+    files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={"HIDDEN", "SKIP_SAVE"})
     pet_directory: StringProperty(subtype="FILE_PATH", name="PET Folder or File",
                                   description="Empty: the PET series in the CT folder, if there is one")
     ct_series: EnumProperty(name="CT Series", items=_series_items)
@@ -47,41 +53,45 @@ class PETCT_OT_import_study(bpy.types.Operator):
         layout.prop(self, "pet_series")
 
     def invoke(self, context, event):
+        if self._ct_path():          # a file dropped on the viewport (the FileHandler)
+            return self.execute(context)
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 
-    def _ct_path(self):
-        if self.filepath and os.path.isfile(bpy.path.abspath(self.filepath)):
-            return bpy.path.abspath(self.filepath)
-        return bpy.path.abspath(self.directory)
+    def _ct_path(self) -> str:
+        """The CT source: the chosen or dropped file (a DICOM file means its folder), else
+        the chosen folder."""
+        path = bpy.path.abspath(self.filepath) if self.filepath else ""
+        if not path and self.directory and len(self.files) == 1 and self.files[0].name:
+            path = os.path.join(bpy.path.abspath(self.directory), self.files[0].name)
+        if path and os.path.isfile(path):
+            return os.path.dirname(path) if path.lower().endswith(DICOM_SUFFIXES) else path
+        return bpy.path.abspath(self.directory) if self.directory else ""
 
     def _steps(self):
-        """Generator over the whole read: yields fractions, returns (grids, notes)."""
-        from ..addon.core import loaders
+        from ..addon import commands
         ct_id = None if self.ct_series in ("", "AUTO") else self.ct_series
         pet_id = None if self.pet_series in ("", "AUTO") else self.pet_series
         pet_path = bpy.path.abspath(self.pet_directory) if self.pet_directory else None
         if pet_path is None and pet_id is not None:
             pet_path = self._ct_path()
-        ct_steps = loaders.load_volume_steps(self._ct_path(), "ct", ct_id)
-        ct, notes = yield from _scaled(ct_steps, 0.0, 0.5 if pet_path else 0.9)
-        grids = [ct]
-        if pet_path:
-            pet, more = yield from _scaled(loaders.load_volume_steps(pet_path, "pet", pet_id), 0.5, 0.4)
-            grids.append(pet)
-            notes += more
-        return grids, notes
+        return commands.import_steps(self._ct_path(), pet_path, ct_id, pet_id)
 
     def _finish(self, context, grids, notes):
-        from ..addon import study
-        blend_dir = bpy.path.abspath("//") or bpy.app.tempdir
-        obj = study.create_study_object(grids, os.path.join(blend_dir, "petct_study.vdb"))
+        from ..addon import commands, study
+        obj = commands.add_study(context.scene, grids, study.new_vdb_path(bpy.data.filepath))
         for line in notes:
             self.report({"INFO"}, line)
+        for other in context.view_layer.objects:
+            other.select_set(False)
         context.view_layer.objects.active = obj
+        obj.select_set(True)
         self.report({"INFO"}, f"imported {', '.join(g.modality for g in grids)} as {obj.name}")
 
     def execute(self, context):
+        if not self._ct_path():
+            self.report({"ERROR"}, "choose a CT folder or file")
+            return {"CANCELLED"}
         if bpy.app.background or context.window is None:  # scripts, background: read in one go
             try:
                 from ..addon.core.dicom_read import drive
@@ -93,7 +103,11 @@ class PETCT_OT_import_study(bpy.types.Operator):
             return {"FINISHED"}
         # Interactive: read a few slices per timer tick, so Esc can cancel a long series.
         wm = context.window_manager
-        self._gen = self._steps()
+        try:
+            self._gen = self._steps()
+        except (InputError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
         self._timer = wm.event_timer_add(0.01, window=context.window)
         wm.modal_handler_add(self)
         wm.progress_begin(0, 100)
@@ -132,11 +146,14 @@ class PETCT_OT_import_study(bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
 
-def _scaled(steps, offset, scale):
-    """A sub-generator's fractions mapped to [offset, offset + scale]; returns its value."""
-    while True:
-        try:
-            fraction = next(steps)
-        except StopIteration as done:
-            return done.value
-        yield offset + scale * fraction
+class PETCT_FH_import(bpy.types.FileHandler):
+    """Drop a NIfTI, NRRD, TIFF or DICOM file on the 3D viewport to import it as a study
+    (a DICOM file brings its folder's series)."""
+    bl_idname = "PETCT_FH_import"
+    bl_label = "PET/CT Study"
+    bl_import_operator = "petct.import_study"
+    bl_file_extensions = ".nii;.nii.gz;.nrrd;.nhdr;.dcm;.ima;.tif;.tiff"
+
+    @classmethod
+    def poll_drop(cls, context):
+        return context.area is not None and context.area.type == "VIEW_3D"

@@ -30,7 +30,7 @@ def test_classify_adds_fl_fh_grids_histogram_and_proposal(study_blend, tmp_path)
     obj = study.find_study(scene)
     assert json.loads(obj["petct_lh"])["method"] == "region"
     # The original study is untouched and still renders the same way.
-    assert set(vdb.read_vdb(commands.vdb_path_for(study_blend))) == {"ct", "pet"}
+    assert set(vdb.read_vdb(study.vdb_path_for(study_blend))) == {"ct", "pet"}
     image, _ = commands.render_image(scene, "preview", (32, 32))
     assert np.isfinite(image).all()
 

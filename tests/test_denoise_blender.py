@@ -21,7 +21,7 @@ def test_cli_adds_a_denoised_grid_and_keeps_the_original(study_blend, tmp_path):
     assert proc.returncode == 0, proc.stderr
     record = json.loads(proc.stdout.strip().splitlines()[-1])
     assert record["grid"] == "ct_denoised" and record["noise_sd"] > 0
-    from petct_fusion.addon import commands
+    from petct_fusion.addon import commands, study
     from petct_fusion.addon.core import vdb
     grids = vdb.read_vdb(record["vdb"])
     assert {"ct", "pet", "ct_denoised"} <= set(grids)
@@ -30,7 +30,7 @@ def test_cli_adds_a_denoised_grid_and_keeps_the_original(study_blend, tmp_path):
     assert np.allclose(grids["ct_denoised"].affine, grids["ct"].affine)
     assert grids["ct_denoised"].metadata["denoised_by"] == "diffusion"
     # The input study is untouched; classification of the output reads the denoised grid.
-    assert set(vdb.read_vdb(commands.vdb_path_for(study_blend))) == {"ct", "pet"}
+    assert set(vdb.read_vdb(study.vdb_path_for(study_blend))) == {"ct", "pet"}
     rec = commands.classify_study(str(out), method="gradient")
     after = vdb.read_vdb(rec["vdb"])
     assert {"ct", "ct_denoised", "ct_fl", "ct_fh"} <= set(after)

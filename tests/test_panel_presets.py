@@ -119,9 +119,10 @@ def test_every_panel_property_reaches_the_node_inputs_and_the_preview(study_blen
 
 
 def test_panel_draws_for_a_study(study_blend):
-    """The panel's draw runs (no UI in background mode: a stand-in layout records the calls)."""
+    """Every sub-panel's draw runs (no UI in background mode: a stand-in layout records the
+    calls; tests/app draws them for real)."""
     bpy = pytest.importorskip("bpy")
-    from petct_fusion.addon.panel import PETCT_PT_study
+    from petct_fusion.addon.panel import PANEL_CLASSES
     _, obj = _open(study_blend)
     calls = []
 
@@ -137,9 +138,10 @@ def test_panel_draws_for_a_study(study_blend):
     class Context:
         active_object = obj
 
-    stand_in = type("Panel", (), {"layout": Layout(), "draw_preview": staticmethod(PETCT_PT_study.draw_preview),
-                                  "draw_lh": staticmethod(PETCT_PT_study.draw_lh)})()
-    PETCT_PT_study.draw(stand_in, Context())
+    for panel in PANEL_CLASSES:
+        if issubclass(panel, bpy.types.Panel):
+            assert getattr(panel, "poll", lambda c: True)(Context())
+            panel.draw(type("Panel", (), {"layout": Layout()})(), Context())
     operators = {a[0] for name, a, kw in calls if name == "operator"}
     for op in ("petct.import_study", "petct.show_histogram", "petct.classify_lh", "petct.denoise",
                "petct.render_reference", "petct.animate", "petct.orthogonal_view", "petct.ct_preset_add"):
