@@ -74,14 +74,18 @@ def _draw_modality(layout, obj, key: str):
     row.operator("petct.show_histogram", text="", icon="IMAGE_DATA").modality = key
     draw_preset_row(layout, key)
     col = layout.column(align=True)
+    col.use_property_split = True
+    col.use_property_decorate = False
     for name in ("centre", "left_width", "right_width", "alpha_min", "alpha_max"):
         col.prop(mod, name)
     for warning in mod.to_style().spike.warnings():
         layout.label(text=warning, icon="ERROR")
-    layout.prop(mod, "lut")
-    row = layout.row(align=True)
-    row.prop(mod, "window_lo")
-    row.prop(mod, "window_hi")
+    col = layout.column(align=True)
+    col.use_property_split = True
+    col.use_property_decorate = False
+    col.prop(mod, "lut", text="Lookup Table")
+    col.prop(mod, "window_lo", text="Window Low")
+    col.prop(mod, "window_hi", text="High")
     _draw_image(layout, bpy.data.images.get(f"PETCT {key.upper()} Histogram"))
 
 
@@ -154,7 +158,6 @@ class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):
 class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
     bl_label = "Classification"
     bl_idname = "PETCT_PT_classification"
-    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         props = _study(context).petct

@@ -41,6 +41,7 @@ class PETCT_OT_apply_preset(bpy.types.Operator):
             return {"CANCELLED"}
         getattr(context.active_object.petct, modality).set_style(style)
         context.active_object.update_tag()
+        getattr(bpy.types, f"PETCT_MT_{modality}_presets").bl_label = _title(self.name)
         return {"FINISHED"}
 
 
@@ -70,8 +71,31 @@ def _add_operator(modality: str):
         preset_subdir = f"petct_fusion/{modality}"
         preset_defines = [f"m = bpy.context.active_object.petct.{modality}"]
         preset_values = [f"m.{v}" for v in MODALITY_VALUES]
+
+        def execute(self, context):
+            if self.remove_active:   # Blender finds the active preset by a display name that
+                # differs in case from the one it shows for a name of several words ("Ui Test"
+                # against "Ui test"), so it never removes those: find the file ourselves.
+                stem = _active_preset_file(self.preset_menu, self.preset_subdir)
+                if stem is None:
+                    self.report({"WARNING"}, "no user preset is active")
+                    return {"CANCELLED"}
+                self.remove_active, self.remove_name, self.name = False, True, stem
+            return AddPresetBase.execute(self, context)
     AddPreset.__name__ = f"PETCT_OT_{modality}_preset_add"
     return AddPreset
+
+
+def _active_preset_file(menu_name: str, subdir: str):
+    """The file stem of the menu's active user preset (its label), matched case-blind."""
+    import os
+    label = getattr(bpy.types, menu_name).bl_label
+    for folder in bpy.utils.preset_paths(subdir):
+        for f in sorted(os.listdir(folder)):
+            stem, ext = os.path.splitext(f)
+            if ext == ".py" and bpy.path.display_name(stem).lower() == label.lower():
+                return stem
+    return None
 
 
 PRESET_CLASSES = (PETCT_OT_apply_preset, _menu("ct", presets.CT_PRESETS), _menu("pet", presets.PET_PRESETS),
@@ -79,7 +103,11 @@ PRESET_CLASSES = (PETCT_OT_apply_preset, _menu("ct", presets.CT_PRESETS), _menu(
 
 
 def draw_preset_row(layout, modality: str):
+    """The preset menu (labelled with the preset last applied or saved, as Blender's own
+    preset menus are) and its add and remove buttons."""
     row = layout.row(align=True)
-    row.menu(f"PETCT_MT_{modality}_presets")
+    menu = getattr(bpy.types, f"PETCT_MT_{modality}_presets")
+    default = f"{modality.upper()} Presets"
+    row.menu(menu.__name__, text=default if menu.bl_label in ("Presets", default) else menu.bl_label)
     row.operator(f"petct.{modality}_preset_add", text="", icon="ADD")
     row.operator(f"petct.{modality}_preset_add", text="", icon="REMOVE").remove_active = True

@@ -754,7 +754,10 @@ INTERACTION_SETTLE_S = 0.25   # a view unchanged this long is "still": draw at f
 _handle = None
 # Per viewport region and study: the last view key and when it changed (two viewports of
 # one study each refine on their own); the viewport targets; the measured fragment rate.
-_state = {"views": {}, "timer": False, "targets": {}, "rate": slicing.FragmentRate(), "last_frame": {}}
+# One fragment rate per quality: a small interactive frame's fixed costs would make a full
+# frame look dearer than it is.
+_state = {"views": {}, "timer": False, "targets": {}, "last_frame": {},
+          "rates": {name: slicing.FragmentRate() for name in slicing.QUALITIES}}
 
 
 def _view_key(context, obj):
@@ -811,9 +814,11 @@ def _draw_study(context, region, rv3d, obj, occluders=()):
     textures = study_textures(obj, p.preview_bits)
     params = p.to_params()
     options = _draw_options(obj)
-    q = frame_quality(textures, params, viewport_quality(p.preview_quality, moving))
+    quality_name = viewport_quality(p.preview_quality, moving)
+    rate = _state["rates"][quality_name]
+    q = frame_quality(textures, params, quality_name)
     if p.preview_quality == "ADAPTIVE":   # Interactive and Full are drawn as they say
-        q = _fit_to_time(textures, params, view, q, region.width, region.height, options)
+        q = _fit_to_time(textures, params, view, q, region.width, region.height, options, rate)
     w = max(1, int(region.width * q.resolution_scale))
     h = max(1, int(region.height * q.resolution_scale))
     target = _viewport_target(slot, w, h)
@@ -822,10 +827,11 @@ def _draw_study(context, region, rv3d, obj, occluders=()):
     target.sync()   # the composite needs the frame anyway; timing it feeds the budget
     seconds = time.perf_counter() - t
     pixels, _ = _frame_cost(textures, params, view, q, w, h, options)
-    _state["rate"].add(seconds, pixels * plan.planes)
+    rate.add(seconds, pixels * plan.planes)
     _state["last_frame"] = {"quality": q.name, "planes": plan.planes, "size": (w, h),
                             "planes_per_voxel": q.planes_per_voxel, "seconds": seconds,
-                            "seconds_per_fragment": _state["rate"].seconds_per_fragment}
+                            "seconds_per_fragment": rate.seconds_per_fragment,
+                            "done_at": time.monotonic()}
     composite(target.offscreen.texture_color, region.width, region.height)
 
 
@@ -886,13 +892,14 @@ def _frame_cost(textures, params, view, q, width, height, options):
                               q, width, height, options["clip_min"], options["clip_max"], visible)
 
 
-def _fit_to_time(textures, params, view, q, width, height, options):
-    """The quality fitted to its time budget at the measured fragment rate (fit_to_time)."""
+def _fit_to_time(textures, params, view, q, width, height, options, rate=None):
+    """The quality fitted to its time budget at the measured fragment rate (fit_to_time);
+    in the viewport the time budget takes the place of the fixed fragment budget."""
+    from dataclasses import replace
+    rate = rate or _state["rates"]["full"]
     pixels, planes = _frame_cost(textures, params, view, q, width, height, options)
-    planes = min(planes, q.max_planes)
-    if q.max_fragments and pixels:
-        planes = min(planes, max(8.0, q.max_fragments / max(pixels * q.resolution_scale ** 2, 1.0)))
-    return slicing.fit_to_time(q, pixels, planes, _state["rate"].seconds_per_fragment)
+    q = replace(q, max_fragments=None)
+    return slicing.fit_to_time(q, pixels, min(planes, q.max_planes), rate.seconds_per_fragment)
 
 
 def last_frame() -> dict:

@@ -24,6 +24,7 @@ def register():
         bpy.app.handlers.load_post.append(_on_load)
     if _on_save not in bpy.app.handlers.save_pre:
         bpy.app.handlers.save_pre.append(_on_save)
+    bpy.types.TOPBAR_MT_file_import.append(_import_menu_entry)
     register_cli = getattr(bpy.utils, "register_cli_command", None)
     if register_cli is not None:
         from .cli import blender_cli_command
@@ -35,6 +36,7 @@ def unregister():
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
+    bpy.types.TOPBAR_MT_file_import.remove(_import_menu_entry)
     if _on_load in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.remove(_on_load)
     if _on_save in bpy.app.handlers.save_pre:
@@ -45,6 +47,11 @@ def unregister():
     properties.unregister_props()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
+
+
+def _import_menu_entry(self, context):
+    """File > Import > PET/CT Study, beside Blender's other importers."""
+    self.layout.operator("petct.import_study", text="PET/CT Study (DICOM, NIfTI, NRRD, TIFF)")
 
 
 @persistent

@@ -23,10 +23,21 @@ class App:
         pairs = {"BLENDER_USER_RESOURCES": self.profile, **(extra or {})}
         return ["env", *[f"{k}={v}" for k, v in pairs.items()]]
 
-    def run(self, args, timeout=600, env=None, check=False) -> subprocess.CompletedProcess:
-        """Any command in the application's chroot, in the checkout, with the profile."""
-        proc = subprocess.run([TOOL, "run", *self.env(env), *args], capture_output=True, text=True,
-                              timeout=timeout, cwd=ROOT)
+    def run(self, args, timeout=600, env=None, check=False, screen=None) -> subprocess.CompletedProcess:
+        """Any command in the application's chroot, in the checkout, with the profile;
+        `screen` (e.g. "500x500x24") sizes the virtual screen."""
+        tool_env = dict(os.environ, **({"BLENDER_APP_SCREEN": screen} if screen else {}))
+        # A session of its own, so a timeout ends Blender in the chroot too, not only the tool.
+        with subprocess.Popen([TOOL, "run", *self.env(env), *args], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, cwd=ROOT, env=tool_env,
+                              start_new_session=True) as p:
+            try:
+                out, err = p.communicate(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, 9)
+                out, err = p.communicate()
+                err += f"\n(killed after {timeout} s)"
+        proc = subprocess.CompletedProcess(p.args, p.returncode, out, err)
         if check and proc.returncode:
             raise AssertionError(f"{args} exited {proc.returncode}:\n{proc.stdout[-3000:]}\n{proc.stderr[-3000:]}")
         return proc
@@ -36,7 +47,7 @@ class App:
         return self.run(["blender", "-b", "-c", "petct", *args], timeout=timeout, env=env)
 
     def script(self, name: str, blend: str | None = None, out: str | None = None, timeout=600,
-               env=None, background=False, args=()) -> dict:
+               env=None, background=False, args=(), screen=None) -> dict:
         """Run tests/app/scripts/NAME.py in the application (with its window unless
         background); returns result.json (the driver's) with 'stdout' and 'stderr' added."""
         out = out or os.path.join(OUT, name)
@@ -46,11 +57,41 @@ class App:
         if blend:
             cmd.append(blend)
         cmd += ["--python", os.path.join(SCRIPTS, f"{name}.py"), "--", *args]
-        proc = self.run(cmd, timeout=timeout, env={"PETCT_APP_OUT": out, **(env or {})})
+        proc = self.run(cmd, timeout=timeout, env={"PETCT_APP_OUT": out, **(env or {})}, screen=screen)
         path = os.path.join(out, "result.json")
         result = json.load(open(path)) if os.path.isfile(path) else {"ok": False, "error": "no result.json"}
         result.update(stdout=proc.stdout, stderr=proc.stderr, returncode=proc.returncode, out=out)
         return result
+
+
+def install(profile: str, dist: str) -> "App":
+    """Set the application up (idempotent), build the extension zip into `dist`, install it
+    into a fresh user profile with Blender's own `extension install-file`, splash off."""
+    import glob
+    import sys
+    setup = subprocess.run([TOOL, "setup"], capture_output=True, text=True, timeout=1800)
+    if setup.returncode:
+        raise RuntimeError(setup.stderr[-2000:])
+    shutil.rmtree(dist, ignore_errors=True)
+    build = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "build.py"), "--out", dist],
+                           capture_output=True, text=True, timeout=900)
+    if build.returncode:
+        raise RuntimeError(build.stdout[-2000:] + build.stderr[-2000:])
+    zip_path = glob.glob(os.path.join(dist, "petct_fusion-*.zip"))[0]
+    shutil.rmtree(profile, ignore_errors=True)
+    os.makedirs(profile)
+    app = App(profile, zip_path)
+    proc = app.run(["blender", "-b", "--factory-startup", "--command", "extension", "install-file",
+                    "-r", "user_default", "-e", zip_path], timeout=600)
+    if proc.returncode or "Installed" not in proc.stdout + proc.stderr:
+        raise RuntimeError(proc.stdout[-2000:] + proc.stderr[-2000:])
+    # The splash would cover the viewport on every start of this fresh profile.
+    proc = app.run(["blender", "-b", "--python-expr",
+                    "import bpy; bpy.context.preferences.view.show_splash = False; "
+                    "bpy.context.preferences.use_preferences_save = False; bpy.ops.wm.save_userpref()"])
+    if proc.returncode:
+        raise RuntimeError(proc.stderr[-2000:])
+    return app
 
 
 def unavailable() -> str | None:

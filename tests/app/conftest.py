@@ -7,15 +7,12 @@ The session builds the extension zip, installs it into a fresh user profile with
 own `extension install-file` command and turns the splash off; every app run uses that
 profile. Outputs go under out/app-tests/ (the tool sees only the checkout and ../shared).
 """
-import glob
 import os
 import shutil
-import subprocess
-import sys
 
 import pytest
 
-from appkit import IN_CI, OUT, ROOT, TOOL, App, unavailable
+from appkit import IN_CI, OUT, App, install, unavailable
 
 @pytest.fixture(scope="session")
 def app() -> App:
@@ -24,27 +21,7 @@ def app() -> App:
         if IN_CI:
             pytest.fail(f"application tests cannot run: {reason}")
         pytest.skip(f"application tests skipped: {reason}")
-    setup = subprocess.run([TOOL, "setup"], capture_output=True, text=True, timeout=1800)
-    assert setup.returncode == 0, setup.stderr[-2000:]
-    dist = os.path.join(OUT, "dist")
-    shutil.rmtree(dist, ignore_errors=True)
-    build = subprocess.run([sys.executable, os.path.join(ROOT, "scripts", "build.py"), "--out", dist],
-                           capture_output=True, text=True, timeout=900)
-    assert build.returncode == 0, build.stdout[-2000:] + build.stderr[-2000:]
-    zip_path = glob.glob(os.path.join(dist, "petct_fusion-*.zip"))[0]
-    profile = os.path.join(OUT, "profile")
-    shutil.rmtree(profile, ignore_errors=True)
-    os.makedirs(profile)
-    a = App(profile, zip_path)
-    proc = a.run(["blender", "-b", "--factory-startup", "--command", "extension", "install-file",
-                  "-r", "user_default", "-e", zip_path], timeout=600)
-    assert proc.returncode == 0 and "Installed" in proc.stdout + proc.stderr, proc.stdout + proc.stderr
-    # The splash would cover the viewport on every start of this fresh profile.
-    proc = a.run(["blender", "-b", "--python-expr",
-                  "import bpy; bpy.context.preferences.view.show_splash = False; "
-                  "bpy.context.preferences.use_preferences_save = False; bpy.ops.wm.save_userpref()"])
-    assert proc.returncode == 0, proc.stderr
-    return a
+    return install(os.path.join(OUT, "profile"), os.path.join(OUT, "dist"))
 
 
 @pytest.fixture(scope="session")
@@ -71,3 +48,13 @@ def app_study(app, phantom_dicom) -> str:
     return blend
 
 
+
+
+@pytest.fixture(scope="session")
+def large_ct_dicom() -> str:
+    """A CT series long enough (the phantom at 1 mm: 198 slices) to press Esc while it reads."""
+    from petct_fusion.addon.core import dicom_write, phantom
+    folder = os.path.join(OUT, "phantom_dicom_1mm", "ct")
+    shutil.rmtree(os.path.dirname(folder), ignore_errors=True)
+    dicom_write.write_ct_series(phantom.make_phantom().ct, folder, dicom_write.StudyInfo.new())
+    return folder

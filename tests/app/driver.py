@@ -18,6 +18,17 @@ import bpy
 
 OUT = os.environ.get("PETCT_APP_OUT", os.getcwd())
 RESULT = {"ok": False, "steps": [], "screenshots": {}}
+WATCHDOG_S = float(os.environ.get("PETCT_APP_WATCHDOG_S", 900))
+
+
+def _watchdog():
+    """A script that never gets to run its steps (an error at its top level) must not leave
+    Blender open: quit with the result marked failed."""
+    RESULT.setdefault("error", f"watchdog: the script did not finish within {WATCHDOG_S:.0f} s")
+    finish(False)
+
+
+bpy.app.timers.register(_watchdog, first_interval=WATCHDOG_S, persistent=True)
 
 
 def view3d():
@@ -59,6 +70,20 @@ def screenshot(name: str, redraws: int = 1) -> str:
     RESULT["screenshots"][name] = {"path": path, "viewport": region_rect(region, win),
                                    "window": [win.width, win.height]}
     return path
+
+
+def window_shot(name: str) -> str:
+    """The whole screen as it is (no redraw: another editor may fill the window)."""
+    path = os.path.join(OUT, f"{name}.png")
+    subprocess.run(["screenshot", path], check=True)
+    RESULT["screenshots"][name] = {"path": path}
+    return path
+
+
+def modal_operators() -> list:
+    """The modal operators running in the window (a job, an import), by idname."""
+    win = bpy.context.window_manager.windows[0]
+    return [op.bl_idname for op in getattr(win, "modal_operators", [])]
 
 
 def xdotool(*args):
@@ -118,6 +143,10 @@ class Again(float):
     """Returned by a step: run the same step again after this many seconds."""
 
 
+class Insert(list):
+    """Returned by a step: run these steps next (e.g. a retry of an interaction)."""
+
+
 def run(steps, first_delay: float = 2.0):
     """Run the steps one after another on timers, then quit."""
     queue = list(steps)
@@ -127,12 +156,17 @@ def run(steps, first_delay: float = 2.0):
             finish(True)
             return None
         step = queue.pop(0)
+        if not RESULT["steps"] or RESULT["steps"][-1]["step"] != step.__name__:
+            print(f"[driver] {step.__name__}", file=sys.stderr, flush=True)
         try:
             t = time.perf_counter()
             delay = step()
             RESULT["steps"].append({"step": step.__name__, "seconds": round(time.perf_counter() - t, 3)})
             if isinstance(delay, Again):
                 queue.insert(0, step)
+            elif isinstance(delay, Insert):
+                queue[:0] = list(delay)
+                delay = 0.05
         except Exception:
             RESULT["error"] = traceback.format_exc()
             print(RESULT["error"], file=sys.stderr)
@@ -180,3 +214,102 @@ def calibrate_display(name: str = "calibration"):
     RESULT["calibration"] = {"values": RAMP_VALUES,
                              "points": [list(to_screen(region, win, size * i + size // 2, size // 2))
                                         for i in range(n)], "screenshot": name}
+
+
+def region_of(area_type: str, region_type: str):
+    """(window, area, region) of the first such region (e.g. VIEW_3D, UI: the sidebar)."""
+    for win in bpy.context.window_manager.windows:
+        for area in win.screen.areas:
+            if area.type == area_type:
+                for region in area.regions:
+                    if region.type == region_type:
+                        return win, area, region
+    raise RuntimeError(f"no {area_type} {region_type} region")
+
+
+class ButtonMap:
+    """Where the sidebar's buttons are, found the way a user could: hover over a point and
+    press Ctrl+Shift+C, Blender's own 'copy data path' (a property) or 'copy Python command'
+    (an operator button); the clipboard then names the button under the mouse. A step
+    function (`step`) probes one point per call, so Blender handles the events in between;
+    `found` maps what was copied to the screen points where it was."""
+
+    def __init__(self, points, key: str = "ctrl+shift+c"):
+        self.points = list(points)
+        self.key = key
+        self.found = {}
+        self.pending = None
+
+    def step(self):
+        wm = bpy.context.window_manager
+        if self.pending is not None:
+            text = wm.clipboard.strip()
+            if text:
+                self.found.setdefault(text, []).append(self.pending)
+        if not self.points:
+            self.pending = None
+            xdotool("keyup", "ctrl", "shift", "alt")   # no modifier left held for the next click
+            return None
+        self.pending = self.points.pop(0)
+        wm.clipboard = ""
+        xdotool("mousemove", *self.pending)
+        xdotool("key", self.key)
+        return Again(0.04)
+
+    def where(self, text: str, exact: bool = True):
+        """A point on the button whose copied text is `text` (or contains it): on its
+        middle row, halfway between the outermost points found there (away from a number
+        field's arrows at its ends and from a neighbouring icon button)."""
+        for found, pts in self.found.items():
+            if found == text or (not exact and text in found):
+                ys = sorted({y for _x, y in pts})
+                y = ys[(len(ys) - 1) // 2]
+                xs = [px for px, py in pts if py == y]
+                return (min(xs) + max(xs)) // 2, y
+        raise KeyError(f"no button {text!r} found; found: {sorted(self.found)}")
+
+
+def sidebar_points(step: int = 10, fractions=(0.3, 0.62, 0.85)):
+    """Screen points over the sidebar, row by row."""
+    win, _area, region = region_of("VIEW_3D", "UI")
+    pts = []
+    for y in range(region.height - 8, 8, -step):
+        for f in fractions:
+            pts.append(to_screen(region, win, int(region.width * f), y))
+    return pts
+
+
+def read_screen(path: str):
+    """A screenshot as a numpy array (height, width, 3), row 0 at the top, values 0-1."""
+    import numpy as np
+    image = bpy.data.images.load(path, check_existing=False)
+    try:
+        w, h = image.size
+        px = np.empty(w * h * image.channels, np.float32)
+        image.pixels.foreach_get(px)
+        return px.reshape(h, w, image.channels)[::-1, :, :3]
+    finally:
+        bpy.data.images.remove(image)
+
+
+def find_bar(image, mask_fn, area, min_run: int = 60):
+    """The box (x0, y0, x1, y1) of the rows inside `area` (x0, y0, x1, y1, screen) whose
+    mask_fn pixels run at least min_run wide (a wide button, not an icon), or None."""
+    import numpy as np
+    ax0, ay0, ax1, ay1 = area
+    mask = mask_fn(image[ay0:ay1, ax0:ax1])
+    rows = []
+    for r, line in enumerate(mask):
+        edges = np.flatnonzero(np.diff(np.r_[0, line.astype(np.int8), 0]))
+        runs = edges.reshape(-1, 2) if len(edges) else np.zeros((0, 2), int)
+        wide = [(a, b) for a, b in runs if b - a >= min_run]
+        if wide:
+            rows.append((r, wide[0]))
+    if not rows:
+        return None
+    return (int(ax0 + rows[0][1][0]), int(ay0 + rows[0][0]), int(ax0 + rows[0][1][1]), int(ay0 + rows[-1][0]))
+
+
+def accent_blue(px):
+    """Blender's default theme accent (a dialog's default button, a selected item)."""
+    return (px[..., 2] > 0.6) & (px[..., 0] < 0.45) & (px[..., 1] > 0.35) & (px[..., 1] < 0.65)
