@@ -114,45 +114,41 @@ def _apply(scene, obj, kind, value, modality, axis, saved):
 
 
 def _write_frame(image, out_dir, index):
-    """Write under a temporary name, then rename: a frame on disk is always complete."""
-    final = os.path.join(out_dir, animation.frame_name(index))
-    tmp = os.path.join(out_dir, f".tmp_{animation.frame_name(index)}")
-    bundled.write_png(image, tmp)
-    os.replace(tmp, final)
+    """A verified PNG renamed into place (bundled.write_png): a frame on disk is complete."""
+    bundled.write_png(image, os.path.join(out_dir, animation.frame_name(index)))
 
 
 def encode_mp4(frame_paths, out_path, fps, size):
-    """H.264 MP4 of the frames through Blender's FFmpeg (a temporary sequencer scene)."""
+    """H.264 MP4 of the frames through Blender's FFmpeg (a temporary sequencer scene),
+    written under a temporary name, checked for its movie header, then renamed."""
+    from .core import safe_write
     scene = bpy.data.scenes.new("petct_encode")
-    tmp = os.path.join(os.path.dirname(out_path), ".tmp_" + os.path.basename(out_path))
     try:
-        editor = scene.sequence_editor_create()
-        strips = editor.strips if hasattr(editor, "strips") else editor.sequences
-        strip = strips.new_image("frames", frame_paths[0], channel=1, frame_start=1)
-        for path in frame_paths[1:]:
-            strip.elements.append(os.path.basename(path))
-        r = scene.render
-        r.resolution_x, r.resolution_y = size
-        r.resolution_percentage = 100
-        r.fps, r.fps_base = fps, 1.0
-        scene.frame_start, scene.frame_end = 1, len(frame_paths)
-        settings = r.image_settings
-        if hasattr(settings, "media_type"):   # Blender 5: images and videos are separate kinds
-            settings.media_type = "VIDEO"
-        settings.file_format = "FFMPEG"
-        r.ffmpeg.format, r.ffmpeg.codec = "MPEG4", "H264"
-        r.ffmpeg.constant_rate_factor = "HIGH"
-        r.use_file_extension = False
-        r.filepath = tmp
-        with bundled.quiet_stdout():
-            bpy.ops.render.render(animation=True, scene=scene.name)
-        if not os.path.isfile(tmp):
-            raise InputError("Blender's FFmpeg wrote no MP4 (is this Blender built with FFmpeg?)")
-        os.replace(tmp, out_path)
+        with safe_write.replacing(out_path, safe_write.check_mp4, "movie") as tmp:
+            editor = scene.sequence_editor_create()
+            strips = editor.strips if hasattr(editor, "strips") else editor.sequences
+            strip = strips.new_image("frames", frame_paths[0], channel=1, frame_start=1)
+            for path in frame_paths[1:]:
+                strip.elements.append(os.path.basename(path))
+            r = scene.render
+            r.resolution_x, r.resolution_y = size
+            r.resolution_percentage = 100
+            r.fps, r.fps_base = fps, 1.0
+            scene.frame_start, scene.frame_end = 1, len(frame_paths)
+            settings = r.image_settings
+            if hasattr(settings, "media_type"):   # Blender 5: images and videos are separate kinds
+                settings.media_type = "VIDEO"
+            settings.file_format = "FFMPEG"
+            r.ffmpeg.format, r.ffmpeg.codec = "MPEG4", "H264"
+            r.ffmpeg.constant_rate_factor = "HIGH"
+            r.use_file_extension = False
+            r.filepath = tmp
+            with bundled.quiet_stdout():
+                bpy.ops.render.render(animation=True, scene=scene.name)
+            if not os.path.isfile(tmp):
+                raise InputError("Blender's FFmpeg wrote no MP4 (is this Blender built with FFmpeg?)")
     finally:
         bpy.data.scenes.remove(scene)
-        if os.path.exists(tmp):
-            os.remove(tmp)
 
 
 def mp4_duration_s(path: str) -> float:

@@ -124,5 +124,7 @@ def write_png(linear_rgb, path):
                 image.save()
             except RuntimeError as e:
                 raise OSError(str(e)) from None
+            if os.path.isfile(tmp):
+                safe_write.mark_png(tmp)
     finally:
         bpy.data.images.remove(image)

@@ -48,6 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="voxel spacing in mm of a CT TIFF stack (TIFF carries none)")
     i.add_argument("--pet-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
                    help="voxel spacing in mm of a PET TIFF stack")
+    i.add_argument("--allow-outside-data", action="store_true",
+                   help="read a detached NRRD's data from outside its header's folder (refused by default)")
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
     r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
@@ -87,11 +89,23 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _check_positive(args):
-    if getattr(args, "size", None) and min(args.size) < 1:
-        raise _UsageError(f"{PROG}: --size must be positive")
-    if getattr(args, "samples", None) is not None and args.samples < 1:
-        raise _UsageError(f"{PROG}: --samples must be >= 1")
+# Bounds of the flags: checked before any work (a size of 10^6 or a NaN centre is a typo).
+FLAG_BOUNDS = {"size": (1, 16384), "samples": (1, 65536), "frames": (1, 100000), "fps": (1, 240),
+               "depth_groups": (1, 64), "ct_spacing": (1e-3, 1000.0), "pet_spacing": (1e-3, 1000.0),
+               "noise_sd": (1e-9, 1e9), "start": (-1e9, 1e9), "end": (-1e9, 1e9)}
+
+
+def _check_flags(args):
+    """Every numeric flag finite and within FLAG_BOUNDS (names as on the command line)."""
+    import math
+    for name, (lo, hi) in FLAG_BOUNDS.items():
+        value = getattr(args, name, None)
+        if value is None:
+            continue
+        for v in (value if isinstance(value, (list, tuple)) else [value]):
+            if not (math.isfinite(v) and lo <= v <= hi):
+                flag = "--" + {"start": "from", "end": "to"}.get(name, name).replace("_", "-")
+                raise _UsageError(f"{PROG}: {flag} must be between {lo:g} and {hi:g}, got {v:g}")
 
 
 def run(args) -> dict:
@@ -100,7 +114,7 @@ def run(args) -> dict:
         size = tuple(args.size) if args.size else (256, 256)
         sp = args.ct_spacing
         return commands.demo(args.out, size, args.samples, (sp, sp, sp),
-                             log=lambda m: print(m, file=sys.stderr), engine=args.engine)
+                             log=_stderr_line, engine=args.engine)
     if args.command == "import":
         if args.list:
             from .core import loaders
@@ -108,16 +122,13 @@ def run(args) -> dict:
                     if path and not path.lower().endswith((".nii", ".nii.gz", ".nrrd", ".nhdr"))}
         if not args.out:
             raise _UsageError(f"{PROG} import: --out is required (or --list)")
-        return commands.import_study(args.ct, args.pet, args.out, log=lambda m: print(m, file=sys.stderr),
+        return commands.import_study(args.ct, args.pet, args.out, log=_stderr_line,
                                      ct_series=args.ct_series, pet_series=args.pet_series,
-                                     ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing)
+                                     ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing,
+                                     allow_outside_data=args.allow_outside_data)
     if args.command == "classify":
-        if args.depth_groups < 1:
-            raise _UsageError(f"{PROG}: --depth-groups must be >= 1")
         return commands.classify_study(args.blend, args.out, args.method, args.modality, args.depth_groups)
     if args.command == "denoise":
-        if args.noise_sd is not None and not args.noise_sd > 0:
-            raise _UsageError(f"{PROG}: --noise-sd must be > 0")
         return commands.denoise_study(args.blend, args.out, args.method, args.modality, args.noise_sd)
     if args.command == "animate":
         from . import animate
@@ -128,6 +139,12 @@ def run(args) -> dict:
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
                                     args.quality)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
+
+
+def _stderr_line(message):
+    """One line on standard error, control characters escaped (a name cannot forge a line)."""
+    from .core.limits import printable
+    print(printable(message, limit=2000), file=sys.stderr, flush=True)
 
 
 def _stderr_progress(label):
@@ -157,10 +174,7 @@ def stdout_to_stderr():
 
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in ("-h", "--help"):
-        return _main(argv)[0]
-    with stdout_to_stderr():
-        code, result = _main(argv)
+    code, result = _main(argv)
     if result is not None:
         print(json.dumps(result), flush=True)
     return code
@@ -168,20 +182,21 @@ def main(argv=None) -> int:
 
 def _main(argv) -> tuple[int, dict | None]:
     try:
-        args = build_parser().parse_args(argv)
-        _check_positive(args)
-        result = run(args)
+        args = build_parser().parse_args(argv)   # --help and usage go to their usual streams
+        _check_flags(args)
+        with stdout_to_stderr():
+            result = run(args)
     except SystemExit as e:  # --help
         return int(e.code or 0), None
     except _UsageError as e:
-        print(str(e), file=sys.stderr)
+        _stderr_line(str(e))
         return 2, None
     except Exception as e:  # noqa: BLE001 - one clear line, not a traceback
         if os.environ.get("PETCT_DEBUG"):
             raise
         from .core.errors import InputError
         kind = "error" if isinstance(e, (InputError, OSError)) else f"internal error ({type(e).__name__})"
-        print(f"{PROG}: {kind}: {e}".splitlines()[0], file=sys.stderr)
+        _stderr_line(f"{PROG}: {kind}: {e}")
         return 1, None
     return 0, result
 

@@ -35,19 +35,23 @@ def clear_scene():
 
 
 def import_steps(ct_path: str, pet_path: str | None = None, ct_series: str | None = None,
-                 pet_series: str | None = None, ct_spacing_mm=None, pet_spacing_mm=None):
+                 pet_series: str | None = None, ct_spacing_mm=None, pet_spacing_mm=None,
+                 allow_outside_data: bool = False):
     """The one import path (CLI and operator): read CT (and PET) as a generator that yields
     the fraction done and returns (grids, notes); nothing is written, so stopping it (the
-    operator's Esc) leaves everything as it was. The spacings are for TIFF stacks."""
+    operator's Esc) leaves everything as it was. The spacings are for TIFF stacks;
+    allow_outside_data lets a detached NRRD read data outside its header's folder."""
     bundled.ensure_bundled_modules("openvdb")
     if any(volume_files.is_tiff_source(p) for p in (ct_path, pet_path) if p):
         bundled.ensure_bundled_modules("OpenImageIO")
     ct_share = 0.5 if pet_path else 1.0
-    ct, notes = yield from _scaled(loaders.load_volume_steps(ct_path, "ct", ct_series, ct_spacing_mm),
+    ct, notes = yield from _scaled(loaders.load_volume_steps(ct_path, "ct", ct_series, ct_spacing_mm,
+                                                                             allow_outside_data),
                                    0.0, ct_share)
     grids = [ct]
     if pet_path:
-        pet, more = yield from _scaled(loaders.load_volume_steps(pet_path, "pet", pet_series, pet_spacing_mm),
+        pet, more = yield from _scaled(loaders.load_volume_steps(pet_path, "pet", pet_series, pet_spacing_mm,
+                                                                                allow_outside_data),
                                        ct_share, 1.0 - ct_share)
         grids.append(pet)
         notes += more
@@ -69,13 +73,14 @@ def _scaled(steps, offset: float, scale: float):
 
 def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
                  ct_series: str | None = None, pet_series: str | None = None,
-                 ct_spacing_mm=None, pet_spacing_mm=None) -> dict:
+                 ct_spacing_mm=None, pet_spacing_mm=None, allow_outside_data: bool = False) -> dict:
     """Read CT (and PET) through import_steps, write the VDB beside out_blend, build the
     study's own scene and save it."""
-    if not out_blend.endswith(".blend"):
-        raise InputError(f"--out must name a .blend file: {out_blend}")
+    bundled.ensure_bundled_modules("openvdb")
+    out_blend, _ = check_study_outputs(out_blend, [p for p in (ct_path, pet_path) if p])
     from .core.dicom_read import drive
-    grids, notes = drive(import_steps(ct_path, pet_path, ct_series, pet_series, ct_spacing_mm, pet_spacing_mm))
+    grids, notes = drive(import_steps(ct_path, pet_path, ct_series, pet_series, ct_spacing_mm, pet_spacing_mm,
+                                      allow_outside_data))
     for line in notes:
         log(line)
     obj = build_study(grids, out_blend)
@@ -159,16 +164,45 @@ def check_not_empty(scene, obj, engine: str, image: np.ndarray):
                          f"{'eevee' if engine == 'cycles' else 'cycles'}")
 
 
+IMAGE_SUFFIXES = (".png", ".npy")
+
+
 def write_image(image: np.ndarray, path: str):
+    """PNG (8-bit sRGB) or NPY (linear floats) by the name's suffix, verified and renamed
+    into place (core/safe_write.py)."""
+    from .core import safe_write
     if path.lower().endswith(".npy"):
-        np.save(path, image)
+        with safe_write.replacing(path, safe_write.check_npy, "image") as tmp:
+            with open(tmp, "wb") as f:
+                np.save(f, np.asarray(image, np.float32))
+                f.flush()
+                os.fsync(f.fileno())
     else:
         bundled.write_png(image, path)
 
 
+def study_inputs(obj) -> list[str]:
+    """The files a study reads (its VDB): no command may write over them, but in place."""
+    return [bpy.path.abspath(obj.data.filepath)] if obj.data.filepath else []
+
+
+def check_study_outputs(out_blend: str, inputs=(), in_place: bool = False) -> tuple[str, str]:
+    """A study's .blend and its sibling VDB: the .blend name must end in .blend and be no
+    input; the VDB beside it may replace only a VDB this project wrote (and, but in place,
+    no input)."""
+    from .core import safe_write, vdb
+    out_blend = safe_write.check_output(out_blend, (".blend",), () if in_place else inputs)
+    vdb_path = study.vdb_path_for(out_blend)
+    safe_write.check_sibling(vdb_path, vdb.is_project_vdb, "study's VDB", () if in_place else inputs)
+    return out_blend, vdb_path
+
+
 def render_file(blend: str, out: str, engine: str = "cycles", size=None, samples=None,
                 quality: str = "full") -> dict:
+    from .core import safe_write
+    safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
+    safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(study.find_study(scene)))
     image, seconds = render_image(scene, engine, size, samples, quality)
     write_image(image, out)
     record = {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
@@ -182,10 +216,11 @@ def write_phantom_dicom(folder: str, **phantom_kw) -> tuple[str, str, phantom.Ph
     ph = phantom.make_phantom(**phantom_kw)
     info = dicom_write.StudyInfo.new()
     ct_dir, pet_dir = os.path.join(folder, "ct"), os.path.join(folder, "pet")
-    for d in (ct_dir, pet_dir):
+    for d in (ct_dir, pet_dir):   # an earlier demo's series; anything else there is left alone
         if os.path.isdir(d):
             for f in os.listdir(d):
-                os.remove(os.path.join(d, f))
+                if dicom_write.SERIES_FILE.fullmatch(f):
+                    os.remove(os.path.join(d, f))
     dicom_write.write_ct_series(ph.ct, ct_dir, info)
     dicom_write.write_pet_series(ph.pet, pet_dir, info)
     return ct_dir, pet_dir, ph
@@ -196,6 +231,9 @@ def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(
     """Phantom -> DICOM -> import -> a render with `engine` and the reference -> RMSE record."""
     if engine not in ("cycles", "eevee", "preview"):
         raise InputError(f"unknown demo engine {engine!r}; choose cycles, eevee or preview")
+    if min(ct_spacing_mm) < DEMO_MIN_SPACING_MM:
+        raise InputError(f"the demo phantom's CT spacing must be >= {DEMO_MIN_SPACING_MM} mm "
+                         "(finer would need tens of GB)")
     t0 = time.perf_counter()
     out_dir = os.path.abspath(out_dir)
     ct_dir, pet_dir, _ = write_phantom_dicom(os.path.join(out_dir, "dicom"), ct_spacing_mm=ct_spacing_mm)
@@ -222,6 +260,7 @@ def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(
     return record
 
 
+DEMO_MIN_SPACING_MM = 0.5
 LH_METHODS = ("region", "gradient")
 
 
@@ -229,12 +268,15 @@ def classify_study(blend: str, out_blend: str | None = None, method: str = "regi
                    modality: str = "ct", groups: int = 1, progress=None) -> dict:
     """LH-classify one modality of the study in `blend` and save it as `out_blend` (default:
     in place); see classify_object. The input's own VDB is never changed when out differs."""
+    from .core import safe_write
     scene = open_blend(blend)
     obj = study.find_study(scene)
-    out_blend = os.path.abspath(out_blend or blend)
-    stem = os.path.splitext(out_blend)[0]
-    record = classify_object(obj, method, modality, groups, study.vdb_path_for(out_blend),
-                             f"{stem}_lh_{modality}.png", progress)
+    in_place = out_blend is None or safe_write.same_file(out_blend, blend)
+    inputs = [os.path.abspath(blend), *study_inputs(obj)]
+    out_blend, vdb_out = check_study_outputs(out_blend or blend, inputs, in_place)
+    image_path = safe_write.check_sibling(f"{os.path.splitext(out_blend)[0]}_lh_{modality}.png",
+                                          safe_write.is_own_png, "LH histogram image", inputs)
+    record = classify_object(obj, method, modality, groups, vdb_out, image_path, progress)
     study.save_blend(out_blend)
     return {"blend": out_blend, **record}
 
@@ -333,10 +375,13 @@ def denoise_study(blend: str, out_blend: str | None = None, method: str = "mlp",
                   noise_sd: float | None = None, progress=None) -> dict:
     """Add `<modality>_denoised` to the study in `blend`, saved as `out_blend` (default: in
     place); the original grid stays. See denoise_object."""
+    from .core import safe_write
     scene = open_blend(blend)
     obj = study.find_study(scene)
-    out_blend = os.path.abspath(out_blend or blend)
-    record = denoise_object(obj, method, modality, noise_sd, study.vdb_path_for(out_blend), progress)
+    in_place = out_blend is None or safe_write.same_file(out_blend, blend)
+    out_blend, vdb_out = check_study_outputs(out_blend or blend, [os.path.abspath(blend), *study_inputs(obj)],
+                                             in_place)
+    record = denoise_object(obj, method, modality, noise_sd, vdb_out, progress)
     study.save_blend(out_blend)
     return {"blend": out_blend, **record}
 

@@ -420,5 +420,14 @@ def save_blend(path: str):
     for vol in bpy.data.volumes:
         if vol.filepath and not vol.filepath.startswith("//"):
             vol.filepath = "//" + os.path.relpath(bpy.path.abspath(vol.filepath), folder).replace(os.sep, "/")
-    with bundled.quiet_stdout():  # one save: no .blend1 backup beside a new study
-        bpy.ops.wm.save_as_mainfile(filepath=path, check_existing=False, relative_remap=False)
+    from .core import safe_write
+    # Saved under a temporary name in the same folder (so relative paths hold), checked,
+    # then renamed: a full disk never replaces a good study with a truncated one.
+    with safe_write.replacing(path, safe_write.check_blend, ".blend") as tmp:
+        with bundled.quiet_stdout():  # one save: no .blend1 backup beside a new study
+            try:
+                result = bpy.ops.wm.save_as_mainfile(filepath=tmp, check_existing=False, relative_remap=False)
+            except RuntimeError as e:
+                raise OSError(str(e).strip().splitlines()[-1]) from None
+        if "FINISHED" not in result:
+            raise OSError("Blender did not save the file")

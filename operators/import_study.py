@@ -25,7 +25,7 @@ def _series_items(self, context):
             found = []
         _series_cache.clear()
         _series_cache[folder] = [("AUTO", "Automatic", "The CT and PET series with the most slices")] + [
-            (s["id"], f"{s['modality']} {s['description'] or '(no description)'} - {s['slices']} slices",
+            (s["id"], f"{s['modality']} {('#' + s['number']) if s['number'] else ''} - {s['slices']} slices",
              f"{s['size'][0]}x{s['size'][1]}, id {s['id']}") for s in found]
     return _series_cache[folder]
 

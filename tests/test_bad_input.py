@@ -254,7 +254,7 @@ def b_nifti_huge_header(d):
     img.header.set_data_shape((30000, 30000, 30000))
     with open(path, "wb") as fh:
         fh.write(img.header.binaryblock + b"\0" * 4 + np.zeros(64, np.int16).tobytes())
-    return path, "too large", None
+    return path, "more than the memory budget", None
 
 
 def b_nrrd_missing_data(d):

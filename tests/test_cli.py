@@ -22,7 +22,7 @@ def test_help(command):
     (["render", "missing.blend", "--out", "a.png"], "no such .blend file"),
     (["import", "--ct", "/nonexistent/ct", "--out", "x.blend"], "does not exist"),
     (["import", "--ct", ".", "--out", "x.txt"], ".blend"),
-    (["demo", "--size", "0", "10"], "positive"),
+    (["demo", "--size", "0", "10"], "between 1 and"),
     (["frobnicate"], "invalid choice"),
 ])
 def test_bad_input_gives_one_line_and_nonzero_exit(args, fragment, tmp_path):

@@ -62,23 +62,55 @@ def orbit(camera_matrix: np.ndarray, centre, degrees: float) -> np.ndarray:
 
 def prepare_folder(out_dir: str, settings: dict) -> list[int]:
     """Create or check the output folder; returns the 1-based frames still to render.
-    Leftover temporary files of an interrupted frame are removed."""
+
+    The folder's animation.json says which animation it holds: resuming with other settings
+    is refused, and a folder without one that already holds frame or movie names is refused
+    (they are someone else's files). A frame counts as done only if it is this project's
+    PNG of the right size; a foreign file under a frame's name is refused, never counted or
+    replaced. Only this project's own leftover temporary files are removed."""
+    from . import safe_write
+    from .errors import InputError
+    from .limits import printable
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, MANIFEST)
     if os.path.exists(path):
-        with open(path) as f:
-            old = json.load(f)
+        try:
+            with open(path) as f:
+                old = json.load(f)
+        except (OSError, ValueError):
+            raise InputError(f"{printable(path)} is not an animation record of PET/CT Fusion; "
+                             "choose another folder") from None
         if old != settings:
             changed = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-            raise ValueError(f"{out_dir} holds frames of another animation (differs in "
+            raise InputError(f"{printable(out_dir)} holds frames of another animation (differs in "
                              f"{', '.join(changed)}); choose another folder or empty it")
     else:
-        tmp = path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(settings, f, indent=1)
-        os.replace(tmp, path)
+        ours = [n for n in os.listdir(out_dir) if _is_output_name(n)]
+        if ours:
+            raise InputError(f"{printable(out_dir)} holds {printable(ours[0])} but no {MANIFEST}: those files "
+                             "are not this animation's; choose another folder")
+        safe_write.write_json(path, settings, "animation record")
     for name in os.listdir(out_dir):
-        if name.startswith(".tmp_"):
+        if safe_write.is_temp_name(name):
             os.remove(os.path.join(out_dir, name))
-    return [i for i in range(1, settings["frames"] + 1)
-            if not os.path.isfile(os.path.join(out_dir, frame_name(i)))]
+    width, height = settings["size"]
+    todo = []
+    for i in range(1, settings["frames"] + 1):
+        frame = os.path.join(out_dir, frame_name(i))
+        if not os.path.lexists(frame):
+            todo.append(i)
+            continue
+        if not safe_write.is_own_png(frame):
+            raise InputError(f"{printable(frame)} was not written by PET/CT Fusion; it is left alone: "
+                             "choose another folder")
+        try:
+            safe_write.check_png(frame, width, height)
+        except (OSError, ValueError):
+            todo.append(i)   # ours but damaged since: render it again
+    return todo
+
+
+def _is_output_name(name: str) -> bool:
+    """frame_0001.png ... and <kind>.mp4: the names an animation writes."""
+    import re
+    return bool(re.fullmatch(r"frame_\d{4,}\.png", name)) or name in {f"{k}.mp4" for k in KINDS}

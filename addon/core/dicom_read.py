@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import limits
 from .errors import InputError
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
 from .suv import header_from_dataset, suv_factor
@@ -26,21 +27,23 @@ class SeriesInfo:
     uid_hash: str           # never the UID itself in logs: a short hash
     series_uid: str
     modality: str
-    description: str
+    number: str             # SeriesNumber (never SeriesDescription: it can hold patient data)
     paths: list[str] = field(default_factory=list)
     headers: list = field(default_factory=list, repr=False)  # parallel to paths, no pixel data
     rows: int = 0
     columns: int = 0
 
     def summary(self) -> str:
-        return (f"{self.modality} '{self.description}' {len(self.paths)} slices "
-                f"{self.columns}x{self.rows} [{self.uid_hash}]")
+        number = f" #{self.number}" if self.number else ""
+        return f"{self.modality}{number} {len(self.paths)} slices {self.columns}x{self.rows} [{self.uid_hash}]"
 
 
-def _safe_text(value) -> str:
-    """Header text for messages: printable, short, never used as a path."""
-    text = "".join(ch for ch in str(value or "") if ch.isprintable())
-    return text[:64]
+def _series_number(ds) -> str:
+    """SeriesNumber as digits only (an integer string: no room for a name or an ID)."""
+    try:
+        return str(int(str(getattr(ds, "SeriesNumber", "") or "").strip()))
+    except ValueError:
+        return ""
 
 
 def short_hash(uid: str) -> str:
@@ -51,42 +54,48 @@ def scan_folder(path: str) -> tuple[list[SeriesInfo], list[str]]:
     """Group the DICOM files under path by SeriesInstanceUID. Returns (image series, skipped)."""
     import pydicom
     from pydicom.errors import InvalidDicomError
-    files = [path] if os.path.isfile(path) else sorted(
+    if not os.path.isdir(path):
+        limits.require_regular_file(path, "DICOM file")
+    files = [path] if not os.path.isdir(path) else sorted(
         os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)
     if not files:
-        raise InputError(f"no files found in {path}")
+        raise InputError(f"no files found in {limits.printable(path)}")
     series: dict[str, SeriesInfo] = {}
     skipped = []
     for f in files:
+        if not limits.is_regular_file(f):   # a FIFO would block the read forever
+            kind = "not a regular file" if os.path.exists(f) else "unreadable (a dangling link)"
+            skipped.append(f"{limits.printable(os.path.basename(f))}: {kind}")
+            continue
         try:
             ds = pydicom.dcmread(f, stop_before_pixels=True)
         except InvalidDicomError:
-            skipped.append(f"{os.path.basename(f)}: not DICOM")
+            skipped.append(f"{limits.printable(os.path.basename(f))}: not DICOM")
             continue
         except OSError as e:
-            skipped.append(f"{os.path.basename(f)}: unreadable ({e.strerror or type(e).__name__})")
+            skipped.append(f"{limits.printable(os.path.basename(f))}: unreadable ({e.strerror or type(e).__name__})")
             continue
         except Exception as e:  # noqa: BLE001 - a truncated or garbled header
-            skipped.append(f"{os.path.basename(f)}: broken DICOM header ({type(e).__name__})")
+            skipped.append(f"{limits.printable(os.path.basename(f))}: broken DICOM header ({type(e).__name__})")
             continue
         modality = str(getattr(ds, "Modality", "") or "")
         multiframe = "PerFrameFunctionalGroupsSequence" in ds
         if modality in NON_IMAGE_MODALITIES or not (multiframe or all(k in ds for k in IMAGE_KEYWORDS)):
-            skipped.append(f"{os.path.basename(f)}: {modality or 'non-image'} object ignored")
+            skipped.append(f"{limits.printable(os.path.basename(f))}: {modality or 'non-image'} object ignored")
             continue
         uid = str(getattr(ds, "SeriesInstanceUID", "") or "no-series-uid")
         if uid not in series:
             try:
                 rows, columns = int(ds.Rows), int(ds.Columns)
             except (TypeError, ValueError):
-                skipped.append(f"{os.path.basename(f)}: Rows/Columns are not numbers")
+                skipped.append(f"{limits.printable(os.path.basename(f))}: Rows/Columns are not numbers")
                 continue
-            series[uid] = SeriesInfo(short_hash(uid), uid, modality,
-                                     _safe_text(getattr(ds, "SeriesDescription", "")), rows=rows, columns=columns)
+            series[uid] = SeriesInfo(short_hash(uid), uid, modality, _series_number(ds), rows=rows,
+                                     columns=columns)
         series[uid].paths.append(f)
         series[uid].headers.append(ds)  # kept: load_series need not parse the file twice
     if not series:
-        raise InputError(f"no DICOM image series in {path}")
+        raise InputError(f"no DICOM image series in {limits.printable(path)}")
     return list(series.values()), skipped
 
 
@@ -170,6 +179,18 @@ def _rescale(ds, where: str) -> tuple[float, float]:
     if not (np.isfinite(slope) and np.isfinite(intercept)) or slope == 0:
         raise InputError(f"{where}: RescaleSlope {slope} is not usable")
     return slope, intercept
+
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _check_rescaled_range(px, slope: float, intercept: float, where: str):
+    """Rescaled values beyond float32 would become infinity, i.e. empty space: refuse, naming
+    the tags, instead of an empty volume without a word."""
+    ends = np.array([float(px.min()), float(px.max())]) * slope + intercept
+    if not np.isfinite(ends).all() or np.abs(ends).max() > FLOAT32_MAX:
+        raise InputError(f"{where}: RescaleSlope {slope:g} and RescaleIntercept {intercept:g} give values "
+                         "beyond the float32 range; the header is broken")
 
 
 def _pixels(path: str, rows: int, columns: int, where: str) -> np.ndarray:
@@ -376,6 +397,7 @@ def load_series_steps(info: SeriesInfo):
         notes.append(f"a single slice: shown as a slab {thickness:.2f} mm thick")
     from .grid import affine_from_axes
     affine = affine_from_axes(positions[0], row_dir, col_dir, step, spacing)
+    limits.check_allocation((columns, rows, len(headers)), label, copies=1 if uneven is None else 2)
     values = np.empty((columns, rows, len(headers)), np.float32)
     reader = _FrameReader(rows, columns)
     padding = getattr(ref, "PixelPaddingValue", None)
@@ -385,6 +407,7 @@ def load_series_steps(info: SeriesInfo):
         where = f"{label} file {os.path.basename(p if isinstance(p, str) else p[0])}"
         px = reader.read(p, where)
         slope, intercept = _rescale(h, where)
+        _check_rescaled_range(px, slope, intercept, where)
         plane = px.astype(np.float64) * slope + intercept
         if padding is not None:
             # Padding marks pixels outside the scanned field: empty space, not a value.
@@ -416,6 +439,6 @@ def load_series_steps(info: SeriesInfo):
         if res.factor is not None:
             values *= np.float32(res.factor)
             return Grid(values, affine, "PT", "SUVbw", 0.0, DEFAULT_EMPTY_BELOW["PT"], meta), notes
-        notes.append(f"PET kept in {res.units}: {res.rule}")
+        notes.append(f"warning: PET kept in {res.units}, not SUVbw: {res.rule}")
         return Grid(values, affine, "PT", res.units, 0.0, 0.0, meta), notes
     return Grid(values, affine, info.modality, "", float(np.nanmin(values)), -np.inf, meta), notes

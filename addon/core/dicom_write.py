@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import datetime as dt
 import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,10 +85,13 @@ def _base_dataset(grid: Grid, info: StudyInfo, sop_class: str, series_uid: str, 
     return ds
 
 
+SERIES_FILE = re.compile(r"(CT|PT)_\d{4}\.dcm")   # the names this writer gives its files
+
+
 def _write(ds, path):
-    tmp = path + ".part"
-    ds.save_as(tmp, enforce_file_format=True)
-    os.replace(tmp, path)
+    from . import safe_write
+    with safe_write.replacing(path, what="DICOM file") as tmp:
+        ds.save_as(tmp, enforce_file_format=True)
 
 
 def write_ct_series(grid: Grid, folder: str, info: StudyInfo) -> list[str]:

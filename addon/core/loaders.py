@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import os
 
-from . import dicom_read, volume_files
+from . import dicom_read, limits, volume_files
 from .errors import InputError
 from .grid import Grid, slab_single_slices
 
@@ -13,12 +13,12 @@ MODALITY_CODES = {"ct": "CT", "pet": "PT"}
 
 
 def list_series(path: str) -> dict:
-    """What a folder holds: image series (modality, description, slices, size, hash) and
+    """What a folder holds: image series (modality, series number, slices, size, hash) and
     the files skipped (non-image objects, non-DICOM files), for the user to choose from."""
     if not os.path.exists(path):
-        raise InputError(f"path does not exist: {path}")
+        raise InputError(f"path does not exist: {limits.printable(path)}")
     series, skipped = dicom_read.scan_folder(path)
-    return {"series": [{"id": s.uid_hash, "modality": s.modality, "description": s.description,
+    return {"series": [{"id": s.uid_hash, "modality": s.modality, "number": s.number,
                         "slices": len(s.paths), "size": [s.columns, s.rows]} for s in series],
             "skipped": skipped}
 
@@ -40,29 +40,31 @@ def load_volume(path: str, modality: str, series_id: str | None = None,
     return dicom_read.drive(load_volume_steps(path, modality, series_id, spacing_mm), progress)
 
 
-def load_volume_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None):
+def load_volume_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None,
+                      allow_outside_data: bool = False):
     """See _load_steps; a single slice becomes a slab one voxel thick (grid.slab_single_slices)."""
-    grid, notes = yield from _load_steps(path, modality, series_id, spacing_mm)
+    grid, notes = yield from _load_steps(path, modality, series_id, spacing_mm, allow_outside_data)
     grid, changed = slab_single_slices(grid)
     if changed:
         notes.append(f"{modality.upper()}: one voxel thick: shown as a slab of that thickness")
     return grid, notes
 
 
-def _load_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None):
+def _load_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None,
+                allow_outside_data: bool = False):
     """The grid of one modality ('ct' or 'pet') found at path, and notes for the user.
 
     series_id (a prefix of the id that list_series shows) picks one DICOM series; without
     it the series of that modality with the most slices is taken. A generator: yields
     fractions done, returns (grid, notes); stop iterating to cancel."""
     if not os.path.exists(path):
-        raise InputError(f"{modality.upper()} path does not exist: {path}")
+        raise InputError(f"{modality.upper()} path does not exist: {limits.printable(path)}")
     code = MODALITY_CODES[modality]
     lower = path.lower()
     if lower.endswith((".nii", ".nii.gz")):
         return volume_files.load_nifti(path, code)
     if lower.endswith((".nrrd", ".nhdr")):
-        return volume_files.load_nrrd(path, code)
+        return volume_files.load_nrrd(path, code, allow_outside_data)
     if volume_files.is_tiff_source(path):
         return volume_files.load_tiff_stack(path, code, spacing_mm)
     series, skipped = dicom_read.scan_folder(path)

@@ -19,6 +19,7 @@ import secrets
 import struct
 
 from .errors import InputError
+from .limits import printable
 
 TEMP_MARK = ".petct-part"
 _DOUBLE_SUFFIXES = (".nii.gz", ".tar.gz")
@@ -94,13 +95,15 @@ def replacing(final: str, verify=None, what: str = "file"):
         if verify is not None:
             try:
                 verify(tmp)
-            except (InputError, OSError, ValueError, RuntimeError, struct.error) as e:
-                raise InputError(f"writing {what} {final} failed: {describe(e)} "
+            except Exception as e:  # noqa: BLE001 - any failure to read it back is a bad file
+                reason = describe(e) if isinstance(e, (InputError, ValueError, OSError)) else \
+                    "the file read back is incomplete or damaged"
+                raise InputError(f"writing {what} {printable(final)} failed: {printable(reason, 200)} "
                                  "(is the disk full?); the previous file is unchanged") from None
         os.replace(tmp, final)
         fsync_folder(folder)
     except OSError as e:
-        raise InputError(f"writing {what} {final} failed: {describe(e)}; "
+        raise InputError(f"writing {what} {printable(final)} failed: {describe(e)}; "
                          "the previous file is unchanged") from None
     finally:
         with contextlib.suppress(OSError):
@@ -146,6 +149,39 @@ def check_png(path: str, width: int | None = None, height: int | None = None):
         raise ValueError("the PNG is truncated (no end chunk)")
 
 
+PNG_MARK = b"Software\x00PET/CT Fusion"   # a tEXt chunk: how a command knows its own images
+
+
+def mark_png(path: str):
+    """Add the tEXt chunk PNG_MARK before the end chunk (a file being written, not yet
+    renamed into place), so that the commands later recognise their own images."""
+    import zlib
+    with open(path, "rb") as f:
+        data = f.read()
+    end = data.rfind(b"IEND")
+    if end < 4 or not data.startswith(PNG_SIGNATURE):
+        raise OSError(errno.EIO, "the PNG written is incomplete")
+    chunk = struct.pack(">I", len(PNG_MARK)) + b"tEXt" + PNG_MARK
+    chunk += struct.pack(">I", zlib.crc32(b"tEXt" + PNG_MARK) & 0xFFFFFFFF)
+    with open(path, "wb") as f:
+        f.write(data[:end - 4] + chunk + data[end - 4:])
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def is_own_png(path: str) -> bool:
+    """A PNG this project wrote (it carries PNG_MARK)."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read(1 << 16)
+            if not data.startswith(PNG_SIGNATURE):
+                return False
+            f.seek(max(0, os.path.getsize(path) - 4096))
+            return PNG_MARK in data or PNG_MARK in f.read()
+    except OSError:
+        return False
+
+
 def check_blend(path: str):
     """An uncompressed .blend starts with 'BLENDER' and ends with its ENDB block; a
     compressed one (zstd, gzip) is checked by its magic and a nonzero size only."""
@@ -172,3 +208,46 @@ def check_mp4(path: str):
         data = f.read()
     if b"moov" not in data or b"mvhd" not in data:
         raise ValueError("the MP4 has no movie header")
+
+
+# ------------------------------------------------------------ outputs against inputs
+
+def same_file(a: str, b: str) -> bool:
+    """The same file on disk (real paths, or the same inode where both exist)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_output(path: str, suffixes: tuple[str, ...], inputs=(), flag: str = "--out") -> str:
+    """An output name the command may write: its suffix names one of the formats it writes
+    (the format follows the name), and it is none of the command's inputs (the study, its
+    VDB, the images it reads). Returns the absolute path."""
+    _, suffix = split_suffix(os.path.basename(path))
+    if suffix.lower() not in suffixes:
+        raise InputError(f"{flag} {printable(path)}: the name must end in {' or '.join(suffixes)} "
+                         "(the format follows the name)")
+    for source in inputs:
+        if source and same_file(path, source):
+            raise InputError(f"{flag} {printable(path)} is an input of this command "
+                             f"({printable(os.path.basename(source))}); choose another name")
+    if os.path.isdir(path):
+        raise InputError(f"{flag} {printable(path)} is a folder")
+    return os.path.abspath(path)
+
+
+def check_sibling(path: str, is_ours, what: str, inputs=()) -> str:
+    """A file the command writes beside its named output (a study's VDB, its LH image):
+    it may replace only a file it recognises as its own (`is_ours(path)`), never an input
+    or a foreign file that happens to have the name."""
+    for source in inputs:
+        if source and same_file(path, source):
+            raise InputError(f"the {what} {printable(path)} would replace an input of this command; "
+                             "choose another --out")
+    if os.path.lexists(path) and not is_ours(path):
+        raise InputError(f"{printable(path)} exists and was not written by PET/CT Fusion; the {what} "
+                         "would replace it: move it or choose another --out")
+    return os.path.abspath(path)

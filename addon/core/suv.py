@@ -12,6 +12,13 @@ import datetime as dt
 from dataclasses import dataclass, field
 
 F18_HALF_LIFE_S = 6586.2
+# Plausible header values (outside them SUV is not computed: values stay Bq/mL, with a
+# warning naming the tag): a patient, a clinical or research dose, a PET nuclide.
+WEIGHT_RANGE_KG = (1.0, 500.0)
+DOSE_RANGE_BQ = (1e4, 1e11)
+HALF_LIFE_RANGE_S = (10.0, 1e7)
+MAX_DECAY_HALF_LIVES = 8.0      # a scan this long after the injection is a wrong date
+CLOCK_SKEW_S = 300.0            # an injection "after" the scan by this much is clock skew
 
 
 @dataclass
@@ -138,6 +145,9 @@ def suv_factor(h: PetHeader) -> SuvResult:
         return SuvResult(None, "BQML", "patient weight missing or not positive: kept Bq/mL")
     if not (h.dose_bq and h.dose_bq > 0 and h.half_life_s and h.half_life_s > 0):
         return SuvResult(None, "BQML", "injected dose or half-life missing: kept Bq/mL")
+    implausible = _implausible(h)
+    if implausible:
+        return SuvResult(None, "BQML", f"{implausible}: kept Bq/mL")
     weight_g = h.weight_kg * 1000.0
     if h.decay_correction == "ADMIN":
         return SuvResult(scale * weight_g / h.dose_bq, "SUVbw", f"{units}, DecayCorrection ADMIN: no decay")
@@ -164,6 +174,23 @@ def suv_factor(h: PetHeader) -> SuvResult:
     if injection is None:
         return SuvResult(None, "BQML", "injection time missing: kept Bq/mL")
     elapsed = (reference - injection).total_seconds()
-    decayed = h.dose_bq * 2.0 ** (-elapsed / h.half_life_s)
+    if elapsed < -CLOCK_SKEW_S:
+        return SuvResult(None, "BQML", f"the injection ({inj_rule}) is {-elapsed / 3600:.1f} h after the "
+                         "scan start: implausible, kept Bq/mL")
+    if elapsed > MAX_DECAY_HALF_LIVES * h.half_life_s:
+        return SuvResult(None, "BQML", f"the scan starts {elapsed / h.half_life_s:.1f} half-lives after the "
+                         f"injection ({inj_rule}): implausible, kept Bq/mL")
+    decayed = h.dose_bq * 2.0 ** (-max(elapsed, 0.0) / h.half_life_s)
     return SuvResult(scale * weight_g / decayed, "SUVbw",
                      f"{units}, DecayCorrection {h.decay_correction}, decay from {inj_rule} to {ref_rule}")
+
+
+def _implausible(h: PetHeader) -> str | None:
+    """Which SUV input lies outside what a PET scan can have, named by its tag."""
+    checks = (("PatientWeight", h.weight_kg, WEIGHT_RANGE_KG, "kg"),
+              ("RadionuclideTotalDose", h.dose_bq, DOSE_RANGE_BQ, "Bq"),
+              ("RadionuclideHalfLife", h.half_life_s, HALF_LIFE_RANGE_S, "s"))
+    for tag, value, (lo, hi), unit in checks:
+        if not lo <= value <= hi:
+            return f"{tag} {value:g} {unit} is implausible (expected {lo:g} to {hi:g} {unit})"
+    return None

@@ -8,10 +8,11 @@ nothing on disk or in memory, and every renderer treats them as empty space.
 from __future__ import annotations
 
 import json
-import os
 
 import numpy as np
 
+from . import limits, safe_write
+from .errors import InputError
 from .grid import Grid
 
 GRID_NAMES = {"CT": "ct", "PT": "pet"}
@@ -80,18 +81,35 @@ def write_vdb(path: str, grids: list[Grid], sample_offset_voxels: float = 0.0,
 
 
 def _write_atomic(path, vgrids):
+    """openvdb.write raises nothing on a full disk: the file is written to a temporary name,
+    read back (every grid and its active voxel count) and only then renamed over `path`
+    (core/safe_write.py)."""
     import openvdb
     names = [g.name for g in vgrids]
     if len(set(names)) != len(names):
         raise ValueError(f"two grids named alike: {names}")
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.part{os.getpid()}"
+    expected = {g.name: int(g.activeVoxelCount()) for g in vgrids}
+
+    def verify(tmp):
+        read = {g.name: int(g.activeVoxelCount()) for g in openvdb.readAll(tmp)[0]}
+        if read != expected:
+            raise ValueError("the VDB read back differs from what was written")
+
+    with safe_write.replacing(path, verify, "VDB") as tmp:
+        try:
+            openvdb.write(tmp, grids=vgrids, metadata={"petct_format": FORMAT_VERSION})
+        except (RuntimeError, ValueError) as e:
+            raise OSError(str(e)) from None
+
+
+def is_project_vdb(path: str) -> bool:
+    """A VDB this project wrote (its file metadata names our format): one the commands may
+    replace; any other file at a name they would write is left alone."""
+    import openvdb
     try:
-        openvdb.write(tmp, grids=vgrids, metadata={"petct_format": FORMAT_VERSION})
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+        return "petct_format" in dict(openvdb.readMetadata(path))
+    except Exception:  # noqa: BLE001 - not a VDB, or unreadable: not ours
+        return False
 
 
 def file_sample_offset(path: str) -> float:
@@ -125,7 +143,7 @@ def read_vdb(path: str) -> dict[str, Grid]:
         meta = dict(g.metadata)
         if "petct_shape" not in meta:
             continue
-        shape = tuple(int(n) for n in meta["petct_shape"].split(","))
+        shape = _checked_shape(g, meta, path)
         arr = np.empty(shape, np.float32)
         g.copyToArray(arr, ijk=(0, 0, 0))
         affine = np.array(json.loads(meta["petct_affine"]))
@@ -137,5 +155,18 @@ def read_vdb(path: str) -> dict[str, Grid]:
     return out
 
 
-def dense_nbytes(grids: list[Grid]) -> int:
-    return sum(int(np.prod(g.shape)) * 4 for g in grids)
+def _checked_shape(g, meta, path) -> tuple:
+    """The grid's dense shape from its metadata, checked against its active voxels and the
+    memory budget: the file's own word is not trusted with an allocation."""
+    try:
+        shape = tuple(int(n) for n in str(meta["petct_shape"]).split(","))
+    except ValueError:
+        raise InputError(f"VDB {limits.printable(path)}: grid {g.name} has a garbled shape") from None
+    if len(shape) != 3 or min(shape) < 1:
+        raise InputError(f"VDB {limits.printable(path)}: grid {g.name} has shape {shape}, not a 3D volume")
+    if g.activeVoxelCount():
+        lo, hi = g.evalActiveVoxelBoundingBox()
+        if min(lo) < 0 or any(h >= s for h, s in zip(hi, shape)):
+            raise InputError(f"VDB {limits.printable(path)}: grid {g.name} has voxels outside its shape {shape}")
+    limits.check_allocation(shape, f"VDB {limits.printable(path)} grid {g.name}")
+    return shape

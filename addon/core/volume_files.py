@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import limits
 from .errors import InputError
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
 
 RAS_TO_LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
-MAX_VOXELS = 2_000_000_000  # a header claiming more is broken, not a scan
 UNITS = {"CT": "HU", "PT": "SUVbw"}
 
 
@@ -32,6 +32,7 @@ def _grid(values, affine_mm_lps, modality, meta) -> Grid:
 
 def load_nifti(path: str, modality: str) -> tuple[Grid, list[str]]:
     import nibabel as nib
+    limits.require_regular_file(path, "NIfTI")
     try:
         img = nib.load(path)
     except Exception as e:  # nibabel raises many kinds for broken files
@@ -41,8 +42,10 @@ def load_nifti(path: str, modality: str) -> tuple[Grid, list[str]]:
         raise InputError(f"NIfTI {path} is not a 3D volume (shape {shape})")
     if len(shape) > 3 and int(np.prod(shape[3:])) != 1:
         raise InputError(f"NIfTI {path} has {int(np.prod(shape[3:]))} volumes; import one 3D volume")
-    if int(np.prod(shape[:3])) > MAX_VOXELS:
-        raise InputError(f"NIfTI {path} claims {shape[:3]} voxels: too large to be a scan")
+    limits.check_allocation(shape[:3], f"NIfTI {limits.printable(path)}")
+    if not path.lower().endswith(".gz"):   # compressed data are read to the declared size only
+        declared = int(img.header["vox_offset"]) + int(np.prod(shape)) * img.get_data_dtype().itemsize
+        limits.check_file_holds(path, declared, "NIfTI")
     try:
         values = np.asarray(img.dataobj, dtype=np.float32).reshape(shape[:3])
     except Exception as e:
@@ -63,52 +66,159 @@ NRRD_TYPES = {"short": "i2", "int16": "i2", "signed short": "i2", "ushort": "u2"
               "float": "f4", "double": "f8"}
 
 
-def _detached_file_list(header, folder):
-    """Files of a detached NRRD written as 'format min max step' (pynrrd reads only one file)."""
-    import os
-    spec = str(header.get("data file", ""))
-    parts = spec.split()
-    if len(parts) >= 3 and "%" in parts[0]:
-        lo, hi = int(parts[1]), int(parts[2])
-        step = int(parts[3]) if len(parts) > 3 else 1
-        return [os.path.join(folder, parts[0] % i) for i in range(lo, hi + (1 if step > 0 else -1), step)]
-    return None
+MAX_LIST_FILES = 100_000      # a NRRD file list longer than this is not a scan
+MAX_FIELD_WIDTH = 16          # '%0300000000d' would build a 300 MB name per file
 
 
-def _read_file_list(header, files):
+def _nrrd_dtype(header) -> np.dtype:
     kind = str(header.get("type", "")).lower()
     if kind not in NRRD_TYPES:
         raise InputError(f"NRRD type '{kind}' is not supported")
+    endian = "<" if str(header.get("endian", "little")).lower() == "little" else ">"
+    return np.dtype(endian + NRRD_TYPES[kind])
+
+
+def _detached_file_list(header, folder, total: int):
+    """Files of a detached NRRD written as 'format min max step' (pynrrd reads only one
+    file), checked before any name is made: a bounded count that divides the voxels, a
+    short field width."""
+    import os
+    import re
+    spec = str(header.get("data file", header.get("datafile", "")))
+    parts = spec.split()
+    if not (len(parts) >= 3 and "%" in parts[0]):
+        return None
+    fields = re.findall(r"%0?(\d*)d", parts[0])
+    if len(fields) != 1 or parts[0].count("%") != 1:
+        raise InputError("a NRRD data file list needs a name with exactly one %d field")
+    if fields[0] and int(fields[0]) > MAX_FIELD_WIDTH:
+        raise InputError(f"a NRRD data file list's field width {fields[0]} is implausible")
+    try:
+        lo, hi = int(parts[1]), int(parts[2])
+        step = int(parts[3]) if len(parts) > 3 else 1
+    except ValueError:
+        raise InputError(f"a NRRD data file list's range is not numbers: {limits.printable(spec)}") from None
+    if step == 0 or (hi - lo) * step < 0:
+        raise InputError(f"a NRRD data file list's range never ends: {limits.printable(spec)}")
+    count = (hi - lo) // step + 1
+    if count > MAX_LIST_FILES or count > total or total % count:
+        raise InputError(f"a NRRD data file list of {count} files does not fit the {total} voxels its "
+                         "sizes declare")
+    return [os.path.join(folder, parts[0] % i) for i in range(lo, hi + (1 if step > 0 else -1), step)]
+
+
+def _read_file_list(header, files, total: int):
     if str(header.get("encoding", "raw")).lower() != "raw":
         raise InputError("a NRRD data file list is supported with raw encoding only")
-    endian = "<" if str(header.get("endian", "little")).lower() == "little" else ">"
-    dtype = np.dtype(endian + NRRD_TYPES[kind])
+    dtype = _nrrd_dtype(header)
     sizes = [int(n) for n in header["sizes"]]
-    per_file = int(np.prod(sizes)) // len(files)
+    per_file = total // len(files)
     chunks = []
     for f in files:
-        try:
-            chunk = np.fromfile(f, dtype=dtype)
-        except OSError as e:
-            raise InputError(f"cannot read NRRD data file {f}: {e}") from None
-        if chunk.size < per_file:
-            raise InputError(f"NRRD data file {f} is truncated ({chunk.size} of {per_file} values)")
-        chunks.append(chunk[-per_file:])  # a raw file may carry a header before the data
+        limits.check_file_holds(f, per_file * dtype.itemsize, "NRRD data file")
+        with open(f, "rb") as fh:   # the data sit at the file's end (a raw file may carry a header)
+            fh.seek(-per_file * dtype.itemsize, 2)
+            chunks.append(np.frombuffer(fh.read(per_file * dtype.itemsize), dtype))
     # NRRD's first axis varies fastest: Fortran order gives data[i, j, k].
     return np.concatenate(chunks).reshape(sizes, order="F")
 
 
-def load_nrrd(path: str, modality: str) -> tuple[Grid, list[str]]:
+def _bounded_decompress(fh, encoding: str, want: int) -> bytes:
+    """At most `want` bytes of a gzip or bzip2 stream: a small file cannot expand past
+    what its header declares (a decompression bomb)."""
+    import bz2
+    import zlib
+    out = bytearray()
+    if encoding in ("gzip", "gz"):
+        d = zlib.decompressobj(zlib.MAX_WBITS | 32)   # gzip or zlib header
+        pending = b""
+        while len(out) < want and not d.eof:
+            if not pending:
+                pending = fh.read(1 << 20)
+                if not pending:
+                    break
+            out += d.decompress(pending, want - len(out))
+            pending = d.unconsumed_tail
+    else:
+        d = bz2.BZ2Decompressor()
+        while len(out) < want and not d.eof:
+            data = b""
+            if d.needs_input:
+                data = fh.read(1 << 20)
+                if not data:
+                    break
+            out += d.decompress(data, want - len(out))
+    return bytes(out)
+
+
+def _nrrd_values(path: str, header, allow_outside_data: bool = False):
+    """The voxels of a NRRD whose header is read: every declared size checked against the
+    memory budget and the file, detached data only from the header's folder."""
     import os
     import nrrd
+    sizes = [int(n) for n in header["sizes"]]
+    if any(n < 1 for n in sizes):
+        raise InputError(f"NRRD {limits.printable(path)} declares sizes {sizes}")
+    total = limits.check_allocation(sizes, f"NRRD {limits.printable(path)}")
+    folder = os.path.dirname(os.path.abspath(path))
+    files = _detached_file_list(header, folder, total)
+    if files:
+        for f in files:
+            limits.require_inside(f, folder, "NRRD data file", allow_outside_data)
+            limits.require_regular_file(f, "NRRD data file")
+        return _read_file_list(header, files, total)
+    encoding = str(header.get("encoding", "raw")).lower()
+    data_file = header.get("data file", header.get("datafile"))
+    source = path
+    if data_file is not None and str(data_file).upper() != "LIST":
+        source = str(data_file) if os.path.isabs(str(data_file)) else os.path.join(folder, str(data_file))
+        limits.require_inside(source, folder, "NRRD data file", allow_outside_data)
+        limits.require_regular_file(source, "NRRD data file")
+    elif data_file is not None:
+        raise InputError("a NRRD 'data file: LIST' is not supported; use a 'format min max step' list")
+    if encoding not in ("raw", "gzip", "gz", "bzip2", "bz2"):
+        return nrrd.read(path)[0]   # text encodings: no larger than the file itself
+    dtype = _nrrd_dtype(header)
+    nbytes = total * dtype.itemsize
+    line_skip = int(header.get("line skip", header.get("lineskip", 0)))
+    byte_skip = int(header.get("byte skip", header.get("byteskip", 0)))
+    if line_skip < 0 or byte_skip < -1:
+        raise InputError(f"NRRD {limits.printable(path)}: line skip {line_skip} / byte skip {byte_skip}")
+    with open(source, "rb") as fh:
+        if source == path:
+            nrrd.read_header(fh)   # leaves the file at the data
+        for _ in range(line_skip):
+            fh.readline(1 << 16)
+        if encoding == "raw":
+            if byte_skip == -1:
+                limits.check_file_holds(source, nbytes, "NRRD data")
+                fh.seek(-nbytes, 2)
+            else:
+                fh.seek(byte_skip, 1)
+            raw = fh.read(nbytes)
+        else:
+            skip = max(0, byte_skip)
+            raw = _bounded_decompress(fh, encoding, skip + nbytes)[skip:]
+    if len(raw) < nbytes:
+        raise InputError(f"NRRD {limits.printable(path)}: the data hold {len(raw)} bytes, the header "
+                         f"declares {nbytes}: truncated, or the header is wrong")
+    # NRRD's first axis varies fastest: Fortran order gives data[i, j, k].
+    return np.frombuffer(raw, dtype).reshape(sizes, order="F")
+
+
+def load_nrrd(path: str, modality: str, allow_outside_data: bool = False) -> tuple[Grid, list[str]]:
+    import nrrd
+    limits.require_regular_file(path, "NRRD")
     try:
         header = nrrd.read_header(path)
-        files = _detached_file_list(header, os.path.dirname(os.path.abspath(path)))
-        data = _read_file_list(header, files) if files else nrrd.read(path)[0]
-    except InputError:
+    except Exception as e:
+        raise InputError(f"cannot read NRRD {limits.printable(path)}: {limits.printable(e)}") from None
+    try:
+        data = _nrrd_values(path, header, allow_outside_data)
+    except (InputError, MemoryError):
         raise
     except Exception as e:
-        raise InputError(f"cannot read NRRD {path}: {e}") from None
+        raise InputError(f"cannot read NRRD {limits.printable(path)}: {limits.printable(e)}") from None
     if data.ndim != 3:
         raise InputError(f"NRRD {path} is not a 3D volume (shape {data.shape})")
     notes = [f"{modality}: NRRD {data.shape[0]}x{data.shape[1]}x{data.shape[2]}"]
@@ -178,7 +288,11 @@ def load_tiff_stack(path: str, modality: str, spacing_mm) -> tuple[Grid, list[st
         raise InputError(f"no TIFF files in {path}")
     planes = []
     for f in files:
+        limits.require_regular_file(f, "TIFF")
         inp = oiio.ImageInput.open(f)
+        if inp is not None and not planes:   # the first slice's size for the whole stack
+            spec = inp.spec()
+            limits.check_allocation((spec.width, spec.height, len(files)), f"TIFF stack {limits.printable(path)}")
         if inp is None:
             raise InputError(f"cannot read TIFF {f}: {oiio.geterror()}")
         try:

@@ -23,6 +23,11 @@ def _hot(image):
     return int(((image[..., 0] - image[..., 2]) > 0.15).sum())
 
 
+def _heat(image):
+    """How much hot colour (red over blue) the image holds, summed: follows the PET weight."""
+    return float(np.clip(image[..., 0] - image[..., 2], 0, None).sum())
+
+
 def test_the_sidebar_tab_and_every_sub_panel_draw(ui):
     assert ui["tab"] == "PET/CT"
     rect = ui["sidebar"]
@@ -40,9 +45,9 @@ def test_typed_values_and_a_menu_pick_change_the_viewport(ui):
     assert all(tries[k] != "failed" for k in ("fusion", "centre", "lut")), tries
     before, fusion = _shot(ui, "before_edits"), _shot(ui, "after_fusion_edit")
     centre, lut = _shot(ui, "after_centre_edit"), _shot(ui, "after_lut_pick")
-    assert _hot(fusion) < 0.8 * _hot(before)                  # PET weight 0.7 -> 0.2
-    assert np.abs(centre - fusion).mean() > 0.002              # the CT spike moved
-    assert _hot(lut) < 0.2 * _hot(centre)                      # PET in grey, not hot
+    assert _heat(fusion) < 0.75 * _heat(before)               # PET weight 0.7 -> 0.2 (measured 0.61)
+    assert (np.abs(centre - fusion).max(axis=2) > 0.03).sum() > 2000   # the CT spike moved (measured 6286)
+    assert _heat(lut) < 0.3 * _heat(centre)                    # PET in grey, not hot (measured 0.18)
 
 
 def test_undo_takes_back_the_last_edit_only(ui):

@@ -147,6 +147,7 @@ def setup():
     _win, _area, _region, space = d.view3d()
     space.show_region_ui = True
     d.frame_study()
+    d.study().select_set(False)   # active (the panel shows it) but not outlined over the preview
     S["vdb_hash"] = vdb_hash()
     if os.path.isfile(preset_file()):      # left by an earlier run in this profile
         os.remove(preset_file())
@@ -342,7 +343,7 @@ def select_first_study():
     for o in bpy.context.view_layer.objects:
         o.select_set(False)
     bpy.context.view_layer.objects.active = study
-    study.select_set(True)
+    study.select_set(False)   # active, not outlined
     S["vdb_hash"] = vdb_hash()
     return 0.5
 
