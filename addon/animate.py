@@ -19,7 +19,6 @@ from .core import animation
 from .core.errors import InputError
 
 ENGINES = ("cycles", "eevee", "preview", "reference")
-PREVIEW_ONLY_KINDS = ("clip",)   # box clipping is drawn by the preview only (see README)
 
 
 def animate_file(blend: str, kind: str, frames: int, out_dir: str, engine: str = "preview", size=None,
@@ -35,8 +34,6 @@ def check_request(kind, frames, engine, modality, axis, fps):
         raise InputError(f"unknown animation kind {kind!r}; choose one of {', '.join(animation.KINDS)}")
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
-    if kind in PREVIEW_ONLY_KINDS and engine != "preview":
-        raise InputError(f"a {kind} animation needs --engine preview: box clipping is drawn by the preview only")
     if frames < 1 or fps < 1:
         raise InputError("--frames and --fps must be >= 1")
     if modality not in ("ct", "pet") or axis not in animation.CLIP_AXES:

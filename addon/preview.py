@@ -128,7 +128,11 @@ float modality(sampler3D vol, sampler2D lut, PRE_TABLE_ARG mat4 index_from_world
 
 void main()
 {
-  if (dot(P.clipPlane.xyz, worldPos) > P.clipPlane.w) {
+  /* The cutaway (core/clipping.py), in the study's object space: inside the kept box and
+   * behind the plane (edges kept). Without a clip the box is unbounded and the plane zero. */
+  vec3 objPos = (P.objectFromWorld * vec4(worldPos, 1.0)).xyz;
+  if (any(lessThan(objPos, P.clipLo.xyz)) || any(greaterThan(objPos, P.clipHi.xyz)) ||
+      dot(P.clipPlane.xyz, objPos) > P.clipPlane.w) {
     discard;
   }
   bool ortho = P.camPos.w > 0.5;
@@ -166,9 +170,9 @@ void main()
 """
 
 # The uniform block: only vec4 and mat4 members, so std140 packs them with no padding.
-UBO_MATRICES = ("ctIndexFromWorld", "petIndexFromWorld")
+UBO_MATRICES = ("ctIndexFromWorld", "petIndexFromWorld", "objectFromWorld")
 UBO_VECTORS = ("ctSize", "petSize", "ctSpike", "petSpike", "ctAmpWindow", "petAmpWindow",
-               "ctDecode", "petDecode", "camPos", "viewDir", "fusion", "clipPlane", "ctPre", "petPre")
+               "ctDecode", "petDecode", "camPos", "viewDir", "fusion", "clipLo", "clipHi", "clipPlane", "ctPre", "petPre")
 # Then the LH regions: (FL low, FL high, FH low, FH high) and (colour, opacity) per slot.
 UBO_ARRAYS = ("lhBox", "lhColour")
 _UBO_SOURCE = "struct PetctSliceParams {\n%s};\n" % "".join(
@@ -436,8 +440,7 @@ def frame_quality(textures: "StudyTextures", params, q) -> slicing.Quality:
     return slicing.lh_quality(q) if lh_key_of(textures, params) else q
 
 
-def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=(0, 0, 0),
-                clip_max=(1, 1, 1), clip_plane=(0.0, 0.0, 0.0, 0.0), spacing_m=None,
+def draw_slices(textures: StudyTextures, params, view: View, q="full", clip=None, spacing_m=None,
                 preintegrate=False, occluders=()):
     """Draw the planes into the bound framebuffer (premultiplied, back to front), behind
     the occluders' depth (drawn first: (batch, 4x4 world matrix) pairs, see
@@ -450,15 +453,15 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
     visible = textures.visible_box(params)
     if visible is None:            # no transfer function can show anything
         return slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
-                            (0, 0, 0), (0, 0, 0))
+                            visible=(np.zeros(3), np.zeros(3)))
     pixels = None
     if q.max_fragments:
         fb = gpu.state.active_framebuffer_get()
         w, h = fb.viewport_get()[2:]
-        lo, hi = slicing.frame_box(grids, clip_min, clip_max, visible)
+        lo, hi = slicing.frame_box(grids, clip, visible)
         pixels = slicing.covered_pixels(lo, hi, view.projection @ view.view_matrix, w, h)
     plan = slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
-                        clip_min, clip_max, spacing_m, pixels, visible)
+                        clip, spacing_m, pixels, visible)
     if not len(plan.triangles):
         return plan
     view_projection = view.projection @ view.view_matrix
@@ -507,7 +510,7 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip_min=
     _set(u, "viewDir", (*map(float, view.view_dir), plan.spacing_m))
     ratio = float(np.clip(params.ratio, 0.0, 1.0))
     _set(u, "fusion", (ratio, params.unit_distance_mm * 1e-3, 0.0, 0.0))
-    _set(u, "clipPlane", tuple(map(float, clip_plane)))
+    _set_clip(u, clip)
     ubo = gpu.types.GPUUniformBuf(_ubo_buffer(u))
     shader.uniform_block("P", ubo)
     gpu.state.blend_set("ALPHA_PREMULT")
@@ -726,26 +729,24 @@ def render_object(scene, obj, size=None, q="full", bits="16"):
 
 def _draw_options(obj) -> dict:
     """The study's clipping and pre-integration settings as draw_slices keywords."""
+    from .study import clip_of
     p = obj.petct
-    return dict(clip_min=tuple(p.clip_min), clip_max=tuple(p.clip_max),
-                clip_plane=clip_plane_world(obj), preintegrate=p.preview_preintegrated)
+    return dict(clip=clip_of(obj, study_textures(obj, p.preview_bits).grids), preintegrate=p.preview_preintegrated)
 
 
-def clip_plane_world(obj):
-    """The free clipping plane as (normal, offset) in world space; zeros when off."""
-    p = obj.petct
-    if not getattr(p, "use_clip_plane", False):
-        return (0.0, 0.0, 0.0, 0.0)
-    n = np.asarray(p.clip_plane_normal, float)
-    norm = np.linalg.norm(n)
-    if norm == 0:
-        return (0.0, 0.0, 0.0, 0.0)
-    n = n / norm
-    lo, hi = slicing.study_box(list(study_textures(obj, p.preview_bits).grids.values()))
-    centre = (lo + hi) / 2
-    half = 0.5 * float(np.abs(hi - lo) @ np.abs(n))
-    offset = float(n @ centre) + p.clip_plane_offset * half
-    return (*n, offset)
+def _set_clip(u, clip):
+    """The clip's uniforms: its box and plane in object space and the world -> object map
+    (an unbounded box and a zero plane when nothing is clipped)."""
+    if clip is None:
+        _set(u, "objectFromWorld", np.eye(4))
+        _set(u, "clipLo", (-3.0e38, -3.0e38, -3.0e38, 0.0))
+        _set(u, "clipHi", (3.0e38, 3.0e38, 3.0e38, 0.0))
+        _set(u, "clipPlane", (0.0, 0.0, 0.0, 0.0))
+        return
+    _set(u, "objectFromWorld", clip.world_to_object)
+    _set(u, "clipLo", (*map(float, clip.box_lo), 0.0))
+    _set(u, "clipHi", (*map(float, clip.box_hi), 0.0))
+    _set(u, "clipPlane", tuple(map(float, clip.plane)) if clip.plane is not None else (0.0, 0.0, 0.0, 0.0))
 
 
 # ---------------------------------------------------------------- viewport handler
@@ -889,7 +890,7 @@ def _frame_cost(textures, params, view, q, width, height, options):
     if visible is None:
         return 0.0, 0.0
     return slicing.frame_cost(grids, view.cam_pos, view.view_dir, view.projection @ view.view_matrix,
-                              q, width, height, options["clip_min"], options["clip_max"], visible)
+                              q, width, height, options["clip"], visible)
 
 
 def _fit_to_time(textures, params, view, q, width, height, options, rate=None):

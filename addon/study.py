@@ -247,6 +247,11 @@ def camera_depth_range(scene, obj):
     cam = scene.camera
     to_cam = cam.matrix_world.inverted() @ obj.matrix_world
     depths = [-(to_cam @ Vector(c)).z for c in obj.bound_box]
+    clip = clip_of(obj)
+    if clip is not None:   # only the kept part needs depth samples (a thin cut needs many)
+        kept = [-(to_cam @ Vector((x, y, z))).z for x in (clip.box_lo[0], clip.box_hi[0])
+                for y in (clip.box_lo[1], clip.box_hi[1]) for z in (clip.box_lo[2], clip.box_hi[2])]
+        depths = [max(min(depths), min(kept)), min(max(depths), max(kept))]
     near = max(cam.data.clip_start, min(depths))
     far = min(cam.data.clip_end, max(depths))
     return near, max(far, near + 1e-4)
@@ -394,6 +399,21 @@ def study_grids(obj) -> dict[str, Grid]:
     return grids
 
 
+def clip_of(obj, grids=None):
+    """The study's cutaway (core/clipping.Clip, None when nothing is cut) from its
+    properties, the box of its voxel centres in object space (from its index maps, as the
+    material has it) and the object's matrix. `grids` is accepted for callers that hold
+    them; the box does not need them."""
+    from .core import clipping
+    p = obj.petct
+    box = clipping.object_box(obj.get("petct_index_from_object", {}))
+    if box is None:
+        return None
+    return clipping.study_clip(box[0], box[1], np.array(obj.matrix_world), tuple(p.clip_min),
+                               tuple(p.clip_max), p.use_clip_plane, tuple(p.clip_plane_normal),
+                               p.clip_plane_offset)
+
+
 def lh_grids(grids: dict) -> dict:
     """Modality key -> (FL, FH) grids, for each modality the study has classified."""
     return {k: (grids[f"{k}_fl"], grids[f"{k}_fh"]) for k in ("ct", "pet")
@@ -409,7 +429,8 @@ def render_reference(scene, obj, size=None, step_m=None, coarse=False) -> np.nda
     if coarse:
         step_m = 4.0 * reference.default_step_m([g for k, g in grids.items() if k in ("ct", "pet")])
     lh = {grids[k].modality: pair for k, pair in lh_grids(grids).items() if k in grids}
-    return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m, lh=lh)
+    return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m, lh=lh,
+                            clip=clip_of(obj, grids))
 
 
 def save_blend(path: str):

@@ -118,11 +118,12 @@ def main():
         from petct_fusion.addon import preview
         lo, hi = slicing.study_box(list(preview.study_textures(obj).grids.values()))
         panels = []
+        from petct_fusion.addon import study
         for view in ("axial", "coronal", "sagittal"):
-            clip_min, clip_max = slicing.slab_clip(view, 0.5, 0.08)
-            c_lo, c_hi = slicing.clip_box(lo, hi, clip_min, clip_max)
-            cam = slicing.orthogonal_camera(c_lo, c_hi, view, 280, 280)
-            panels.append(_render(scene, obj, None, out_dir, cam, clip_min=clip_min, clip_max=clip_max))
+            p.clip_min, p.clip_max = slicing.slab_clip(view, 0.5, 0.08)
+            clip = study.clip_of(obj, preview.study_textures(obj).grids)
+            cam = slicing.orthogonal_camera(*clip.world_box(), view, 280, 280)
+            panels.append(_render(scene, obj, None, out_dir, cam, clip=clip))
         from petct_fusion.addon import commands
         commands.write_image(np.concatenate(panels, axis=1), os.path.join(out_dir, "fig_orthogonal.png"))
         p.fusion_ratio, p.clip_min, p.clip_max = 0.0, (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)

@@ -20,6 +20,7 @@ import numpy as np
 import petct_fusion
 from petct_fusion.addon import commands, preview, study
 from petct_fusion.addon.core import reference, slicing
+from petct_fusion.addon.core.clipping import Clip
 from petct_fusion.addon.core.grid import Grid, scaled_affine
 from petct_fusion.addon.core.imageio import compare
 from petct_fusion.addon.core.records import emit, median_seconds
@@ -99,7 +100,7 @@ def interaction_frames(kind, textures, params, cam, lo, hi):
             p.ratio = f / (FRAMES - 1)
         elif kind == "clip_plane_motion":
             x = lo[0] + (hi[0] - lo[0]) * (0.2 + 0.6 * f / (FRAMES - 1))
-            kw["clip_plane"] = (1.0, 0.0, 0.0, float(x))
+            kw["clip"] = Clip(np.eye(4), lo, hi, np.array([1.0, 0.0, 0.0, float(x)]))   # world = object here
         elif kind == "zoom":
             c.lens_mm = cam.lens_mm * (1 + 0.03 * f)
         yield p, c, kw

@@ -9,7 +9,7 @@ import bpy
 from ..addon.core.reference import EXTENT_PAD_VOXELS
 from ..addon.core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS
 
-GROUP_VERSION = 4  # 2: Opacity to Extinction group; 3: In Grid mask; 4: LH Region
+GROUP_VERSION = 5  # 2: Opacity to Extinction group; 3: In Grid mask; 4: LH Region; 5: Clip
 PREFIX = "PETCT "
 
 
@@ -127,6 +127,52 @@ def _build_in_grid(ng):
     ng.links.new(mask, o["Mask"])
 
 
+def _build_clip(ng):
+    """core/clipping.py in object space: 1 where the position is inside the kept box
+    (Study Lo + Study Size x [min(Clip Min, Clip Max), max(...)]) and, with Use Plane,
+    behind the plane n . p <= n . centre + Plane Offset x half the box along n; else 0.
+    Edges are kept. A zero normal is no plane, as in the core."""
+    _socket(ng, "Position", "INPUT", kind="NodeSocketVector")
+    for name in ("Study Lo", "Study Size", "Clip Min", "Clip Max", "Plane Normal"):
+        _socket(ng, name, "INPUT", kind="NodeSocketVector")
+    _socket(ng, "Use Plane", "INPUT", default=0.0)
+    _socket(ng, "Plane Offset", "INPUT", default=0.0)
+    _socket(ng, "Keep", "OUTPUT")
+    i, o = _io(ng)
+    size = i["Study Size"]
+    lo = _vmath(ng, "ADD", i["Study Lo"], _vmath(ng, "MULTIPLY", size, _vmath(ng, "MINIMUM", i["Clip Min"], i["Clip Max"])))
+    hi = _vmath(ng, "ADD", i["Study Lo"], _vmath(ng, "MULTIPLY", size, _vmath(ng, "MAXIMUM", i["Clip Min"], i["Clip Max"])))
+    parts = []
+    for vec in (i["Position"], lo, hi):
+        sep = ng.nodes.new("ShaderNodeSeparateXYZ")
+        ng.links.new(vec, sep.inputs[0])
+        parts.append(sep.outputs)
+    keep = None
+    for axis in range(3):
+        p, a, b = parts[0][axis], parts[1][axis], parts[2][axis]
+        # p >= lo is 1 - (p < lo); p <= hi is 1 - (p > hi)
+        inside = _math(ng, "MULTIPLY", _math(ng, "SUBTRACT", 1.0, _math(ng, "LESS_THAN", p, a)),
+                       _math(ng, "SUBTRACT", 1.0, _math(ng, "GREATER_THAN", p, b)))
+        keep = inside if keep is None else _math(ng, "MULTIPLY", keep, inside)
+    n = _vmath(ng, "NORMALIZE", i["Plane Normal"])
+    centre = _vmath(ng, "ADD", i["Study Lo"], _vmath(ng, "SCALE", size, scale=_math(ng, "ADD", 0.5, 0.0)))
+    half = _math(ng, "MULTIPLY", _vmath_value(ng, "DOT_PRODUCT", _vmath(ng, "ABSOLUTE", size),
+                                               _vmath(ng, "ABSOLUTE", n)), 0.5)
+    dist = _math(ng, "MULTIPLY_ADD", i["Plane Offset"], half, _vmath_value(ng, "DOT_PRODUCT", n, centre))
+    beyond = _math(ng, "GREATER_THAN", _vmath_value(ng, "DOT_PRODUCT", n, i["Position"]), dist)
+    cut = _math(ng, "MULTIPLY", beyond, i["Use Plane"])
+    ng.links.new(_math(ng, "MULTIPLY", keep, _math(ng, "SUBTRACT", 1.0, cut)), o["Keep"])
+
+
+def _vmath_value(ng, op, a, b):
+    """A Vector Math node's scalar result (dot product)."""
+    n = ng.nodes.new("ShaderNodeVectorMath")
+    n.operation = op
+    ng.links.new(a, n.inputs[0])
+    ng.links.new(b, n.inputs[1])
+    return n.outputs["Value"]
+
+
 def _build_extinction(ng):
     """SPEC 4: sigma = -ln(1 - min(alpha, 1 - 1e-6)) / d0, per metre for d0 in mm."""
     _socket(ng, "Alpha", "INPUT", default=0.0)
@@ -206,6 +252,7 @@ BUILDERS = {
     "Spike TF": _build_spike,
     "Opacity to Extinction": _build_extinction,
     "In Grid": _build_in_grid,
+    "Clip": _build_clip,
     "Fusion": _build_fusion,
     **{f"LUT {name}": (lambda ng, n=name: _build_lut(ng, n)) for name in LUTS},
 }

@@ -8,8 +8,10 @@ import bpy
 
 from . import groups
 
-MATERIAL_VERSION = 3  # 2: each modality masked to its own grid; 3: LH regions
+MATERIAL_VERSION = 4  # 2: each modality masked to its own grid; 3: LH regions; 4: clipping
 MODALITIES = (("ct", "ct"), ("pet", "pet"))   # (property group name, grid name)
+CLIP_VECTORS = (("Clip Min", "clip_min"), ("Clip Max", "clip_max"), ("Plane Normal", "clip_plane_normal"))
+CLIP_DRIVERS = 3 * len(CLIP_VECTORS) + 2          # three channels each, plus use and offset
 SPIKE_INPUTS = (("Centre", "centre"), ("Left Width", "left_width"), ("Right Width", "right_width"),
                 ("Alpha Min", "alpha_min"), ("Alpha Max", "alpha_max"), ("Empty Below", "empty_below"))
 
@@ -58,6 +60,7 @@ def build_study_material(obj) -> bpy.types.Material:
     coords = nt.nodes.new("ShaderNodeTexCoord")
     coords.location = (-900, 0)
     index_maps = obj.get("petct_index_from_object", {})
+    clip = _clip_node(nt, obj, coords, index_maps)
     for row, (prop, grid) in enumerate(MODALITIES):
         y = 300 - row * 600
         style = getattr(props, prop)
@@ -79,6 +82,8 @@ def build_study_material(obj) -> bpy.types.Material:
             alpha, colour = _lh_branch(nt, obj, prop, alpha, colour, y)
         if grid in index_maps:
             alpha = _mask_to_grid(nt, coords, alpha, index_maps[grid], f"{label} In Grid", y)
+        if clip is not None:
+            alpha = _multiply(nt, alpha, clip.outputs["Keep"], (300, y))
         nt.links.new(alpha, fusion.inputs[f"{label} Alpha"])
         nt.links.new(colour, fusion.inputs[f"{label} Colour"])
     _drive(fusion.inputs["Ratio"], obj, "petct.fusion_ratio")
@@ -117,7 +122,7 @@ def material_is_intact(obj) -> bool:
             return False
     anim = mat.node_tree.animation_data
     drivers = list(anim.drivers) if anim else []
-    expected = 2 * (len(SPIKE_INPUTS) + 2) + 2    # spike and window per modality, fusion
+    expected = 2 * (len(SPIKE_INPUTS) + 2) + 2 + CLIP_DRIVERS  # spike, window, fusion, clip
     return len(drivers) >= expected and all(fc.driver.is_valid for fc in drivers)
 
 
@@ -199,6 +204,34 @@ def drive_lh_regions(obj):
         out.default_value = 0.0
 
 
+def _clip_node(nt, obj, coords, index_maps):
+    """The Clip group over the object-space position, its box fractions, plane normal,
+    offset and switch driven by the study's clipping properties (as the preview reads them)."""
+    from ..addon.core.clipping import object_box
+    box = object_box(index_maps)
+    if box is None:
+        return None
+    node = _group_node(nt, "Clip", "Clip", -500, 700)
+    node.inputs["Study Lo"].default_value = box[0].tolist()
+    node.inputs["Study Size"].default_value = (box[1] - box[0]).tolist()
+    nt.links.new(coords.outputs["Object"], node.inputs["Position"])
+    for sock, path in CLIP_VECTORS:
+        for ch in range(3):
+            _drive(node.inputs[sock], obj, f"petct.{path}[{ch}]", index=ch)
+    _drive(node.inputs["Use Plane"], obj, "petct.use_clip_plane")
+    _drive(node.inputs["Plane Offset"], obj, "petct.clip_plane_offset")
+    return node
+
+
+def _multiply(nt, a, b, location):
+    mul = nt.nodes.new("ShaderNodeMath")
+    mul.operation = "MULTIPLY"
+    mul.location = location
+    nt.links.new(a, mul.inputs[0])
+    nt.links.new(b, mul.inputs[1])
+    return mul.outputs[0]
+
+
 def _mask_to_grid(nt, coords, alpha, index_map, name, y):
     """alpha x (object position within the grid): the grid's object -> index map as constants."""
     node = _group_node(nt, "In Grid", name, -100, y + 250)
@@ -207,12 +240,7 @@ def _mask_to_grid(nt, coords, alpha, index_map, name, y):
                            (rows[0], rows[1], rows[2], index_map["offset"], index_map["size"])):
         node.inputs[sock].default_value = value
     nt.links.new(coords.outputs["Object"], node.inputs["Position"])
-    mul = nt.nodes.new("ShaderNodeMath")
-    mul.operation = "MULTIPLY"
-    mul.location = (150, y)
-    nt.links.new(alpha, mul.inputs[0])
-    nt.links.new(node.outputs["Mask"], mul.inputs[1])
-    return mul.outputs[0]
+    return _multiply(nt, alpha, node.outputs["Mask"], (150, y))
 
 
 def rebuild_luts(obj):

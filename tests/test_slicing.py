@@ -49,7 +49,7 @@ def test_planes_run_far_to_near_at_slab_midpoints():
 
 
 def test_plane_count_follows_the_data_and_the_quality():
-    fine, coarse = _grid(spacing=(1, 1, 1), shape=(20, 20, 20)), _grid(spacing=(4, 4, 4), shape=(5, 5, 5))
+    fine, coarse = _grid(spacing=(1, 1, 1), shape=(20, 20, 20)), _grid(spacing=(4, 4, 4), shape=(10, 10, 10))
     cam_pos, view = np.array([0.01, 0.01, 0.5]), np.array([0.0, 0.0, -1.0])
     full_fine = slicing.plan([fine], cam_pos, view, 0.01, 2.0, "full")
     full_coarse = slicing.plan([coarse], cam_pos, view, 0.01, 2.0, "full")
@@ -58,6 +58,9 @@ def test_plane_count_follows_the_data_and_the_quality():
     assert full_coarse.spacing_m == pytest.approx(4e-3)
     assert inter_fine.spacing_m == pytest.approx(2e-3)
     assert full_fine.planes == 19 and inter_fine.planes == 10
+    # A box only a few voxels deep still gets MIN_PLANES planes (a thin cut).
+    thin = slicing.plan([_grid(spacing=(4, 4, 4), shape=(3, 3, 3))], cam_pos, view, 0.01, 2.0, "full")
+    assert thin.planes >= slicing.MIN_PLANES
     # The finest grid governs a fused study (PET coarser than CT).
     assert slicing.plan([fine, coarse], cam_pos, view, 0.01, 2.0, "full").spacing_m == pytest.approx(1e-3)
 
@@ -73,9 +76,10 @@ def test_plane_spacing_uses_the_voxel_footprint_along_the_view():
 
 
 def test_box_clip_and_slabs():
-    lo, hi = slicing.clip_box([0, 0, 0], [2, 4, 8], (0.25, 0.0, 0.5), (0.75, 1.0, 0.5))
+    from petct_fusion.addon.core.clipping import clip_box
+    lo, hi = clip_box([0, 0, 0], [2, 4, 8], (0.25, 0.0, 0.5), (0.75, 1.0, 0.5))
     assert np.allclose(lo, [0.5, 0, 4]) and np.allclose(hi, [1.5, 4, 4])
-    lo, hi = slicing.clip_box([0, 0, 0], [1, 1, 1], (0.8, 0, 0), (0.2, 1, 1))  # swapped ends
+    lo, hi = clip_box([0, 0, 0], [1, 1, 1], (0.8, 0, 0), (0.2, 1, 1))  # swapped ends
     assert np.allclose(lo, [0.2, 0, 0]) and np.allclose(hi, [0.8, 1, 1])
     cmin, cmax = slicing.slab_clip("coronal", 0.5, 0.1)
     assert cmin == pytest.approx((0, 0.45, 0)) and cmax == pytest.approx((1, 0.55, 1))

@@ -89,10 +89,12 @@ def default_step_m(grids: list[Grid]) -> float:
 
 
 def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: CameraModel,
-           step_m: float | None = None, background=(0.0, 0.0, 0.0), lh: dict | None = None) -> np.ndarray:
+           step_m: float | None = None, background=(0.0, 0.0, 0.0), lh: dict | None = None,
+           clip=None) -> np.ndarray:
     """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top.
     `lh` maps a modality ("CT" or "PT") to its (FL, FH) grids: where that modality's style
-    has LH regions, they give its opacity and colour (region_alpha_colour)."""
+    has LH regions, they give its opacity and colour (region_alpha_colour). `clip`
+    (core/clipping.Clip) cuts each ray's interval to what the cutaway keeps, exactly."""
     grids = [(g, s) for g, s in ((ct, params.ct), (pet, params.pet)) if g is not None]
     if not grids:
         raise ValueError("nothing to render: no CT and no PET grid")
@@ -110,6 +112,9 @@ def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: Came
         t0, t1 = np.minimum(t0, a), np.maximum(t1, b)
     t0 = np.maximum(t0, near)
     t1 = np.minimum(t1, far)
+    if clip is not None:
+        c0, c1 = clip.ray_interval(origins, dirs)
+        t0, t1 = np.maximum(t0, c0), np.minimum(t1, c1)
 
     radiance = np.zeros((len(origins), 3))
     transmittance = np.ones(len(origins))

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .camera import CameraModel
+from .clipping import Clip
 from .grid import Grid
 
 # The 12 edges of a box, as pairs of corner indices (corner bit 0 = x, 1 = y, 2 = z).
@@ -136,21 +137,14 @@ def study_box(grids: list[Grid]) -> tuple[np.ndarray, np.ndarray]:
     return corners.min(axis=0), corners.max(axis=0)
 
 
-def clip_box(lo, hi, clip_min=(0.0, 0.0, 0.0), clip_max=(1.0, 1.0, 1.0)):
-    """The part of the box kept by a box clip given as fractions of each axis."""
-    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    cmin = np.clip(np.asarray(clip_min, float), 0.0, 1.0)
-    cmax = np.clip(np.asarray(clip_max, float), 0.0, 1.0)
-    size = hi - lo
-    new_lo, new_hi = lo + size * np.minimum(cmin, cmax), lo + size * np.maximum(cmin, cmax)
-    return new_lo, new_hi
-
-
 def view_axis(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
     """Camera position and unit view direction (Blender cameras look along local -Z)."""
     m = np.asarray(camera.matrix_world, float)
     forward = -m[:3, 2] / np.linalg.norm(m[:3, 2])
     return m[:3, 3].copy(), forward
+
+
+MIN_PLANES = 8   # planes through any box, however thin along the view
 
 
 def plane_spacing_m(grids: list[Grid], view_dir, q: Quality, depth_range_m: float) -> float:
@@ -168,6 +162,8 @@ def plane_spacing_m(grids: list[Grid], view_dir, q: Quality, depth_range_m: floa
             crossing = np.where(cosines > 1e-9, lengths / cosines, np.inf)
         footprints.append(min(float(crossing.min()), float(lengths.max())))
     spacing = min(footprints) / q.planes_per_voxel
+    # A box thinner than a few voxels along the view (a thin cut) still gets MIN_PLANES.
+    spacing = min(spacing, depth_range_m / MIN_PLANES) if depth_range_m > 0 else spacing
     return max(spacing, depth_range_m / q.max_planes)
 
 
@@ -344,21 +340,23 @@ def covered_pixels(lo, hi, view_projection, width: int, height: int) -> float:
     return float((x1 - x0) / 2 * width * (y1 - y0) / 2 * height)
 
 
-def frame_box(grids: list[Grid], clip_min=(0, 0, 0), clip_max=(1, 1, 1), visible=None):
-    """The box the planes fill: the study box, clipped, and cut to the box where the
-    transfer functions can show anything (`visible`, from core/bricks), if given."""
-    lo, hi = clip_box(*study_box(grids), clip_min, clip_max)
-    if visible is not None:
-        lo, hi = np.maximum(lo, visible[0]), np.minimum(hi, visible[1])
+def frame_box(grids: list[Grid], clip: Clip | None = None, visible=None):
+    """The box the planes fill: the study box, cut to the world box around what the clip
+    keeps (core/clipping) and to the box where the transfer functions can show anything
+    (`visible`, from core/bricks), where given."""
+    lo, hi = study_box(grids)
+    for box in (clip.world_box() if clip is not None else None, visible):
+        if box is not None:
+            lo, hi = np.maximum(lo, box[0]), np.minimum(hi, box[1])
     return lo, hi
 
 
 def frame_cost(grids: list[Grid], cam_pos, view_dir, view_projection, q, width: int, height: int,
-               clip_min=(0, 0, 0), clip_max=(1, 1, 1), visible=None) -> tuple[float, float]:
+               clip: Clip | None = None, visible=None) -> tuple[float, float]:
     """(pixels the frame's box covers at width x height, planes at quality q): what
     fit_to_time needs to choose a quality before the target is sized."""
     q = quality(q)
-    lo, hi = frame_box(grids, clip_min, clip_max, visible)
+    lo, hi = frame_box(grids, clip, visible)
     if not np.all(hi > lo):
         return 0.0, 0.0
     view_dir = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
@@ -369,13 +367,13 @@ def frame_cost(grids: list[Grid], cam_pos, view_dir, view_projection, q, width: 
 
 
 def plan(grids: list[Grid], cam_pos, view_dir, near_m: float, far_m: float, q="full",
-         clip_min=(0, 0, 0), clip_max=(1, 1, 1), spacing_m: float | None = None,
+         clip: Clip | None = None, spacing_m: float | None = None,
          pixels: float | None = None, visible=None) -> SlicePlan:
     """The planes for one frame: box (frame_box), spacing from the data and view, polygons.
     near_m and far_m are the clip depths along the view axis (Blender's clip range);
     `pixels` (covered by the box, at the quality's resolution) applies its fragment budget."""
     q = quality(q)
-    lo, hi = frame_box(grids, clip_min, clip_max, visible)
+    lo, hi = frame_box(grids, clip, visible)
     cam_pos, view_dir = np.asarray(cam_pos, float), np.asarray(view_dir, float)
     view_dir = view_dir / np.linalg.norm(view_dir)
     if not np.all(hi > lo):

@@ -1,0 +1,143 @@
+"""Cutaways in every renderer (issue 19): the box clip and the clip plane (core/clipping.py)
+in the reference, the preview, EEVEE and Cycles, on the hard-case study, against the same
+bounds as the unclipped renders; the hard cases of a plane through a voxel centre, a box
+thinner than a voxel and a clip that removes everything."""
+import numpy as np
+import pytest
+
+from petct_fusion.addon.core import clipping
+from petct_fusion.addon.core.imageio import compare
+from test_hard_cases import BOUND, SIZE, hard_study  # noqa: F401 - the fixture
+
+# The hard-case study's box of voxel centres in object space (mm): CT -30..30, PET 12..68 in x.
+X_LO, X_HI = -30.0, 68.0
+# Cycles' bias at opacity edges (README, Shading) shows at a cut face too: measured on the box
+# case 0.034 at 24 px (0.024 at 48 px, where the unclipped bound 0.03 holds); the cut lies
+# where the reference has it (moving the reference's cut by 1 mm raises the RMSE to 0.043).
+CYCLES_CUT_BOUND = 0.04
+
+
+def _x_offset(x_mm):
+    """The plane offset (-1..1) that puts a plane with normal +x at x_mm."""
+    centre, half = (X_LO + X_HI) / 2, (X_HI - X_LO) / 2
+    return (x_mm - centre) / half
+
+
+CASES = {
+    "box": dict(clip_min=(0.1, 0.4, 0.2), clip_max=(0.8, 1.0, 0.9)),
+    "oblique_plane": dict(use_clip_plane=True, clip_plane_normal=(1.0, -1.0, 0.5), clip_plane_offset=0.1),
+    "box_and_plane": dict(clip_min=(0.0, 0.3, 0.0), use_clip_plane=True, clip_plane_normal=(0.3, 0.0, 1.0),
+                          clip_plane_offset=0.2),
+    "plane_through_a_voxel_centre": dict(use_clip_plane=True, clip_plane_normal=(1.0, 0.0, 0.0),
+                                         clip_plane_offset=_x_offset(2.0)),
+    # a 2 mm slab (half a CT voxel) facing the camera, which looks along +y (y: -30..30 mm)
+    "box_thinner_than_a_voxel": dict(clip_min=(0.0, 0.5, 0.0), clip_max=(1.0, 0.5 + 2.0 / 60.0, 1.0)),
+    "removes_everything": dict(use_clip_plane=True, clip_plane_normal=(1.0, 0.0, 0.0), clip_plane_offset=-1.0),
+}
+
+
+def _apply(obj, settings):
+    for name, value in settings.items():
+        setattr(obj.petct, name, value)
+
+
+def _perspective(scene):
+    cam = scene.camera
+    cam.data.type, cam.data.lens, cam.data.sensor_width = "PERSP", 90.0, 36.0
+
+
+# ------------------------------------------------------------------ the definition
+
+def test_ray_intervals_agree_with_the_point_test():
+    """The reference's analytic interval and the preview's / material's point test are one
+    definition: points sampled along random rays are kept exactly inside the interval."""
+    rng = np.random.default_rng(3)
+    turn = np.eye(4)
+    a = np.radians(30)
+    turn[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+    turn[:3, :3] *= 0.001
+    turn[:3, 3] = (0.01, -0.02, 0.03)
+    clip = clipping.study_clip((-30, -20, -10), (30, 20, 10), turn, (0.2, 0.1, 0.0), (0.9, 0.8, 1.0),
+                               True, (1.0, 2.0, -0.5), 0.15)
+    origins = rng.normal(0, 0.1, (500, 3))
+    dirs = rng.normal(0, 1, (500, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    t0, t1 = clip.ray_interval(origins, dirs)
+    ts = np.linspace(-0.5, 0.5, 2001)
+    pts = origins[:, None, :] + dirs[:, None, :] * ts[None, :, None]
+    kept = clip.keep_world(pts.reshape(-1, 3)).reshape(500, -1)
+    inside = (ts[None, :] >= t0[:, None] - 1e-9) & (ts[None, :] <= t1[:, None] + 1e-9)
+    assert (kept == inside).mean() > 0.9995   # the rest sit on an edge within rounding
+    assert kept.any() and not kept.all()
+
+
+def test_a_clip_with_nothing_to_cut_is_none_and_swapped_ends_are_ordered():
+    assert clipping.study_clip((0, 0, 0), (1, 1, 1), np.eye(4)) is None
+    clip = clipping.study_clip((0, 0, 0), (10, 10, 10), np.eye(4), (0.8, 0, 0), (0.2, 1, 1))
+    assert np.allclose(clip.box_lo, [2, 0, 0]) and np.allclose(clip.box_hi, [8, 10, 10])
+    assert clipping.study_clip((0, 0, 0), (1, 1, 1), np.eye(4), use_plane=True, normal=(0, 0, 0)) is None
+
+
+# ------------------------------------------------------------------ every renderer
+
+@pytest.mark.parametrize("camera", ["ortho", "perspective"])
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_clipped_study_in_every_renderer(hard_study, case, camera):  # noqa: F811
+    from petct_fusion.addon import commands
+    scene, obj = hard_study("pet_partly_outside_ct")
+    if camera == "perspective":
+        _perspective(scene)
+    full, _ = commands.render_image(scene, "reference", SIZE)
+    _apply(obj, CASES[case])
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    assert np.isfinite(ref).all()
+    if case == "removes_everything":
+        assert ref.max() == 0.0          # a black image, no error
+    else:
+        assert np.abs(ref - full).max() > 0.05, "the clip changes the image"
+    for engine, samples in (("cycles", 16), ("eevee", 1), ("preview", None)):
+        image, _ = commands.render_image(scene, engine, SIZE, samples)
+        assert np.isfinite(image).all(), engine
+        rmse = compare(image, ref)["rmse"]
+        bound = CYCLES_CUT_BOUND if engine == "cycles" else BOUND[engine]
+        assert rmse <= bound, f"{engine} {case} {camera}: RMSE {rmse:.4f}"
+
+
+def test_the_cut_follows_the_study_when_it_is_turned(hard_study):  # noqa: F811
+    """The clip lives in the study's own frame: turning the object turns the cut with it
+    in every renderer (the preview and EEVEE against the reference)."""
+    from petct_fusion.addon import commands
+    scene, obj = hard_study("pet_partly_outside_ct")
+    _apply(obj, CASES["box_and_plane"])
+    unturned, _ = commands.render_image(scene, "reference", SIZE)
+    obj.rotation_euler[2] += np.radians(25)
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    assert np.abs(ref - unturned).max() > 0.05
+    for engine, samples in (("eevee", 1), ("preview", None)):
+        image, _ = commands.render_image(scene, engine, SIZE, samples)
+        assert compare(image, ref)["rmse"] <= BOUND[engine], engine
+
+
+def test_keyframed_clip_renders_in_eevee_as_the_reference(hard_study):  # noqa: F811
+    from petct_fusion.addon import commands
+    scene, obj = hard_study("pet_partly_outside_ct")
+    p = obj.petct
+    p.clip_min = (0.0, 0.0, 0.0)
+    p.keyframe_insert("clip_min", index=1, frame=1)
+    p.clip_min = (0.0, 0.6, 0.0)
+    p.keyframe_insert("clip_min", index=1, frame=11)
+    scene.frame_set(6)
+    assert p.clip_min[1] == pytest.approx(0.3, abs=0.02)
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    eevee, _ = commands.render_image(scene, "eevee", SIZE, 1)
+    assert compare(eevee, ref)["rmse"] <= BOUND["eevee"]
+    scene.frame_set(1)
+    start, _ = commands.render_image(scene, "eevee", SIZE, 1)
+    assert np.abs(start - eevee).max() > 0.05   # the keyframes reach the render
+
+
+def test_the_clip_fly_through_renders_with_eevee(hard_study, tmp_path):  # noqa: F811
+    from petct_fusion.addon import animate
+    scene, _ = hard_study("pet_partly_outside_ct")
+    record = animate.animate_scene(scene, "clip", 3, str(tmp_path / "fly"), "eevee", SIZE, 1, mp4=False)
+    assert record["rendered"] == 3
