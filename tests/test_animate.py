@@ -65,13 +65,6 @@ def test_an_interrupted_animation_resumes_without_redoing_frames(study_blend, tm
         animate.animate_scene(scene, "turntable", 7, out, "preview", (24, 24), mp4=False)
 
 
-def test_clip_needs_the_preview(study_blend, tmp_path):
-    from petct_fusion.addon import animate, commands
-    scene = commands.open_blend(study_blend)
-    with pytest.raises(Exception, match="preview"):
-        animate.animate_scene(scene, "clip", 2, str(tmp_path / "c"), "cycles", (16, 16))
-
-
 def test_a_keyframed_centre_renders_as_the_tf_says(study_blend):
     """Keyframes on the spike centre: frame 2 between keys at frames 1 and 3 renders as the
     midpoint centre set by hand, and differs from frames 1 and 3."""

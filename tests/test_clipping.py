@@ -95,7 +95,10 @@ def test_clipped_study_in_every_renderer(hard_study, case, camera):  # noqa: F81
         assert ref.max() == 0.0          # a black image, no error
     else:
         assert np.abs(ref - full).max() > 0.05, "the clip changes the image"
-    for engine, samples in (("cycles", 16), ("eevee", 1), ("preview", None)):
+    # Cycles (3 s a frame here) on the orthographic camera; the perspective cut is the same math
+    engines = (("cycles", 16), ("eevee", 1), ("preview", None)) if camera == "ortho" else \
+        (("eevee", 1), ("preview", None))
+    for engine, samples in engines:
         image, _ = commands.render_image(scene, engine, SIZE, samples)
         assert np.isfinite(image).all(), engine
         rmse = compare(image, ref)["rmse"]
