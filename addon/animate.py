@@ -42,28 +42,11 @@ def check_request(kind, frames, engine, modality, axis, fps):
 
 def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, samples=None, start=None,
                   end=None, modality="ct", axis="y", fps=24, mp4=True, progress=None) -> dict:
-    check_request(kind, frames, engine, modality, axis, fps)
-    obj = study.find_study(scene)
-    size = tuple(size or (scene.render.resolution_x, scene.render.resolution_y))
-    style = getattr(obj.petct, modality)
-    if kind == "tf-sweep":   # default sweep: the modality's window
-        start = style.window_lo if start is None else start
-        end = style.window_hi if end is None else end
-    values = animation.schedule(kind, frames, start, end)
-    settings = {"kind": kind, "frames": frames, "engine": engine, "size": list(size), "samples": samples,
-                "start": start, "end": end, "modality": modality, "axis": axis}
+    settings, todo = plan_animation(scene, kind, frames, out_dir, engine, size, samples, start, end,
+                                    modality, axis, fps)
     out_dir = os.path.abspath(out_dir)
-    todo = animation.prepare_folder(out_dir, settings)
-    saved = _save_state(scene, obj, modality)
-    try:
-        for n, index in enumerate(todo):
-            _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
-            image, _ = commands.render_image(scene, engine, size, samples)
-            _write_frame(image, out_dir, index)
-            if progress is not None:
-                progress((n + 1) / len(todo))
-    finally:
-        _restore_state(scene, obj, modality, saved)
+    render_frames(scene, settings, out_dir, todo, progress)
+    size = tuple(settings["size"])
     paths = [os.path.join(out_dir, animation.frame_name(i)) for i in range(1, frames + 1)]
     record = {"frames": os.path.join(out_dir, "frame_####.png"), "count": frames, "rendered": len(todo),
               "resumed_from": frames - len(todo), "kind": kind, "engine": engine, "size": list(size)}
@@ -72,6 +55,41 @@ def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, sam
         encode_mp4(paths, movie, fps, size)
         record.update(mp4=movie, fps=fps, duration_s=round(mp4_duration_s(movie), 3))
     return record
+
+
+def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, samples=None, start=None,
+                   end=None, modality="ct", axis="y", fps=24) -> tuple[dict, list[int]]:
+    """Check the request, fix its settings (a tf-sweep's default ends are the window) and
+    prepare the folder; returns (settings, the 1-based frames still to render). The batch
+    command splits those frames over workers (render_frames)."""
+    check_request(kind, frames, engine, modality, axis, fps)
+    obj = study.find_study(scene)
+    size = tuple(size or (scene.render.resolution_x, scene.render.resolution_y))
+    style = getattr(obj.petct, modality)
+    if kind == "tf-sweep":   # default sweep: the modality's window
+        start = style.window_lo if start is None else start
+        end = style.window_hi if end is None else end
+    settings = {"kind": kind, "frames": frames, "engine": engine, "size": list(size), "samples": samples,
+                "start": start, "end": end, "modality": modality, "axis": axis}
+    return settings, animation.prepare_folder(os.path.abspath(out_dir), settings)
+
+
+def render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
+    """Render the given 1-based frames of a planned animation into out_dir (each a verified
+    PNG renamed into place); the study and camera are restored afterwards."""
+    obj = study.find_study(scene)
+    kind, modality, axis = settings["kind"], settings["modality"], settings["axis"]
+    values = animation.schedule(kind, settings["frames"], settings["start"], settings["end"])
+    saved = _save_state(scene, obj, modality)
+    try:
+        for n, index in enumerate(indices):
+            _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
+            image, _ = commands.render_image(scene, settings["engine"], tuple(settings["size"]), settings["samples"])
+            _write_frame(image, out_dir, index)
+            if progress is not None:
+                progress((n + 1) / len(indices))
+    finally:
+        _restore_state(scene, obj, modality, saved)
 
 
 def _save_state(scene, obj, modality):

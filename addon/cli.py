@@ -86,13 +86,20 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--axis", choices=("x", "y", "z"), default="y", help="clip: the axis flown along")
     a.add_argument("--fps", type=int, default=24)
     a.add_argument("--no-mp4", action="store_true", help="PNG frames only")
+    b = sub.add_parser("batch", help="a cohort on Dask: import, stills, animations per manifest row (resumable)")
+    b.add_argument("manifest", help="CSV or JSON: id, ct, pet[, preset, outputs, size] per study")
+    b.add_argument("--out", required=True, help="folder for <id>/... outputs and summary.csv/json")
+    b.add_argument("--scheduler", help="address of a running Dask scheduler (default: a local cluster)")
+    b.add_argument("--workers", type=int, default=2, help="local cluster workers (default 2)")
+    b.add_argument("--retries", type=int, default=2, help="retries of a failed task (default 2)")
     return p
 
 
 # Bounds of the flags: checked before any work (a size of 10^6 or a NaN centre is a typo).
 FLAG_BOUNDS = {"size": (1, 16384), "samples": (1, 65536), "frames": (1, 100000), "fps": (1, 240),
                "depth_groups": (1, 64), "ct_spacing": (1e-3, 1000.0), "pet_spacing": (1e-3, 1000.0),
-               "noise_sd": (1e-9, 1e9), "start": (-1e9, 1e9), "end": (-1e9, 1e9)}
+               "noise_sd": (1e-9, 1e9), "start": (-1e9, 1e9), "end": (-1e9, 1e9),
+               "workers": (1, 256), "retries": (0, 100)}
 
 
 def _check_flags(args):
@@ -135,6 +142,10 @@ def run(args) -> dict:
         return animate.animate_file(args.blend, args.kind, args.frames, args.out, args.engine, args.size,
                                     args.samples, args.start, args.end, args.modality, args.axis, args.fps,
                                     not args.no_mp4, progress=_stderr_progress("animate"))
+    if args.command == "batch":
+        from . import batch
+        return batch.run_batch(args.manifest, args.out, args.scheduler, args.workers, args.retries,
+                               progress=_stderr_line)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
                                     args.quality)

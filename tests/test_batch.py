@@ -1,0 +1,130 @@
+"""The batch command on a real Dask cluster (issue 18): a scheduler and two workers started
+from this environment on 127.0.0.1, a manifest of three studies (two good, one corrupt) with
+a 12-frame turntable (reference engine, slow enough to kill a worker mid-animation) split over
+the workers; one worker is killed mid-run; a rerun
+recomputes nothing."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT
+from test_bad_input import copy_series
+
+pytest.importorskip("distributed")
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    """`dask scheduler` and two `dask worker` processes (no nanny: a killed worker stays dead)."""
+    sched_file = tmp_path / "scheduler.json"
+    env = dict(os.environ, DASK_DISTRIBUTED__WORKER__DAEMON="False")
+    procs = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                               "--port", "0", "--no-dashboard", "--scheduler-file", str(sched_file)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT, env=env)]
+    deadline = time.time() + 60
+    while not sched_file.exists() and time.time() < deadline:
+        time.sleep(0.2)
+    assert sched_file.exists(), "the scheduler did not start"
+    address = json.loads(sched_file.read_text())["address"]
+    workers = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                                 "--no-nanny", "--no-dashboard", "--name", f"w{n}"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=ROOT, env=env)
+               for n in range(2)]
+    procs += workers
+    try:
+        yield address, workers
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
+
+
+def _manifest(tmp_path):
+    good_a, good_b, bad = tmp_path / "a", tmp_path / "b", tmp_path / "bad"
+    copy_series(str(good_a))
+    copy_series(str(good_b), n=4)
+    bad.mkdir()
+    (bad / "x.dcm").write_bytes(b"DICM" + bytes(200))
+    manifest = tmp_path / "cohort.csv"
+    manifest.write_text("id,ct,pet,outputs,size\n"
+                        "a,a,,still:preview;turntable:12:reference,48x48\n"
+                        "b,b,,still:preview,48x48\n"
+                        "bad,bad,,still:preview,48x48\n")
+    return manifest
+
+
+def _batch(manifest, out, address, timeout=600):
+    return subprocess.Popen([sys.executable, "-m", "petct_fusion", "batch", str(manifest), "--out", str(out),
+                             "--scheduler", address, "--retries", "2"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=ROOT)
+
+
+def _files(folder):
+    out = {}
+    for d, _, fs in os.walk(folder):
+        for f in fs:
+            p = os.path.join(d, f)
+            out[os.path.relpath(p, folder)] = os.stat(p).st_mtime_ns
+    return out
+
+
+def test_a_cohort_completes_with_a_worker_killed_and_resumes_without_recomputing(cluster, tmp_path):
+    address, workers = cluster
+    manifest = _manifest(tmp_path)
+    out = tmp_path / "out"
+    proc = _batch(manifest, out, address)
+    frames_dir = out / "a" / "turntable_reference"
+    deadline, killed = time.time() + 300, False
+    while time.time() < deadline and proc.poll() is None:
+        if frames_dir.is_dir() and len([f for f in os.listdir(frames_dir) if f.startswith("frame_")]) >= 2:
+            workers[0].kill()            # a worker dies mid-animation
+            workers[0].wait(timeout=30)
+            killed = True
+            break
+        time.sleep(0.05)
+    assert killed, "the worker was killed while frames were being rendered"
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    summary = json.loads(stdout)
+    status = {r["id"]: r for r in summary["studies"]}
+    assert status["a"]["status"] == "done" and status["b"]["status"] == "done"
+    assert status["bad"]["status"] == "failed" and status["bad"]["error"]
+    frames = sorted(f for f in os.listdir(frames_dir) if f.startswith("frame_"))
+    assert len(frames) == 12 and (frames_dir / "turntable.mp4").is_file()
+    assert (out / "a" / "still_preview.png").is_file() and (out / "b" / "still_preview.png").is_file()
+    assert not [p for p in _files(out) if ".petct-part" in p], "no partial file under any name"
+    assert (out / "summary.csv").read_text().count("\n") == 4
+    # Rerun: nothing recomputed (outputs untouched), the bad study reported again.
+    before = {p: t for p, t in _files(out).items() if not p.startswith("summary")}
+    proc = _batch(manifest, out, address)
+    stdout, stderr = proc.communicate(timeout=600)
+    assert proc.returncode == 0, stderr[-3000:]
+    again = {r["id"]: r["status"] for r in json.loads(stdout)["studies"]}
+    assert again == {"a": "skipped", "b": "skipped", "bad": "failed"}
+    assert {p: t for p, t in _files(out).items() if not p.startswith("summary")} == before
+
+
+def test_manifest_errors_are_input_errors(tmp_path):
+    from petct_fusion.addon import batch
+    from petct_fusion.addon.core.errors import InputError
+    bad = tmp_path / "m.csv"
+    bad.write_text("id,ct\nx,a\nx,b\n")
+    with pytest.raises(InputError, match="appears twice"):
+        batch.read_manifest(str(bad))
+    bad.write_text("id,ct,outputs\n../up,a,still:preview\n")
+    with pytest.raises(InputError, match="letters, digits"):
+        batch.read_manifest(str(bad))
+    bad.write_text("id,ct,outputs\nx,a,movie:3\n")
+    with pytest.raises(InputError, match="is not still"):
+        batch.read_manifest(str(bad))
+    assert batch.parse_outputs("still:eevee;turntable:12:eevee") == [("still", "eevee", 0), ("turntable", "eevee", 12)]
