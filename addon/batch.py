@@ -19,11 +19,13 @@ The tasks import bpy in the worker; the client (this process) needs only dask.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
 import math
 import os
+import re
 import sys
 import time
 
@@ -143,6 +145,25 @@ def _blender():
     ensure_bundled_modules("openvdb")
 
 
+_opened: dict = {}
+
+
+def _scene(blend: str):
+    """The study's scene in this worker: opened once, reused by the worker's next tasks on
+    the same unchanged file (opening a .blend and loading its VDB costs more than a frame)."""
+    import bpy
+    from . import commands
+    stamp = (os.path.abspath(blend), os.stat(blend).st_mtime_ns)
+    try:
+        valid = _opened.get("stamp") == stamp and _opened["scene"].name == bpy.context.scene.name
+    except (KeyError, ReferenceError):   # another file was opened since: the old scene is gone
+        valid = False
+    if not valid:
+        _opened["scene"] = commands.open_blend(blend)
+        _opened["stamp"] = stamp
+    return _opened["scene"]
+
+
 def remove_own_temp_files(folder: str):
     """A killed worker may leave a temporary file (never a final name): remove this
     project's own, when nothing else of the study writes there."""
@@ -166,6 +187,7 @@ def task_import(row: dict, study_dir: str) -> dict:
     t = time.perf_counter()
     _blender()
     from . import commands, study
+    _opened.clear()   # the import replaces this worker's scene
     commands.import_study(row["ct"], row.get("pet") or None, blend, log=lambda m: None)
     if row.get("preset"):
         from .core import presets
@@ -186,7 +208,8 @@ def task_still(blend: str, engine: str, size, out_png: str, key: str) -> dict:
     t = time.perf_counter()
     _blender()
     from . import commands
-    commands.render_file(blend, out_png, engine, tuple(size))
+    image, _ = commands.render_image(_scene(blend), engine, tuple(size))
+    commands.write_image(image, out_png)
     write_record(out_png, key)
     return {"still": out_png, "skipped": False, "seconds": round(time.perf_counter() - t, 2)}
 
@@ -194,20 +217,19 @@ def task_still(blend: str, engine: str, size, out_png: str, key: str) -> dict:
 def task_plan_animation(blend: str, kind: str, frames: int, out_dir: str, engine: str, size) -> dict:
     """Settings and frames still to render (the folder's own resume record decides)."""
     _blender()
-    from . import animate, commands
-    settings, todo = animate.plan_animation(commands.open_blend(blend), kind, frames, out_dir, engine,
-                                            tuple(size))
+    from . import animate
+    settings, todo = animate.plan_animation(_scene(blend), kind, frames, out_dir, engine, tuple(size))
     return {"settings": settings, "todo": todo}
 
 
 def task_frames(blend: str, settings: dict, out_dir: str, indices: list[int]) -> dict:
     t = time.perf_counter()
     _blender()
-    from . import animate, commands
+    from . import animate
     from .core import animation
     # A rescheduled chunk (its worker killed) skips frames that are already complete.
     todo = [i for i in indices if not safe_write.is_own_png(os.path.join(out_dir, animation.frame_name(i)))]
-    animate.render_frames(commands.open_blend(blend), settings, out_dir, todo)
+    animate.render_frames(_scene(blend), settings, out_dir, todo)
     return {"frames": len(todo), "seconds": round(time.perf_counter() - t, 2)}
 
 
@@ -227,6 +249,22 @@ def task_encode(out_dir: str, kind: str, frames: int, size, key: str, fps: int =
 
 
 # ------------------------------------------------------------------ the client
+
+BLENDER_SCRIPT_PATH = re.compile(r"[/\\]bpy[/\\]\d+\.\d+[/\\]scripts")
+
+
+@contextlib.contextmanager
+def _worker_sys_path():
+    """Local workers are spawned with this process's sys.path; once bpy is loaded it holds
+    Blender's script folders, whose inner `bpy` package would shadow the bpy module in a
+    fresh worker ("No module named '_bpy'"). They start without those entries."""
+    saved = list(sys.path)
+    sys.path[:] = [p for p in sys.path if not BLENDER_SCRIPT_PATH.search(p)]
+    try:
+        yield
+    finally:
+        sys.path[:] = saved
+
 
 class _Study:
     def __init__(self, row, out_dir):
@@ -253,9 +291,10 @@ def run_batch(manifest: str, out_dir: str, scheduler: str | None = None, workers
     if scheduler:
         client = Client(scheduler, timeout="30s")
     else:
-        cluster = LocalCluster(n_workers=max(1, int(workers)), threads_per_worker=1, processes=True,
-                               dashboard_address="127.0.0.1:0")
-        client = Client(cluster)
+        with _worker_sys_path():
+            cluster = LocalCluster(n_workers=max(1, int(workers)), threads_per_worker=1, processes=True,
+                                   dashboard_address="127.0.0.1:0")
+            client = Client(cluster)
         say(f"batch: local Dask cluster, {workers} worker(s); dashboard {client.dashboard_link}")
     t0 = time.perf_counter()
     studies = {r["id"]: _Study(r, out_dir) for r in rows}

@@ -128,3 +128,18 @@ def test_manifest_errors_are_input_errors(tmp_path):
     with pytest.raises(InputError, match="is not still"):
         batch.read_manifest(str(bad))
     assert batch.parse_outputs("still:eevee;turntable:12:eevee") == [("still", "eevee", 0), ("turntable", "eevee", 12)]
+
+
+def test_without_a_scheduler_a_local_cluster_runs_the_cohort(tmp_path):
+    """The default: `batch` starts a LocalCluster itself (from a process that has bpy loaded,
+    whose workers must still find the bpy module)."""
+    copy_series(str(tmp_path / "a"), n=4)
+    manifest = tmp_path / "one.json"
+    manifest.write_text(json.dumps([{"id": "a", "ct": "a", "outputs": "still:reference", "size": "24x24"}]))
+    proc = subprocess.run([sys.executable, "-m", "petct_fusion", "batch", str(manifest), "--out",
+                           str(tmp_path / "out"), "--workers", "1"], capture_output=True, text=True,
+                          timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert json.loads(proc.stdout)["done"] == 1
+    assert "dashboard" in proc.stderr
+    assert (tmp_path / "out" / "a" / "still_reference.png").is_file()
