@@ -9,7 +9,7 @@ import bpy
 from ..addon.core.reference import EXTENT_PAD_VOXELS
 from ..addon.core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS
 
-GROUP_VERSION = 5  # 2: Opacity to Extinction group; 3: In Grid mask; 4: LH Region; 5: Clip
+GROUP_VERSION = 6  # 2: Opacity to Extinction; 3: In Grid mask; 4: LH Region; 5: Clip; 6: laid out
 PREFIX = "PETCT "
 
 
@@ -270,5 +270,32 @@ def ensure_group(kind: str):
         ng.nodes.clear()
         ng.interface.clear()
     BUILDERS[kind](ng)
+    layout(ng)
     ng["petct_version"] = GROUP_VERSION
     return ng
+
+
+def layout(ng, dx: float = 220.0, dy: float = 180.0):
+    """Place each node by its depth from the group input (columns, left to right) and its
+    order within the column, so that a user opening the group sees the math as a flow
+    rather than a pile at the origin."""
+    incoming = {n.name: [] for n in ng.nodes}
+    for link in ng.links:
+        incoming[link.to_node.name].append(link.from_node.name)
+    depth: dict = {}
+
+    def depth_of(name, seen=()):
+        if name not in depth:
+            parents = [p for p in incoming[name] if p not in seen]
+            depth[name] = 1 + max((depth_of(p, seen + (name,)) for p in parents), default=-1)
+        return depth[name]
+    for n in ng.nodes:
+        depth_of(n.name)
+    columns: dict = {}
+    for n in ng.nodes:
+        columns.setdefault(depth[n.name], []).append(n)
+    last = max(columns)
+    for col, nodes in columns.items():
+        for row, n in enumerate(nodes):
+            x = dx * (last + 1) if n.bl_idname == "NodeGroupOutput" else dx * col
+            n.location = (x, -dy * row + dy * (len(nodes) - 1) / 2)

@@ -45,3 +45,12 @@ def test_slicer_pet_heat_is_linearised_display_colour():
     from petct_fusion.addon.core.transfer import lut_colour
     rgb = lut_colour([87 / 255.0, 50 / 255.0], "pet_heat", 0, 1)
     np.testing.assert_allclose(srgb_encode(rgb), [[1, 1, 0], [0.7, 0.1, 0]], atol=1e-4)
+
+
+def test_every_group_is_laid_out_not_piled(blender):
+    """A user opening a node group sees its nodes spread out (no two at one place)."""
+    from petct_fusion.nodes import groups
+    for kind in groups.BUILDERS:
+        ng = groups.ensure_group(kind)
+        places = [tuple(round(v) for v in n.location) for n in ng.nodes]
+        assert len(set(places)) == len(places), kind

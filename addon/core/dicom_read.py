@@ -322,11 +322,6 @@ def drive(steps, progress=None):
             progress(fraction)
 
 
-def load_series(info: SeriesInfo, progress=None) -> tuple[Grid, list[str]]:
-    """Read one series into a Grid and notes; progress(fraction) is told as slices arrive."""
-    return drive(load_series_steps(info), progress)
-
-
 def load_series_steps(info: SeriesInfo):
     """Generator: yields the fraction of slices read, returns (Grid, notes).
 

@@ -22,8 +22,3 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """The sRGB transfer curve (Blender's Standard view): linear [0, 1] -> display [0, 1]."""
     x = np.clip(np.asarray(linear, float), 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
-
-
-def srgb_decode(encoded: np.ndarray) -> np.ndarray:
-    x = np.clip(np.asarray(encoded, float), 0.0, 1.0)
-    return np.where(x <= 0.04045, x / 12.92, np.power((x + 0.055) / 1.055, 2.4))

@@ -137,13 +137,6 @@ def study_box(grids: list[Grid]) -> tuple[np.ndarray, np.ndarray]:
     return corners.min(axis=0), corners.max(axis=0)
 
 
-def view_axis(camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
-    """Camera position and unit view direction (Blender cameras look along local -Z)."""
-    m = np.asarray(camera.matrix_world, float)
-    forward = -m[:3, 2] / np.linalg.norm(m[:3, 2])
-    return m[:3, 3].copy(), forward
-
-
 MIN_PLANES = 8   # planes through any box, however thin along the view
 
 
