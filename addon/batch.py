@@ -23,7 +23,6 @@ import contextlib
 import csv
 import hashlib
 import json
-import math
 import os
 import re
 import sys
@@ -405,6 +404,3 @@ def _write_summary(out_dir, summary):
         w.writerow([r["id"], r["status"], r["error"], r["seconds"], json.dumps(r["outputs"], sort_keys=True)])
     safe_write.write_bytes(os.path.join(out_dir, "summary.csv"), buf.getvalue().encode(), "batch summary")
 
-
-def chunk_count(frames: int) -> int:
-    return math.ceil(frames / FRAMES_PER_CHUNK)

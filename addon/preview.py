@@ -731,7 +731,7 @@ def _draw_options(obj) -> dict:
     """The study's clipping and pre-integration settings as draw_slices keywords."""
     from .study import clip_of
     p = obj.petct
-    return dict(clip=clip_of(obj, study_textures(obj, p.preview_bits).grids), preintegrate=p.preview_preintegrated)
+    return dict(clip=clip_of(obj), preintegrate=p.preview_preintegrated)
 
 
 def _set_clip(u, clip):

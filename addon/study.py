@@ -399,11 +399,10 @@ def study_grids(obj) -> dict[str, Grid]:
     return grids
 
 
-def clip_of(obj, grids=None):
+def clip_of(obj):
     """The study's cutaway (core/clipping.Clip, None when nothing is cut) from its
     properties, the box of its voxel centres in object space (from its index maps, as the
-    material has it) and the object's matrix. `grids` is accepted for callers that hold
-    them; the box does not need them."""
+    material has it) and the object's matrix."""
     from .core import clipping
     p = obj.petct
     box = clipping.object_box(obj.get("petct_index_from_object", {}))
@@ -430,7 +429,7 @@ def render_reference(scene, obj, size=None, step_m=None, coarse=False) -> np.nda
         step_m = 4.0 * reference.default_step_m([g for k, g in grids.items() if k in ("ct", "pet")])
     lh = {grids[k].modality: pair for k, pair in lh_grids(grids).items() if k in grids}
     return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m, lh=lh,
-                            clip=clip_of(obj, grids))
+                            clip=clip_of(obj))
 
 
 def save_blend(path: str):

@@ -121,7 +121,7 @@ def main():
         from petct_fusion.addon import study
         for view in ("axial", "coronal", "sagittal"):
             p.clip_min, p.clip_max = slicing.slab_clip(view, 0.5, 0.08)
-            clip = study.clip_of(obj, preview.study_textures(obj).grids)
+            clip = study.clip_of(obj)
             cam = slicing.orthogonal_camera(*clip.world_box(), view, 280, 280)
             panels.append(_render(scene, obj, None, out_dir, cam, clip=clip))
         from petct_fusion.addon import commands

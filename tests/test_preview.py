@@ -104,7 +104,7 @@ def test_orthogonal_views_render_a_slab(phantom, view):
     cam = slicing.orthogonal_camera(lo, hi, view, 48, 48)
     from petct_fusion.addon import study
     image, plan = preview.render_array(textures, obj.petct.to_params(), cam, "full",
-                                       clip=study.clip_of(obj, textures.grids))
+                                       clip=study.clip_of(obj))
     assert np.isfinite(image).all() and image.max() > 0.01
     assert plan.box_hi[slicing.ORTHO_VIEWS[view][0]] - plan.box_lo[slicing.ORTHO_VIEWS[view][0]] < \
         0.11 * (hi - lo)[slicing.ORTHO_VIEWS[view][0]]
