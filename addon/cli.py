@@ -50,6 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="voxel spacing in mm of a PET TIFF stack")
     i.add_argument("--allow-outside-data", action="store_true",
                    help="read a detached NRRD's data from outside its header's folder (refused by default)")
+    i.add_argument("--seg", action="append", default=[], metavar="PATH",
+                   help="a segmentation to add: RTSTRUCT, DICOM SEG, NIfTI or NRRD label map (repeatable)")
+    g = sub.add_parser("segment", help="add segmentations (RTSTRUCT, SEG, label maps) to a study as masks and surfaces")
+    g.add_argument("blend", help="the study .blend")
+    g.add_argument("--add", action="append", required=True, metavar="PATH",
+                   help="RTSTRUCT or SEG file, NIfTI/NRRD label map (repeatable)")
+    g.add_argument("--allow-outside-data", action="store_true",
+                   help="read a detached NRRD's data from outside its header's folder")
+    g.add_argument("--out", help="the study .blend with the segments (default: overwrite the input)")
+    t = sub.add_parser("stats", help="VOI measurements per segment: SUVmax/mean/peak, MTV, TLG, HU, volume")
+    t.add_argument("blend", help="the study .blend")
+    t.add_argument("--segment", action="append", metavar="NAME", help="measure only this segment (repeatable)")
+    t.add_argument("--mtv-suv", type=float, help="MTV threshold in SUV (default: the study's, 2.5)")
+    t.add_argument("--mtv-percent", type=float, help="MTV threshold in percent of SUVmax (default: the study's, 41)")
+    t.add_argument("--out", help="write the records to this .json or .csv as well")
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
     r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
@@ -99,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
 FLAG_BOUNDS = {"size": (1, 16384), "samples": (1, 65536), "frames": (1, 100000), "fps": (1, 240),
                "depth_groups": (1, 64), "ct_spacing": (1e-3, 1000.0), "pet_spacing": (1e-3, 1000.0),
                "noise_sd": (1e-9, 1e9), "start": (-1e9, 1e9), "end": (-1e9, 1e9),
-               "workers": (1, 256), "retries": (0, 100)}
+               "workers": (1, 256), "retries": (0, 100), "mtv_suv": (0.0, 1e6), "mtv_percent": (0.0, 100.0)}
 
 
 def _check_flags(args):
@@ -132,7 +147,11 @@ def run(args) -> dict:
         return commands.import_study(args.ct, args.pet, args.out, log=_stderr_line,
                                      ct_series=args.ct_series, pet_series=args.pet_series,
                                      ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing,
-                                     allow_outside_data=args.allow_outside_data)
+                                     allow_outside_data=args.allow_outside_data, seg_paths=args.seg)
+    if args.command == "segment":
+        return commands.segment_study(args.blend, args.add, args.out, args.allow_outside_data, log=_stderr_line)
+    if args.command == "stats":
+        return commands.stats_file(args.blend, args.out, args.segment, args.mtv_suv, args.mtv_percent)
     if args.command == "classify":
         return commands.classify_study(args.blend, args.out, args.method, args.modality, args.depth_groups)
     if args.command == "denoise":

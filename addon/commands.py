@@ -73,29 +73,45 @@ def _scaled(steps, offset: float, scale: float):
 
 def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
                  ct_series: str | None = None, pet_series: str | None = None,
-                 ct_spacing_mm=None, pet_spacing_mm=None, allow_outside_data: bool = False) -> dict:
-    """Read CT (and PET) through import_steps, write the VDB beside out_blend, build the
-    study's own scene and save it."""
+                 ct_spacing_mm=None, pet_spacing_mm=None, allow_outside_data: bool = False,
+                 seg_paths=()) -> dict:
+    """Read CT (and PET) through import_steps and the segmentations (placed on the CT),
+    write the VDB beside out_blend, build the study's own scene and save it. A bad file
+    of any of them writes nothing."""
     bundled.ensure_bundled_modules("openvdb")
-    out_blend, _ = check_study_outputs(out_blend, [p for p in (ct_path, pet_path) if p])
+    out_blend, _ = check_study_outputs(out_blend, [p for p in (ct_path, pet_path, *seg_paths) if p])
+    from .core import segments
     from .core.dicom_read import drive
     grids, notes = drive(import_steps(ct_path, pet_path, ct_series, pet_series, ct_spacing_mm, pet_spacing_mm,
                                       allow_outside_data))
+    segs = []
+    for path in seg_paths:
+        found, more = segments.load_segmentation(path, grids[0], allow_outside_data)
+        segs += found
+        notes += more
     for line in notes:
         log(line)
-    obj = build_study(grids, out_blend)
-    return {"blend": os.path.abspath(out_blend), "vdb": bpy.path.abspath(obj.data.filepath),
-            "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
+    obj = build_study(grids, out_blend, segs)
+    record = {"blend": os.path.abspath(out_blend), "vdb": bpy.path.abspath(obj.data.filepath),
+              "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
+    if segs:
+        record["segments"] = [{"name": i.name, "grid": i.grid, "volume_ml": round(i.volume_ml, 3)}
+                              for i in obj.petct.segments]
+    return record
 
 
-def build_study(grids, out_blend: str):
-    """A new scene with the grids as a study object, its camera and render settings, saved
-    as out_blend with the VDB beside it; on failure nothing half-written stays behind."""
+def build_study(grids, out_blend: str, segs=()):
+    """A new scene with the grids (and segments) as a study object, its camera and render
+    settings, saved as out_blend with the VDB beside it; on failure nothing half-written
+    stays behind."""
     vdb_path = study.vdb_path_for(out_blend)
     new_files = [p for p in (vdb_path, os.path.abspath(out_blend)) if not os.path.exists(p)]
     try:
         scene = clear_scene()
         obj = add_study(scene, grids, vdb_path)
+        if segs:
+            from . import segmentation
+            segmentation.add_segments(obj, list(segs), vdb_path)
         study.configure_render(scene, "cycles", size=(256, 256), samples=64)
         study.save_blend(out_blend)
     except BaseException:
@@ -330,17 +346,12 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
     from .core import vdb
     from ..nodes.material import build_study_material
     result, regions, hist = computed
-    stored = {k: g for k, g in vdb.read_vdb(bpy.path.abspath(obj.data.filepath)).items()
-              if k not in (f"{modality}_fl", f"{modality}_fh")}
-    src = stored[modality]
-    names, out_grids = list(stored), list(stored.values())
-    for suffix, values in (("fl", result.fl), ("fh", result.fh)):
-        out_grids.append(type(src)(values, src.affine, src.modality, src.units, src.background,
-                                   src.empty_below, {"lh_method": method, "lh_of": modality}))
-        names.append(f"{modality}_{suffix}")
+    src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath))[modality]
+    new = {f"{modality}_{suffix}": type(src)(values, src.affine, src.modality, src.units, src.background,
+                                             src.empty_below, {"lh_method": method, "lh_of": modality})
+           for suffix, values in (("fl", result.fl), ("fh", result.fh))}
     imageio_write_histogram(hist, regions, image_path)
-    vdb.write_vdb(vdb_out, out_grids, study.sample_offset_voxels(), names)
-    obj.data.filepath = vdb_out  # Blender reloads the grids from the new file
+    vdb_out = add_grids(obj, new, vdb_out)
     obj["petct_lh"] = json.dumps({"modality": modality, "method": method,
                                   "thresholds": result.thresholds,
                                   "regions": [r.__dict__ for r in regions]})
@@ -350,6 +361,22 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
             "modality": modality, "boundary_fraction": round(float(result.boundary.mean()), 4),
             "regions": [{"kind": r.kind, "fl": [round(v, 2) for v in r.fl], "fh": [round(v, 2) for v in r.fh],
                          "voxels": r.voxels} for r in regions]}
+
+
+def add_grids(obj, new: dict, vdb_out: str, drop=()):
+    """The one path that adds grids to a study (denoised, FL/FH, segment masks): every grid
+    it stores, less `drop`, plus `new` (replacing grids of the same name), written to
+    vdb_out (temporary name, then rename); then the object reads the new file. A failed
+    write changes nothing."""
+    from .core import safe_write, vdb
+    current = bpy.path.abspath(obj.data.filepath)
+    stored = {k: g for k, g in vdb.read_vdb(current).items() if k not in drop}
+    stored.update(new)
+    if safe_write.same_file(vdb_out, current) or study.read_this_session(vdb_out):
+        vdb_out = study.fresh_vdb_path(vdb_out)
+    vdb.write_vdb(vdb_out, list(stored.values()), study.sample_offset_voxels(), list(stored))
+    study.reload_volume(obj, vdb_out)
+    return vdb_out
 
 
 def set_lh_regions(obj, modality: str, regions, enabled: bool = True):
@@ -366,6 +393,70 @@ def set_lh_regions(obj, modality: str, regions, enabled: bool = True):
         item.opacity = r.opacity
         item.voxels = int(min(r.voxels, 2 ** 31 - 1))
     props.lh_enabled = enabled and bool(regions)
+
+
+def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_outside_data: bool = False,
+                  log=print) -> dict:
+    """Add the segmentations at add_paths (RTSTRUCT, SEG, NIfTI/NRRD label maps) to the
+    study in `blend`, saved as out_blend (default: in place); see segmentation.add_segments."""
+    from . import segmentation
+    from .core import safe_write
+    bundled.ensure_bundled_modules("openvdb")
+    scene = open_blend(blend)
+    obj = study.find_study(scene)
+    in_place = out_blend is None or safe_write.same_file(out_blend, blend)
+    inputs = [os.path.abspath(blend), *study_inputs(obj), *map(os.path.abspath, add_paths)]
+    out_blend, vdb_out = check_study_outputs(out_blend or blend, inputs, in_place)
+    segs, notes = segmentation.read_segments(obj, "ct", allow_outside_data, add_paths)
+    for line in notes:
+        log(line)
+    names = segmentation.add_segments(obj, segs, vdb_out)
+    study.save_blend(out_blend)
+    return {"blend": out_blend, "vdb": vdb_out,
+            "segments": [{"name": s.name, "grid": n, "source": s.source, "voxels": s.voxels,
+                          "volume_ml": round(s.volume_ml, 3)} for s, n in zip(segs, names)]}
+
+
+STATS_SUFFIXES = (".json", ".csv")
+
+
+def stats_file(blend: str, out: str | None = None, names=None, mtv_suv: float | None = None,
+               mtv_percent: float | None = None) -> dict:
+    """VOI measurements of the study's segments (core/voi.py), written to out (.json: the
+    records; .csv: one row per segment) when given, and returned."""
+    from . import segmentation
+    from .core import safe_write
+    if out:
+        safe_write.check_output(out, STATS_SUFFIXES, [blend])
+    scene = open_blend(blend)
+    obj = study.find_study(scene)
+    if not len(obj.petct.segments):
+        raise InputError("the study has no segments: add some with `segment FILE.blend --add PATH`")
+    if mtv_suv is not None:
+        obj.petct.mtv_suv = mtv_suv
+    if mtv_percent is not None:
+        obj.petct.mtv_percent = mtv_percent
+    records = segmentation.measure(obj, names)
+    if out:
+        write_stats(records, out)
+    return {"blend": os.path.abspath(blend), "segments": records, **({"out": os.path.abspath(out)} if out else {})}
+
+
+def write_stats(records: list[dict], path: str):
+    """The records as JSON or CSV (by the suffix), verified and renamed into place."""
+    import csv
+    import io
+    from .core import safe_write
+    if path.lower().endswith(".json"):
+        safe_write.write_json(path, {"segments": records})
+        return
+    columns = list(dict.fromkeys(k for r in records for k in r))
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, columns, lineterminator="\n")
+    writer.writeheader()
+    for r in records:
+        writer.writerow({k: (" ".join(map(str, v)) if isinstance(v, list) else v) for k, v in r.items()})
+    safe_write.write_bytes(path, buffer.getvalue().encode("utf-8"), "CSV")
 
 
 DENOISED_SUFFIX = "_denoised"
@@ -413,13 +504,11 @@ def apply_denoised(obj, modality: str, method: str, values, noise_sd: float, vdb
     """Every stored grid plus `<modality>_denoised` (replacing an older one) to vdb_out,
     temporary name then rename; the study object then reads the new file."""
     from .core import vdb
-    stored = vdb.read_vdb(bpy.path.abspath(obj.data.filepath))
-    src = stored[modality]
+    src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath))[modality]
     name = modality + DENOISED_SUFFIX
-    stored[name] = type(src)(values, src.affine, src.modality, src.units, src.background, src.empty_below,
-                             {"denoised_by": method, "noise_sd": float(noise_sd), "denoised_of": modality})
-    vdb.write_vdb(vdb_out, list(stored.values()), study.sample_offset_voxels(), list(stored))
-    obj.data.filepath = vdb_out
+    vdb_out = add_grids(obj, {name: type(src)(values, src.affine, src.modality, src.units, src.background, src.empty_below,
+                                    {"denoised_by": method, "noise_sd": float(noise_sd), "denoised_of": modality})},
+              vdb_out)
     return {"vdb": vdb_out, "grid": name, "method": method, "modality": modality,
             "noise_sd": round(float(noise_sd), 4), "seconds": round(seconds, 2)}
 

@@ -81,6 +81,28 @@ class PETCT_LHRegionProps(bpy.types.PropertyGroup):
         return LHRegionTF(self.fl_lo, self.fl_hi, self.fh_lo, self.fh_hi, tuple(self.colour), self.opacity)
 
 
+def _segment_changed(self, context):
+    from .segmentation import sync_segment
+    sync_segment(self)
+
+
+class PETCT_SegmentProps(bpy.types.PropertyGroup):
+    """One segment of the study (issue 16): its mask grid in the study's VDB, its surface
+    mesh and its measurements. `name` is the segment's name from its file."""
+    grid: StringProperty(name="Grid", description="The mask grid in the study's VDB (seg_1, seg_2, ...)")
+    source: StringProperty(name="Source", description="RTSTRUCT, SEG or label map")
+    label: IntProperty(name="Label", description="Label value, segment number or ROI number in its file")
+    show: BoolProperty(name="Show", default=True, update=_segment_changed, description="Show the segment's surface")
+    colour: FloatVectorProperty(name="Colour", size=3, subtype="COLOR", min=0.0, max=1.0, default=(0.1, 0.9, 0.2),
+                                update=_segment_changed)
+    opacity: FloatProperty(name="Opacity", min=0.0, max=1.0, default=1.0, update=_segment_changed,
+                           description="Opacity of the segment's surface")
+    volume_ml: FloatProperty(name="Volume (ml)", default=0.0, description="Mask volume at its own lattice")
+    mesh: PointerProperty(name="Surface", type=bpy.types.Object, description="The segment's surface mesh object")
+    measurements: StringProperty(name="Measurements", default="",
+                                 description="The last VOI measurements (JSON record, core/voi.py)")
+
+
 class PETCT_StudyProps(bpy.types.PropertyGroup):
     is_study: BoolProperty(name="Is Study", default=False)
     ct: PointerProperty(type=PETCT_ModalityProps)
@@ -128,6 +150,14 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     lh_regions: CollectionProperty(type=PETCT_LHRegionProps)
     lh_active_region: IntProperty(name="Active Region", default=0)
 
+    # Segments and their measurements (issue 16).
+    segments: CollectionProperty(type=PETCT_SegmentProps)
+    active_segment: IntProperty(name="Active Segment", default=0)
+    mtv_suv: FloatProperty(name="MTV SUV", min=0.0, default=2.5,
+                           description="Metabolic tumour volume: voxels at or above this SUV")
+    mtv_percent: FloatProperty(name="MTV % of SUVmax", min=0.0, max=100.0, default=41.0,
+                               description="Metabolic tumour volume: voxels at or above this share of SUVmax")
+
     def lh_active(self) -> bool:
         """The classified modality is drawn by its LH regions (switched on, and there are some)."""
         return self.lh_enabled and len(self.lh_regions) > 0
@@ -147,7 +177,7 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
         self.fusion_ratio, self.unit_distance_mm = p.ratio, p.unit_distance_mm
 
 
-CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_StudyProps)
+CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_SegmentProps, PETCT_StudyProps)
 
 
 def register_props():

@@ -1,4 +1,5 @@
 """Register and unregister every class, property, handler and CLI command; leave nothing behind."""
+import os
 import sys
 
 import bpy
@@ -24,6 +25,8 @@ def register():
         bpy.app.handlers.load_post.append(_on_load)
     if _on_save not in bpy.app.handlers.save_pre:
         bpy.app.handlers.save_pre.append(_on_save)
+    if _after_save not in bpy.app.handlers.save_post:
+        bpy.app.handlers.save_post.append(_after_save)
     bpy.types.TOPBAR_MT_file_import.append(_import_menu_entry)
     register_cli = getattr(bpy.utils, "register_cli_command", None)
     if register_cli is not None:
@@ -41,6 +44,8 @@ def unregister():
         bpy.app.handlers.load_post.remove(_on_load)
     if _on_save in bpy.app.handlers.save_pre:
         bpy.app.handlers.save_pre.remove(_on_save)
+    if _after_save in bpy.app.handlers.save_post:
+        bpy.app.handlers.save_post.remove(_after_save)
     preview.unregister()
     from .histogram_ui import clear_cache
     clear_cache()
@@ -60,7 +65,8 @@ def _on_load(_filepath=None):
     of its material or drivers; rebuild them from the study's own properties (the single
     source of truth) and say so once. Then make the viewport show the preview."""
     from ..nodes.material import build_study_material, material_is_intact
-    from .study import sync_viewport_display
+    from .study import note_session_vdbs, sync_viewport_display
+    note_session_vdbs()
     for obj in bpy.data.objects:
         if obj.type != "VOLUME" or not obj.petct.is_study:
             continue
@@ -77,3 +83,12 @@ def _on_save(filepath=None, *_args):
     """A study imported into an unsaved file keeps its VDB when the file is saved."""
     from .study import relocate_vdbs
     relocate_vdbs(filepath if isinstance(filepath, str) and filepath else bpy.data.filepath)
+
+
+@persistent
+def _after_save(filepath=None, *_args):
+    """Older versions of a study's VDB that the saved file no longer reads are removed."""
+    from .study import prune_vdb_versions
+    path = filepath if isinstance(filepath, str) and filepath else bpy.data.filepath
+    if path and not os.path.basename(path).startswith("."):   # not save_blend's temporary name
+        prune_vdb_versions(path)

@@ -6,6 +6,7 @@ this module puts them into a scene and drives Blender's engines.
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 
 import bpy
@@ -46,8 +47,72 @@ def ensure_vdb_convention(obj):
         raise InputError(f"the study's VDB file is missing: {path}")
     if vdb.file_sample_offset(path) != sample_offset_voxels():
         vdb.rewrite_sample_offset(path, sample_offset_voxels())
-        obj.data.filepath = obj.data.filepath  # reload the grids
-        obj.data.grids.load()
+        reload_volume(obj, obj.data.filepath)
+
+
+_session_vdbs: set = set()   # every VDB path a Volume was pointed at in this session
+
+
+def note_session_vdbs():
+    """Record the VDB paths of the open file's volumes (after a file is opened)."""
+    for v in bpy.data.volumes:
+        if v.filepath:
+            _session_vdbs.add(os.path.normcase(os.path.abspath(bpy.path.abspath(v.filepath))))
+
+
+def read_this_session(vdb_path: str) -> bool:
+    return os.path.normcase(os.path.abspath(vdb_path)) in _session_vdbs
+
+
+def reload_volume(obj, vdb_path: str):
+    """Point the study's Volume at vdb_path (a file this session has not read: see
+    fresh_vdb_path), load its grids and re-evaluate what depends on them."""
+    obj.data.filepath = vdb_path
+    _session_vdbs.add(os.path.normcase(os.path.abspath(vdb_path)))
+    obj.data.grids.load()
+    # The objects reading the data, and the segment surfaces meshed from it: a new file
+    # tags none of them by itself.
+    for other in bpy.data.objects:
+        if other.data == obj.data:
+            other.update_tag()
+    for item in obj.petct.segments:
+        if item.mesh is not None:
+            item.mesh.update_tag()
+
+
+VERSION_SUFFIX = r"\.petct-v\d+"
+
+
+def fresh_vdb_path(vdb_path: str) -> str:
+    """Where a study's rewritten VDB goes when it replaces the file the study reads. Blender
+    keeps the grid list of a path for the whole session (its volume file cache is keyed by
+    path and never forgets one), so grids added to a file rewritten in place would stay
+    invisible (a new mask would mesh as nothing) until Blender restarts: the new version is
+    written beside it as <stem>.petct-v2.vdb, -v3, ... and the old one removed once the
+    .blend no longer needs it (prune_vdb_versions)."""
+    stem, ext = os.path.splitext(os.path.abspath(vdb_path))
+    base = re.sub(VERSION_SUFFIX + "$", "", stem)
+    used = {os.path.normcase(bpy.path.abspath(v.filepath)) for v in bpy.data.volumes if v.filepath}
+    n = 2
+    while os.path.exists(f"{base}.petct-v{n}{ext}") or os.path.normcase(f"{base}.petct-v{n}{ext}") in used:
+        n += 1
+    return f"{base}.petct-v{n}{ext}"
+
+
+def prune_vdb_versions(blend_path: str):
+    """After a save: the study VDBs beside the .blend that are ours, named after it
+    (<stem>.vdb, <stem>.petct-vN.vdb) and read by no volume of this file any more are removed
+    (older versions left by fresh_vdb_path)."""
+    if not blend_path:
+        return
+    folder = os.path.dirname(os.path.abspath(blend_path))
+    stem = os.path.splitext(os.path.basename(blend_path))[0]
+    pattern = re.compile(re.escape(stem) + f"({VERSION_SUFFIX})?" + r"\.vdb")
+    used = {os.path.normcase(os.path.abspath(bpy.path.abspath(v.filepath))) for v in bpy.data.volumes if v.filepath}
+    for name in os.listdir(folder):
+        path = os.path.join(folder, name)
+        if pattern.fullmatch(name) and os.path.normcase(path) not in used and vdb.is_project_vdb(path):
+            os.remove(path)
 
 
 def is_study(obj) -> bool:
@@ -76,6 +141,7 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     vdb.write_vdb(vdb_path, grids, sample_offset_voxels())
     vol = bpy.data.volumes.new(name)
     vol.filepath = vdb_path
+    _session_vdbs.add(os.path.normcase(os.path.abspath(vdb_path)))
     obj = bpy.data.objects.new(name, vol)
     obj.scale = (1.0 / vdb.VDB_UNITS_PER_M,) * 3  # grids are in mm, the world in metres
     vol.render.space = "WORLD"  # extinction and emission per metre (SPEC 6), not per mm
@@ -451,3 +517,13 @@ def save_blend(path: str):
                 raise OSError(str(e).strip().splitlines()[-1]) from None
         if "FINISHED" not in result:
             raise OSError("Blender did not save the file")
+    # Volumes evaluated while their new relative path had no .blend to be relative to
+    # (an unsaved scene) hold "file not found" until told again: read them anew, now
+    # that the path resolves.
+    for vol in bpy.data.volumes:
+        if vol.filepath.startswith("//"):
+            vol.filepath = vol.filepath
+    for obj in bpy.data.objects:
+        if obj.type == "VOLUME":
+            obj.update_tag()
+    prune_vdb_versions(path)

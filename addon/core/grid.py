@@ -14,8 +14,9 @@ import numpy as np
 # inactive background of the sparse VDB grid. CT: air is -1000 HU with noise of a few
 # tens of HU; -975 lies below every tissue, lung parenchyma included (emphysema starts
 # at -950). PET: SUVbw below 0.05 is far below blood pool (~1.5) and any clinical threshold.
-DEFAULT_EMPTY_BELOW = {"CT": -975.0, "PT": 0.05}
-DEFAULT_BACKGROUND = {"CT": -1000.0, "PT": 0.0}
+# SEG: a segmentation's labels or fractions (core/segments.py); 0 is outside.
+DEFAULT_EMPTY_BELOW = {"CT": -975.0, "PT": 0.05, "SEG": 1e-6}
+DEFAULT_BACKGROUND = {"CT": -1000.0, "PT": 0.0, "SEG": 0.0}
 
 
 @dataclass

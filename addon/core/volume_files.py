@@ -14,7 +14,7 @@ from .errors import InputError
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
 
 RAS_TO_LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
-UNITS = {"CT": "HU", "PT": "SUVbw"}
+UNITS = {"CT": "HU", "PT": "SUVbw", "SEG": "label"}
 
 
 def _grid(values, affine_mm_lps, modality, meta) -> Grid:

@@ -1,0 +1,169 @@
+"""Segments in Blender (issue 16): mask grids in the study's VDB, surface meshes by Blender's
+own Volume to Mesh, the `import --seg`, `segment` and `stats` commands, and bad input that
+leaves the study as it was."""
+import csv
+import hashlib
+import json
+import os
+
+import numpy as np
+import pytest
+
+from conftest import run_python, shared_data_path
+
+IBSI = "ibsi_sts001_petct_mr"
+
+
+def digest(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def segmented(blender, tmp_path_factory):
+    """The IBSI CT + PET with the CT's RTSTRUCT imported through the user's path, then the
+    PET's NIfTI mask added with `segment`."""
+    from petct_fusion.addon import commands
+    root = shared_data_path(IBSI)
+    folder = tmp_path_factory.mktemp("segmented")
+    blend = str(folder / "study.blend")
+    commands.import_study(os.path.join(root, "dicom", "CT", "image"), os.path.join(root, "dicom", "PET", "image"),
+                          blend, log=lambda m: None,
+                          seg_paths=[os.path.join(root, "dicom", "CT", "mask", "RS.dcm")])
+    commands.segment_study(blend, [os.path.join(root, "nifti", "PET_mask.nii.gz")], log=lambda m: None)
+    return blend, root
+
+
+def surface(bpy, mesh_obj):
+    """World-space triangles of the evaluated surface."""
+    dg = bpy.context.evaluated_depsgraph_get()
+    ev = mesh_obj.evaluated_get(dg)
+    mesh = ev.to_mesh()
+    mesh.calc_loop_triangles()
+    m = np.array(ev.matrix_world)
+    co = np.array([v.co[:] for v in mesh.vertices])
+    co = co @ m[:3, :3].T + m[:3, 3]
+    tris = co[np.array([t.vertices[:] for t in mesh.loop_triangles])]
+    ev.to_mesh_clear()
+    return tris
+
+
+def enclosed_ml(tris):
+    return abs(np.einsum("ij,ij->i", tris[:, 0], np.cross(tris[:, 1], tris[:, 2])).sum()) / 6 * 1e6
+
+
+def test_segments_become_grids_items_and_surfaces(segmented, blender):
+    from petct_fusion.addon import commands, segmentation, study
+    from petct_fusion.addon.core import segments
+    blend, _ = segmented
+    scene = commands.open_blend(blend)
+    obj = study.find_study(scene)
+    items = obj.petct.segments
+    assert [(i.name, i.grid, i.source) for i in items] == [("GTV_Mass_CT", "seg_1", "RTSTRUCT"),
+                                                           ("PET_mask", "seg_2", "label map")]
+    grids = segmentation.patient_grids(obj)
+    assert {"ct", "pet", "seg_1", "seg_2"} <= set(grids)
+    obj.data.grids.load()
+    blender.context.view_layer.update()
+    for item in items:
+        mask = grids[item.grid]
+        tris = surface(blender, item.mesh)
+        assert len(tris) > 500
+        # The smoothed surface encloses the mask's volume (within 3%) around its centroid.
+        assert enclosed_ml(tris) == pytest.approx(item.volume_ml, rel=0.03)
+        centre_mm = tris.reshape(-1, 3).mean(axis=0) * 1e3
+        assert np.linalg.norm(centre_mm - segments.centroid_mm(mask)) < 3.0
+        assert item.mesh.parent is obj and item.mesh.data.materials[0] is not None
+
+
+def test_show_colour_and_opacity_reach_the_surface(segmented, blender):
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(segmented[0])
+    item = study.find_study(scene).petct.segments[0]
+    item.colour = (0.9, 0.1, 0.3)
+    item.opacity = 0.4
+    item.show = False
+    bsdf = next(n for n in item.mesh.data.materials[0].node_tree.nodes if n.type == "BSDF_PRINCIPLED")
+    assert tuple(bsdf.inputs["Base Color"].default_value)[:3] == pytest.approx((0.9, 0.1, 0.3))
+    assert bsdf.inputs["Alpha"].default_value == pytest.approx(0.4)
+    assert item.mesh.hide_render and item.mesh.hide_viewport
+
+
+def test_stats_command_writes_json_and_csv(segmented, tmp_path):
+    blend, _ = segmented
+    out_json = tmp_path / "stats.json"
+    r = run_python(["-m", "petct_fusion", "stats", blend, "--out", str(out_json)])
+    assert r.returncode == 0, r.stderr
+    record = json.loads(r.stdout)
+    by_name = {s["segment"]: s for s in record["segments"]}
+    assert set(by_name) == {"GTV_Mass_CT", "PET_mask"}
+    gtv = by_name["PET_mask"]
+    # The PET as stored (DICOM int16 with a slope, SUVbw from its Units GML); SUVmax of the GTV.
+    assert gtv["suv_max"] == pytest.approx(7.9107, abs=2e-3)
+    assert gtv["pet_voxels"] == 5095 and gtv["suv_rule"].startswith("Units GML")
+    assert gtv["suv_peak"] <= gtv["suv_max"]
+    assert 2.5 * gtv["mtv_abs_ml"] <= gtv["tlg_abs"] <= gtv["suv_max"] * gtv["mtv_abs_ml"]
+    assert json.loads(out_json.read_text())["segments"] == record["segments"]
+    out_csv = tmp_path / "gtv.csv"
+    r = run_python(["-m", "petct_fusion", "stats", blend, "--segment", "GTV_Mass_CT", "--mtv-suv", "3",
+                    "--out", str(out_csv)])
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(out_csv.open()))
+    assert [row["segment"] for row in rows] == ["GTV_Mass_CT"]
+    assert float(rows[0]["mtv_abs_threshold_suv"]) == 3.0
+    r = run_python(["-m", "petct_fusion", "stats", blend, "--segment", "nope"])
+    assert r.returncode == 1 and "no segment named nope" in r.stderr
+
+
+@pytest.mark.parametrize("case", ["frame", "not_a_seg", "outside"])
+def test_bad_segmentation_leaves_the_study_untouched(segmented, tmp_path, case):
+    """A wrong frame of reference, a file that is no segmentation, labels outside the image:
+    one clear line, exit 1, the .blend and its VDB byte for byte as they were, nothing added."""
+    import nibabel as nib
+    import pydicom
+    blend, root = segmented
+    folder = os.path.dirname(blend)
+
+    def state():
+        return {name: digest(os.path.join(folder, name)) for name in sorted(os.listdir(folder))}
+    before = state()
+    if case == "frame":
+        ds = pydicom.dcmread(os.path.join(root, "dicom", "CT", "mask", "RS.dcm"))
+        ds.ReferencedFrameOfReferenceSequence[0].FrameOfReferenceUID = "1.2.3.4.5"
+        bad = str(tmp_path / "rs.dcm")
+        ds.save_as(bad)
+        expect = "FrameOfReferenceUID"
+    elif case == "not_a_seg":
+        bad = os.path.join(root, "dicom", "CT", "image", sorted(os.listdir(os.path.join(root, "dicom", "CT", "image")))[0])
+        expect = "not RTSTRUCT or SEG"
+    else:
+        far = np.eye(4)
+        far[:3, 3] = 4000.0
+        bad = str(tmp_path / "far.nii.gz")
+        nib.save(nib.Nifti1Image(np.ones((3, 3, 3), np.uint8), far), bad)
+        expect = "outside the image"
+    r = run_python(["-m", "petct_fusion", "segment", blend, "--add", bad])
+    assert r.returncode == 1 and expect in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert state() == before
+
+
+def test_eevee_shows_the_surface_in_its_colour(segmented, blender):
+    """The surface composites with the fused volume in EEVEE: with it shown, the GTV's pixels
+    turn to its colour; hidden, the image is the volume's alone."""
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(segmented[0])
+    obj = study.find_study(scene)
+    for item in obj.petct.segments:
+        item.show = False
+    hidden, _ = commands.render_image(scene, "eevee", (64, 64), 4)
+    item = obj.petct.segments[0]
+    item.show, item.colour = True, (0.0, 1.0, 0.0)
+    shown, _ = commands.render_image(scene, "eevee", (64, 64), 4)
+    changed = np.abs(shown - hidden).sum(axis=2) > 0.05
+    assert changed.mean() > 0.02
+    # Where the surface shows, green rises (its own glow: the study's world is black) under
+    # the uptake in front of it, which stays (the surface sits inside the volume, not on it).
+    rise = shown[changed] - hidden[changed]
+    assert rise[:, 1].mean() > 0.03 and (rise[:, 1] > 0).mean() > 0.5
+    assert shown[changed][:, 0].mean() > 0.1
