@@ -65,6 +65,11 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--mtv-suv", type=float, help="MTV threshold in SUV (default: the study's, 2.5)")
     t.add_argument("--mtv-percent", type=float, help="MTV threshold in percent of SUVmax (default: the study's, 41)")
     t.add_argument("--out", help="write the records to this .json or .csv as well")
+    o = sub.add_parser("probe", help="HU and SUV under one pixel of the camera's image (first visible, SUV max)")
+    o.add_argument("blend", help="the study .blend")
+    o.add_argument("--pixel", nargs=2, type=int, required=True, metavar=("X", "Y"),
+                   help="the pixel, from the image's top left")
+    _size(o)
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
     r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
@@ -152,6 +157,8 @@ def run(args) -> dict:
         return commands.segment_study(args.blend, args.add, args.out, args.allow_outside_data, log=_stderr_line)
     if args.command == "stats":
         return commands.stats_file(args.blend, args.out, args.segment, args.mtv_suv, args.mtv_percent)
+    if args.command == "probe":
+        return commands.probe_file(args.blend, args.pixel[0], args.pixel[1], tuple(args.size) if args.size else None)
     if args.command == "classify":
         return commands.classify_study(args.blend, args.out, args.method, args.modality, args.depth_groups)
     if args.command == "denoise":

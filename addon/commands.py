@@ -459,6 +459,19 @@ def write_stats(records: list[dict], path: str):
     safe_write.write_bytes(path, buffer.getvalue().encode("utf-8"), "CSV")
 
 
+def probe_file(blend: str, x: int, y: int, size=None) -> dict:
+    """HU and SUV under pixel (x, y) (from the top left) of the study's camera image at
+    `size` (default: the scene's resolution); see core/probe.py."""
+    from . import segmentation
+    scene = open_blend(blend)
+    obj = study.find_study(scene)
+    bpy.context.view_layer.update()
+    camera = study.camera_model(scene, size=size)
+    record = segmentation.ProbeScene(obj).pixel(camera, int(x), int(y))
+    return {"blend": os.path.abspath(blend), "pixel": [int(x), int(y)], "size": [camera.width, camera.height],
+            **record}
+
+
 DENOISED_SUFFIX = "_denoised"
 
 

@@ -188,6 +188,84 @@ class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
         _draw_image(layout, bpy.data.images.get(props.id_data.get("petct_lh_image", "")))
 
 
+def _measure_lines(r: dict) -> list:
+    """A segment's measurement record (core/voi.py) as (label, value) rows for the panel."""
+    rows = []
+
+    def add(label, keys, fmt):
+        if all(k in r for k in keys):
+            rows.append((label, fmt.format(*(r[k] for k in keys))))
+    add("SUVmax", ("suv_max",), "{:.2f}")
+    add("SUVpeak (1 cm³)", ("suv_peak",), "{:.2f}")
+    add("SUVmean ± SD", ("suv_mean", "suv_sd"), "{:.2f} ± {:.2f}")
+    for kind in ("abs", "rel"):
+        if f"mtv_{kind}_ml" in r:
+            add(f"MTV ≥ SUV {r[f'mtv_{kind}_threshold_suv']:.2f}", (f"mtv_{kind}_ml",), "{:.2f} ml")
+            add(f"TLG ({kind})", (f"tlg_{kind}",), "{:.1f}")
+    add("HU mean (min..max)", ("hu_mean", "hu_min", "hu_max"), "{:.0f} ({:.0f}..{:.0f})")
+    add("Volume", ("volume_ml",), "{:.2f} ml")
+    return rows
+
+
+class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
+    bl_label = "Segments and Measurements"
+    bl_idname = "PETCT_PT_segments"
+
+    def draw(self, context):
+        from .segmentation import stored_record
+        props = _study(context).petct
+        layout = self.layout
+        row = layout.row(align=True)
+        row.operator("petct.add_segmentation", icon="ADD")
+        row.operator("petct.probe", icon="EYEDROPPER")
+        if not len(props.segments):
+            layout.label(text="No segments: add an RTSTRUCT, SEG or label map")
+            return
+        row = layout.row()
+        row.template_list("PETCT_UL_segments", "", props, "segments", props, "active_segment", rows=3)
+        col = row.column(align=True)
+        col.operator("petct.remove_segment", icon="REMOVE", text="")
+        if not 0 <= props.active_segment < len(props.segments):
+            return
+        item = props.segments[props.active_segment]
+        row = layout.row(align=True)
+        row.prop(item, "colour", text="")
+        row.prop(item, "opacity", slider=True)
+        layout.label(text=f"{item.source}, {item.volume_ml:.2f} ml")
+        col = layout.column(align=True)
+        col.use_property_split = True
+        col.prop(props, "mtv_suv")
+        col.prop(props, "mtv_percent")
+        layout.operator("petct.measure_segments", icon="FILE_REFRESH")
+        record = stored_record(item)
+        if not record:
+            return
+        box = layout.box()
+        grid = box.grid_flow(columns=2, even_columns=False, align=True)
+        for label, value in _measure_lines(record):
+            grid.label(text=label)
+            grid.label(text=value)
+        if record.get("pet_note"):
+            box.label(text=record["pet_note"], icon="INFO")
+        # What the numbers rest on (issue 16, item 5): the SUV factor, its rule, the VOI rules.
+        col = layout.column(align=True)
+        factor = record.get("suv_factor")
+        col.label(text=f"SUV factor: {factor:.6g}" if isinstance(factor, (int, float)) else "SUV factor: as stored",
+                  icon="INFO")
+        for line in _wrap(str(record.get("suv_rule", "")), 44) + _wrap(str(record.get("rules", "")), 44):
+            col.label(text=line)
+
+
+class PETCT_UL_segments(bpy.types.UIList):
+    """One row per segment: shown or hidden, its colour and name."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_property, index=0):
+        row = layout.row(align=True)
+        row.prop(item, "show", text="", icon="HIDE_OFF" if item.show else "HIDE_ON", emboss=False)
+        row.prop(item, "colour", text="")
+        row.label(text=item.name)
+
+
 class PETCT_PT_render(_StudySubPanel, bpy.types.Panel):
     bl_label = "Render and Animate"
     bl_idname = "PETCT_PT_render"
@@ -209,5 +287,6 @@ class PETCT_UL_lh_regions(bpy.types.UIList):
         row.prop(item, "opacity", text="", slider=True)
 
 
-PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_PT_study, PETCT_PT_ct, PETCT_PT_pet, PETCT_PT_fusion,
-                 PETCT_PT_preview, PETCT_PT_classification, PETCT_PT_render)
+PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_UL_segments, PETCT_PT_study, PETCT_PT_ct, PETCT_PT_pet,
+                 PETCT_PT_fusion, PETCT_PT_preview, PETCT_PT_classification, PETCT_PT_segments,
+                 PETCT_PT_render)

@@ -182,7 +182,10 @@ CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_SegmentProps, PETCT_S
 
 def register_props():
     bpy.types.Object.petct = PointerProperty(type=PETCT_StudyProps)
+    # The viewport probe's last reading (JSON, operators/segments.py): for scripts to read.
+    bpy.types.WindowManager.petct_probe = StringProperty(name="Probe", default="")
 
 
 def unregister_props():
+    del bpy.types.WindowManager.petct_probe
     del bpy.types.Object.petct

@@ -227,3 +227,45 @@ def mask_world_box(obj, item) -> tuple[np.ndarray, np.ndarray]:
     to_world = np.array(obj.matrix_world) @ np.diag([vdb.VDB_UNITS_PER_M] * 3 + [1.0])
     pts = g.corners_world() @ to_world[:3, :3].T + to_world[:3, 3]
     return pts.min(axis=0), pts.max(axis=0)
+
+
+class ProbeScene:
+    """A study's grids in world space, read once, for probing ray after ray (the viewport
+    probe calls it on every mouse move)."""
+
+    def __init__(self, obj):
+        from . import study
+        grids = study.study_grids(obj)
+        self.ct, self.pet = grids.get("ct"), grids.get("pet")
+        names = {i.grid: i.name for i in obj.petct.segments}
+        self.masks = {names.get(k, k): g for k, g in grids.items() if core_segments.is_mask(g)}
+        self.params = obj.petct.to_params()
+        self.clip = study.clip_of(obj)
+
+    def ray(self, origin_m, direction, near=0.0, far=np.inf) -> dict:
+        from .core import probe
+        return probe.probe_ray(origin_m, direction, self.ct, self.pet, self.params, near, far, self.masks,
+                               self.clip)
+
+    def pixel(self, camera, x: int, y: int) -> dict:
+        from .core import probe
+        try:
+            return probe.probe_pixel(camera, x, y, self.ct, self.pet, self.params, self.masks, self.clip)
+        except ValueError as e:
+            raise InputError(str(e)) from None
+
+
+def probe_text(record: dict) -> str:
+    """One line for the viewport header: the first visible sample and the ray's SUV maximum."""
+    if not record.get("hit"):
+        return "PET/CT probe: no study under the cursor"
+    parts = []
+    for key, label in (("first_visible", "Visible"), ("max_suv", "Max SUV")):
+        p = record.get(key)
+        if p is None:
+            continue
+        values = [f"{p['hu']:.0f} HU" if "hu" in p and np.isfinite(p["hu"]) else "",
+                  f"SUVbw {p['suv']:.2f}" if "suv" in p and np.isfinite(p["suv"]) else ""]
+        where = f" in {', '.join(p['segments'])}" if p["segments"] else ""
+        parts.append(f"{label}: {' '.join(v for v in values if v)}{where}")
+    return "PET/CT probe - " + "  |  ".join(parts) + "   (Esc / right-click: stop)"

@@ -375,3 +375,36 @@ def test_seg_from_another_frame_of_reference_is_refused(ibsi, tmp_path):
     other = Grid(pet.values, pet.affine, "PT", "SUVbw", 0.0, 0.05, {"frame_of_reference_hash": "0123456789ab"})
     with pytest.raises(InputError, match="FrameOfReferenceUID"):
         segments.load_segmentation(path, other)
+
+
+# --- the value probe ------------------------------------------------------------------------
+
+def test_probe_reports_the_first_visible_sample_and_the_suv_maximum():
+    """Along one ray through a CT cube (400 HU, made visible by its spike) and a PET line whose
+    hottest voxel sits behind the cube's front face: both points at the right depth and values."""
+    from conftest import front_ortho_camera
+    from petct_fusion.addon.core import probe
+    from petct_fusion.addon.core.presets import default_params
+    ct_values = np.full((40, 40, 40), -1000.0, np.float32)
+    ct_values[10:30, 10:30, 10:30] = 400.0
+    ct = Grid(ct_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "CT", "HU", -1000.0, -975.0)
+    pet_values = np.zeros((20, 20, 20), np.float32)
+    pet_values[10, 8:16, 10] = np.linspace(1.0, 3.0, 8)          # y = -8 to 20 mm, inside the cube
+    pet_values[10, 12, 10] = 9.0
+    pet = Grid(pet_values, scaled_affine((4.0, 4.0, 4.0), (-40.0, -40.0, -40.0)), "PT", "SUVbw", 0.0, 0.05)
+    params = default_params()
+    params.ct.spike.centre, params.ct.spike.left_width, params.ct.spike.right_width = 400.0, 50.0, 50.0
+    params.ct.spike.alpha_max = 0.5
+    cam = front_ortho_camera(33, 33, 0.1)          # looks along +y (anterior to posterior)
+    scene_masks = {"line": Grid((pet_values > 0).astype(np.float32), pet.affine, "SEG", "fraction", 0.0, 1e-6)}
+    record = probe.probe_pixel(cam, 16, 16, ct, pet, params, masks=scene_masks)
+    first, hottest = record["first_visible"], record["max_suv"]
+    # The cube's front face (voxel centres y = -20 mm, trilinear edge half a voxel before).
+    assert -23.0 < first["position_mm"][1] < -19.0 and first["hu"] > 0
+    # Sampled at the reference's quarter-voxel steps, trilinear: the peak within one step of 9.
+    assert 8.0 < hottest["suv"] <= 9.0
+    assert hottest["position_mm"][1] == pytest.approx(8.0, abs=0.5)      # voxel 12 of the PET: -40 + 48 mm
+    assert hottest["segments"] == ["line"] and first["segments"] == []
+    assert probe.probe_pixel(cam, 0, 0, ct, pet, params) == {"hit": False}   # 50 mm off: beside both grids
+    with pytest.raises(ValueError, match="outside"):
+        probe.probe_pixel(cam, 40, 0, ct, pet, params)

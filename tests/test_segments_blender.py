@@ -167,3 +167,50 @@ def test_eevee_shows_the_surface_in_its_colour(segmented, blender):
     rise = shown[changed] - hidden[changed]
     assert rise[:, 1].mean() > 0.03 and (rise[:, 1] > 0).mean() > 0.5
     assert shown[changed][:, 0].mean() > 0.1
+
+
+def test_the_operator_adds_what_the_command_adds(segmented, blender, tmp_path):
+    """petct.add_segmentation (the panel's button) and `segment --add` give the same segment:
+    name, mask voxels, volume, and measurements stored for the panel."""
+    from petct_fusion.addon import commands, segmentation, study
+    blend, root = segmented
+    path = os.path.join(root, "dicom", "PET", "mask", "RS.dcm")
+    import shutil
+    work = tmp_path / "op"
+    shutil.copytree(os.path.dirname(blend), work)
+    scene = commands.open_blend(str(work / os.path.basename(blend)))
+    obj = study.find_study(scene)
+    blender.context.view_layer.objects.active = obj
+    assert blender.ops.petct.add_segmentation(filepath=path) == {"FINISHED"}
+    by_operator = obj.petct.segments[-1]
+    grid_op = segmentation.patient_grids(obj)[by_operator.grid]
+    assert json.loads(by_operator.measurements)["segment"] == "GTV_Mass_PET"
+    operator_item = (by_operator.name, by_operator.volume_ml)
+    record = commands.segment_study(blend, [path], out_blend=str(tmp_path / "cli.blend"), log=lambda m: None)
+    scene = commands.open_blend(record["blend"])
+    obj = study.find_study(scene)
+    by_command = obj.petct.segments[-1]
+    grid_cli = segmentation.patient_grids(obj)[by_command.grid]
+    assert operator_item == (by_command.name, by_command.volume_ml)
+    assert np.array_equal(grid_op.values, grid_cli.values) and np.allclose(grid_op.affine, grid_cli.affine)
+
+
+def test_probe_command_reads_the_gtv_under_the_centre(segmented, blender):
+    """`probe --pixel` at the image centre: the ray's SUV maximum lies in both GTV masks, and the
+    same ray probed through ProbeScene (what the viewport probe calls) gives the same numbers."""
+    from petct_fusion.addon import commands, segmentation, study
+    blend, _ = segmented
+    r = run_python(["-m", "petct_fusion", "probe", blend, "--pixel", "32", "32", "--size", "64", "64"])
+    assert r.returncode == 0, r.stderr
+    record = json.loads(r.stdout)
+    assert record["hit"] and set(record["max_suv"]["segments"]) == {"GTV_Mass_CT", "PET_mask"}
+    assert 2.0 < record["max_suv"]["suv"] <= 7.92
+    scene = commands.open_blend(blend)
+    obj = study.find_study(scene)
+    blender.context.view_layer.update()
+    cam = study.camera_model(scene, size=(64, 64))
+    origins, dirs, near, far = cam.rays()
+    n = 32 * 64 + 32
+    again = segmentation.ProbeScene(obj).ray(origins[n], dirs[n], near[n], far[n])
+    assert again["max_suv"] == record["max_suv"] and again["first_visible"] == record["first_visible"]
+    assert "SUVbw" in segmentation.probe_text(again) and "HU" in segmentation.probe_text(again)

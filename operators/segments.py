@@ -1,0 +1,140 @@
+"""Segments in the UI: add a segmentation file, remove a segment, measure, and the value
+probe (a modal operator that shows HU and SUV under the cursor in the viewport header)."""
+import json
+
+import bpy
+from bpy.props import StringProperty
+from bpy_extras import view3d_utils
+
+from ..addon.core.errors import InputError
+from .common import StudyOperator
+
+
+class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
+    """Add the segments of an RTSTRUCT, DICOM SEG or NIfTI/NRRD label map to the study:
+    mask grids in its VDB, a surface each, measured"""
+    bl_idname = "petct.add_segmentation"
+    bl_label = "Add Segmentation"
+    bl_options = {"REGISTER", "UNDO"}
+
+    filepath: StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
+    filter_glob: StringProperty(default="*.dcm;*.nii;*.nii.gz;*.nrrd;*.nhdr;*", options={"HIDDEN"})
+
+    def invoke(self, context, event):
+        context.window_manager.fileselect_add(self)
+        return {"RUNNING_MODAL"}
+
+    def execute(self, context):
+        from ..addon import segmentation
+        obj = context.active_object
+        try:
+            segs, notes = segmentation.read_segments(obj, "ct", paths=[bpy.path.abspath(self.filepath)])
+            segmentation.add_segments(obj, segs, bpy.path.abspath(obj.data.filepath))
+            segmentation.measure(obj, [s.name for s in segs])
+        except (InputError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for line in notes:
+            self.report({"INFO"}, line)
+        self.report({"INFO"}, f"added {len(segs)} segment(s): {', '.join(s.name for s in segs)}")
+        return {"FINISHED"}
+
+
+class PETCT_OT_remove_segment(StudyOperator, bpy.types.Operator):
+    """Remove the active segment: its mask grid, its surface and its measurements"""
+    bl_idname = "petct.remove_segment"
+    bl_label = "Remove Segment"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        props = context.active_object.petct
+        return 0 <= props.active_segment < len(props.segments)
+
+    def execute(self, context):
+        from ..addon import segmentation
+        obj = context.active_object
+        try:
+            segmentation.remove_segment(obj, obj.petct.active_segment, bpy.path.abspath(obj.data.filepath))
+        except (InputError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
+class PETCT_OT_measure_segments(StudyOperator, bpy.types.Operator):
+    """Measure every segment: SUVmax, SUVmean, SUVpeak, MTV, TLG, HU and volume"""
+    bl_idname = "petct.measure_segments"
+    bl_label = "Measure"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        return super().poll(context) and len(context.active_object.petct.segments) > 0
+
+    def execute(self, context):
+        from ..addon import segmentation
+        try:
+            records = segmentation.measure(context.active_object)
+        except (InputError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"measured {len(records)} segment(s)")
+        return {"FINISHED"}
+
+
+class PETCT_OT_probe(bpy.types.Operator):
+    """Show HU and SUVbw under the cursor (the first visible sample and the SUV maximum
+    along the view ray) in the viewport header; Esc or right-click stops"""
+    bl_idname = "petct.probe"
+    bl_label = "Probe Values"
+
+    @classmethod
+    def poll(cls, context):
+        from ..addon.study import is_study
+        return context.area is not None and context.area.type == "VIEW_3D" and is_study(context.active_object)
+
+    def invoke(self, context, event):
+        from ..addon.segmentation import ProbeScene
+        try:
+            self._probe = ProbeScene(context.active_object)
+        except (InputError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self._obj_name = context.active_object.name
+        self._area = context.area
+        context.window_manager.modal_handler_add(self)
+        self._update(context, event)
+        return {"RUNNING_MODAL"}
+
+    def modal(self, context, event):
+        if event.type in {"ESC", "RIGHTMOUSE"} and event.value == "PRESS":
+            self._area.header_text_set(None)
+            return {"FINISHED"}
+        if event.type in {"MOUSEMOVE", "INBETWEEN_MOUSEMOVE"}:
+            self._update(context, event)
+        return {"PASS_THROUGH"}   # navigation keeps working while probing
+
+    def _update(self, context, event):
+        from ..addon.segmentation import probe_text
+        region = next((r for r in self._area.regions if r.type == "WINDOW"
+                       and r.x <= event.mouse_x < r.x + r.width and r.y <= event.mouse_y < r.y + r.height), None)
+        if region is None or region.data is None:
+            return
+        obj = bpy.data.objects.get(self._obj_name)
+        if obj is None:
+            return
+        self._probe.params = obj.petct.to_params()     # the TF as it is now
+        co = (event.mouse_x - region.x, event.mouse_y - region.y)
+        origin = view3d_utils.region_2d_to_origin_3d(region, region.data, co)
+        direction = view3d_utils.region_2d_to_vector_3d(region, region.data, co)
+        record = self._probe.ray(tuple(origin), tuple(direction))
+        record["region_xy"] = list(co)
+        context.window_manager.petct_probe = json.dumps(record)
+        self._area.header_text_set(probe_text(record))
+
+
+SEGMENT_OPERATORS = (PETCT_OT_add_segmentation, PETCT_OT_remove_segment, PETCT_OT_measure_segments,
+                     PETCT_OT_probe)
