@@ -241,10 +241,11 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
         if not record:
             return
         box = layout.box()
-        grid = box.grid_flow(columns=2, even_columns=False, align=True)
+        col = box.column(align=True)
         for label, value in _measure_lines(record):
-            grid.label(text=label)
-            grid.label(text=value)
+            split = col.split(factor=0.55, align=True)
+            split.label(text=label)
+            split.label(text=value)
         if record.get("pet_note"):
             box.label(text=record["pet_note"], icon="INFO")
         # What the numbers rest on (issue 16, item 5): the SUV factor, its rule, the VOI rules.

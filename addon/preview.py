@@ -567,7 +567,7 @@ def _draw_occluder_depth(occluders, view_projection):
 
 
 OCCLUDER_TYPES = ("MESH", "CURVE", "SURFACE", "META", "FONT")
-_occluder_cache: dict = {}   # object name -> (data name, batch)
+_occluder_cache: dict = {}   # object name -> ((data name, evaluated bounds), batch)
 
 
 def occluder_batches(context, studies) -> list:
@@ -584,11 +584,14 @@ def occluder_batches(context, studies) -> list:
     for obj in context.visible_objects:
         if obj.type not in OCCLUDER_TYPES or obj.name in names or obj.display_type in ("WIRE", "BOUNDS"):
             continue
-        data_name = obj.data.name if obj.data is not None else ""
+        evaluated = obj.evaluated_get(depsgraph)
+        # The data's name and the evaluated bounds: a modifier's output can change with no
+        # geometry update reported (a segment surface meshed once its mask grid has loaded).
+        signature = (obj.data.name if obj.data is not None else "",
+                     tuple(round(v, 7) for corner in evaluated.bound_box for v in corner))
         cached = _occluder_cache.get(obj.name)
-        if cached is None or cached[0] != data_name:
-            batch = _mesh_batch(obj.evaluated_get(depsgraph))
-            cached = _occluder_cache[obj.name] = (data_name, batch)
+        if cached is None or cached[0] != signature:
+            cached = _occluder_cache[obj.name] = (signature, _mesh_batch(evaluated))
         if cached[1] is not None:
             out.append((cached[1], np.array(obj.matrix_world)))
     return out

@@ -1,0 +1,125 @@
+"""Segments in the application (issue 16): the GTV's surface in the live viewport with the
+fused preview (shown and hidden), the Segments and Measurements panel drawn with its
+table, and the value probe: the modal operator started in the viewport, the mouse moved
+there with xdotool, its reading in the header and in the window manager, Esc ends it."""
+import json
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import bpy  # noqa: E402
+from bpy_extras import view3d_utils  # noqa: E402
+
+import driver as d  # noqa: E402
+
+S = {}
+
+
+def _segmentation():
+    return sys.modules[next(m for m in sys.modules if m.endswith("petct_fusion.addon.segmentation"))]
+
+
+def setup():
+    obj = d.study()
+    d.frame_study(obj)
+    obj.select_set(False)
+    d.plain_viewport("SOLID")
+    counts = d.RESULT.setdefault("panel_draws", {})
+    bpy.types.PETCT_PT_segments.append(lambda self, context: counts.__setitem__("segments", counts.get("segments", 0) + 1))
+    d.RESULT["segments"] = [{"name": i.name, "grid": i.grid, "mesh": i.mesh.name if i.mesh else None}
+                            for i in obj.petct.segments]
+    for item in obj.petct.segments:
+        item.colour = (0.0, 1.0, 0.0)
+    return 1.0
+
+
+def warm_up():
+    """The preview uploads its textures on its first draws: let it settle before a screenshot."""
+    d.redraw(3, "DRAW_WIN_SWAP")
+    return 1.5
+
+
+def surfaces():
+    d.screenshot("with_surface", redraws=3)
+    dg = bpy.context.evaluated_depsgraph_get()
+    counts = {}
+    for item in d.study().petct.segments:
+        ev = item.mesh.evaluated_get(dg)
+        counts[item.name] = len(ev.to_mesh().vertices)
+        ev.to_mesh_clear()
+    d.RESULT["surface_vertices"] = counts
+    for item in d.study().petct.segments:
+        item.show = False
+    return 0.5
+
+
+def hidden():
+    d.screenshot("without_surface", redraws=3)
+    for item in d.study().petct.segments:
+        item.show = True
+    return 0.3
+
+
+def sidebar():
+    _win, _area, _region, space = d.view3d()
+    space.show_region_ui = True
+    space.show_region_header = True
+    return 0.8
+
+
+def panel():
+    win, _area, ui = d.region_of("VIEW_3D", "UI")
+    ui.active_panel_category = "PET/CT"
+    with d.override():
+        d.RESULT["measure"] = sorted(bpy.ops.petct.measure_segments())
+    d.RESULT["record"] = json.loads(d.study().petct.segments[0].measurements or "{}")
+    d.xdotool("mousemove", *d.to_screen(ui, win, ui.width // 2, ui.height // 2))
+    return 0.5
+
+
+def scroll():
+    d.xdotool("click", "--repeat", "60", "--delay", "10", "5")
+    return 1.0
+
+
+def panel_shot():
+    d.screenshot("panel", redraws=2)
+    return 0.2
+
+
+def probe_start():
+    win, _area, region, _space = d.view3d()
+    S["centre"] = d.to_screen(region, win, region.width // 2, region.height // 2)
+    d.xdotool("mousemove", S["centre"][0] - 40, S["centre"][1])
+    with d.override():
+        d.RESULT["probe_invoke"] = sorted(bpy.ops.petct.probe("INVOKE_DEFAULT"))
+    return 0.5
+
+
+def probe_move():
+    d.RESULT["probe_modal"] = "PETCT_OT_probe" in d.modal_operators()
+    d.xdotool("mousemove", *S["centre"])
+    return 1.0
+
+
+def probe_read():
+    reading = json.loads(bpy.context.window_manager.petct_probe or "{}")
+    d.RESULT["probe"] = reading
+    # The same ray from the region coordinates the operator saw, probed again here.
+    _win, _area, region, _space = d.view3d()
+    co = reading.get("region_xy", [region.width // 2, region.height // 2])
+    origin = view3d_utils.region_2d_to_origin_3d(region, region.data, co)
+    direction = view3d_utils.region_2d_to_vector_3d(region, region.data, co)
+    d.RESULT["probe_again"] = _segmentation().ProbeScene(d.study()).ray(tuple(origin), tuple(direction))
+    d.RESULT["region_size"] = [region.width, region.height]
+    d.screenshot("probe_header", redraws=2)
+    d.xdotool("key", "Escape")
+    return 1.0
+
+
+def probe_end():
+    d.RESULT["probe_after_escape"] = "PETCT_OT_probe" in d.modal_operators()
+    return 0.2
+
+
+d.run([setup, warm_up, surfaces, hidden, sidebar, panel, scroll, panel_shot, probe_start, probe_move, probe_read, probe_end])
