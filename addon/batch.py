@@ -33,6 +33,8 @@ from .core.errors import InputError
 from .core.limits import printable
 
 DEFAULT_OUTPUTS = "still:preview"
+# The measurements the summary carries per segment (stats.csv has them all).
+SUMMARY_STATS = ("segment", "volume_ml", "suv_max", "suv_peak", "suv_mean", "mtv_abs_ml", "tlg_abs")
 STILL_ENGINES = ("preview", "eevee", "cycles", "reference")
 ANIMATION_KINDS = ("turntable", "fusion-sweep", "clip", "tf-sweep")
 DEFAULT_SIZE = (256, 256)
@@ -73,19 +75,30 @@ def read_manifest(path: str) -> list[dict]:
         for key in ("ct", "pet"):
             if row.get(key) and not os.path.isabs(row[key]):
                 row[key] = os.path.normpath(os.path.join(folder, row[key]))
+        row["segmentation"] = ";".join(p if os.path.isabs(p) else os.path.normpath(os.path.join(folder, p))
+                                       for p in seg_paths(row))
         row["outputs"] = row.get("outputs") or DEFAULT_OUTPUTS
-        parse_outputs(row["outputs"], sid)
+        if any(k == "stats" for k, _e, _n in parse_outputs(row["outputs"], sid)) and not row["segmentation"]:
+            raise InputError(f"manifest row {n} ({sid}): output stats needs a segmentation column")
         out.append(row)
     return out
 
 
+def seg_paths(row: dict) -> list[str]:
+    """The row's segmentation files (column `segmentation`, ';'-separated)."""
+    return [p.strip() for p in row.get("segmentation", "").split(";") if p.strip()]
+
+
 def parse_outputs(spec: str, sid: str = "") -> list[tuple[str, str, int]]:
-    """'still:preview;still:eevee;turntable:12' -> [('still', 'preview', 0), ('turntable', 'preview', 12)]
-    (an animation may name its engine: 'turntable:12:eevee')."""
+    """'still:preview;still:eevee;turntable:12;stats' -> [('still', 'preview', 0), ...,
+    ('turntable', 'preview', 12), ('stats', '', 0)] (an animation may name its engine:
+    'turntable:12:eevee'; stats measures the row's segmentation)."""
     out = []
     for item in [p.strip() for p in spec.replace(",", ";").split(";") if p.strip()]:
         parts = item.split(":")
-        if parts[0] == "still" and len(parts) == 2 and parts[1] in STILL_ENGINES:
+        if parts == ["stats"]:
+            out.append(("stats", "", 0))
+        elif parts[0] == "still" and len(parts) == 2 and parts[1] in STILL_ENGINES:
             out.append(("still", parts[1], 0))
         elif parts[0] in ANIMATION_KINDS and len(parts) in (2, 3) and parts[1].isdigit() and int(parts[1]) > 0:
             engine = parts[2] if len(parts) == 3 else "preview"
@@ -93,13 +106,13 @@ def parse_outputs(spec: str, sid: str = "") -> list[tuple[str, str, int]]:
                 raise InputError(f"{sid}: output {item!r}: unknown engine {engine}")
             out.append((parts[0], engine, int(parts[1])))
         else:
-            raise InputError(f"{sid}: output {item!r} is not still:<engine> or <kind>:<frames>[:<engine>]")
+            raise InputError(f"{sid}: output {item!r} is not still:<engine>, <kind>:<frames>[:<engine>] or stats")
     return out
 
 
 def row_key(row: dict) -> str:
     """What the study's import depends on (a changed row reruns its study only)."""
-    wanted = {k: row.get(k, "") for k in ("id", "ct", "pet", "preset", "size")}
+    wanted = {k: row.get(k, "") for k in ("id", "ct", "pet", "preset", "size", "segmentation")}
     return hashlib.sha256(json.dumps(wanted, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -187,7 +200,7 @@ def task_import(row: dict, study_dir: str) -> dict:
     _blender()
     from . import commands, study
     _opened.clear()   # the import replaces this worker's scene
-    commands.import_study(row["ct"], row.get("pet") or None, blend, log=lambda m: None)
+    commands.import_study(row["ct"], row.get("pet") or None, blend, log=lambda m: None, seg_paths=seg_paths(row))
     if row.get("preset"):
         from .core import presets
         try:
@@ -211,6 +224,22 @@ def task_still(blend: str, engine: str, size, out_png: str, key: str) -> dict:
     commands.write_image(image, out_png)
     write_record(out_png, key)
     return {"still": out_png, "skipped": False, "seconds": round(time.perf_counter() - t, 2)}
+
+
+def task_stats(blend: str, out_csv: str, key: str) -> dict:
+    """The study's VOI measurements as stats.csv (and the records, for the summary)."""
+    out_json = os.path.splitext(out_csv)[0] + ".json"
+    if record_matches(out_csv, key) and os.path.isfile(out_json):
+        with open(out_json, encoding="utf-8") as f:
+            return {"stats": out_csv, "segments": json.load(f)["segments"], "skipped": True, "seconds": 0.0}
+    t = time.perf_counter()
+    _blender()
+    from . import commands
+    _opened.clear()                 # stats_file opens the study itself
+    records = commands.stats_file(blend, out_json)["segments"]
+    commands.write_stats(records, out_csv)
+    write_record(out_csv, key)
+    return {"stats": out_csv, "segments": records, "skipped": False, "seconds": round(time.perf_counter() - t, 2)}
 
 
 def task_plan_animation(blend: str, kind: str, frames: int, out_dir: str, engine: str, size) -> dict:
@@ -270,6 +299,7 @@ class _Study:
         self.row, self.id = row, row["id"]
         self.dir = os.path.join(out_dir, self.id)
         self.pending, self.outputs, self.error, self.seconds = 0, {}, None, 0.0
+        self.stats = []
         self.recomputed = False
         self.size = _size(row)
 
@@ -345,7 +375,10 @@ def _next_steps(s: _Study, what, result, submit, counts):
     if step == "import":
         s.outputs["blend"] = result["blend"]
         for kind, engine, frames in parse_outputs(s.row["outputs"]):
-            if kind == "still":
+            if kind == "stats":
+                path = os.path.join(s.dir, "stats.csv")
+                submit(s, task_stats, result["blend"], path, output_key(s.row, "stats"), what=("stats", path))
+            elif kind == "still":
                 path = os.path.join(s.dir, f"still_{engine}.png")
                 submit(s, task_still, result["blend"], engine, s.size, path,
                        output_key(s.row, "still", engine, list(s.size)), what=("still", engine, path))
@@ -355,6 +388,9 @@ def _next_steps(s: _Study, what, result, submit, counts):
                        what=("plan", kind, engine, frames, folder))
     elif step == "still":
         s.outputs[f"still_{what[1]}"] = what[2]
+    elif step == "stats":
+        s.outputs["stats"] = what[1]
+        s.stats = [{k: r.get(k) for k in SUMMARY_STATS if k in r} for r in result["segments"]]
     elif step == "plan":
         _, kind, engine, frames, folder = what
         todo = result["todo"]
@@ -388,7 +424,7 @@ def _summary(studies, seconds) -> dict:
     for s in studies.values():
         status = "failed" if s.error else ("done" if s.recomputed else "skipped")
         rows.append({"id": s.id, "status": status, "error": s.error or "", "seconds": round(s.seconds, 2),
-                     "outputs": s.outputs})
+                     "outputs": s.outputs, **({"stats": s.stats} if s.stats else {})})
     return {"studies": rows, "done": sum(r["status"] == "done" for r in rows),
             "failed": sum(r["status"] == "failed" for r in rows),
             "skipped": sum(r["status"] == "skipped" for r in rows), "seconds": round(seconds, 2)}
@@ -399,8 +435,9 @@ def _write_summary(out_dir, summary):
     import io
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["id", "status", "error", "seconds", "outputs"])
+    w.writerow(["id", "status", "error", "seconds", "outputs", "stats"])
     for r in summary["studies"]:
-        w.writerow([r["id"], r["status"], r["error"], r["seconds"], json.dumps(r["outputs"], sort_keys=True)])
+        w.writerow([r["id"], r["status"], r["error"], r["seconds"], json.dumps(r["outputs"], sort_keys=True),
+                    json.dumps(r.get("stats", []))])
     safe_write.write_bytes(os.path.join(out_dir, "summary.csv"), buf.getvalue().encode(), "batch summary")
 

@@ -54,8 +54,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a segmentation to add: RTSTRUCT, DICOM SEG, NIfTI or NRRD label map (repeatable)")
     g = sub.add_parser("segment", help="add segmentations (RTSTRUCT, SEG, label maps) to a study as masks and surfaces")
     g.add_argument("blend", help="the study .blend")
-    g.add_argument("--add", action="append", required=True, metavar="PATH",
+    g.add_argument("--add", action="append", default=[], metavar="PATH",
                    help="RTSTRUCT or SEG file, NIfTI/NRRD label map (repeatable)")
+    g.add_argument("--sphere", nargs=4, type=float, action="append", default=[], metavar=("X", "Y", "Z", "R"),
+                   help="a spherical VOI: centre in patient mm (DICOM LPS) and radius in mm (repeatable)")
+    g.add_argument("--box", nargs=6, type=float, action="append", default=[],
+                   metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="a box VOI between two corners in patient mm (repeatable)")
     g.add_argument("--allow-outside-data", action="store_true",
                    help="read a detached NRRD's data from outside its header's folder")
     g.add_argument("--out", help="the study .blend with the segments (default: overwrite the input)")
@@ -119,7 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
 FLAG_BOUNDS = {"size": (1, 16384), "samples": (1, 65536), "frames": (1, 100000), "fps": (1, 240),
                "depth_groups": (1, 64), "ct_spacing": (1e-3, 1000.0), "pet_spacing": (1e-3, 1000.0),
                "noise_sd": (1e-9, 1e9), "start": (-1e9, 1e9), "end": (-1e9, 1e9),
-               "workers": (1, 256), "retries": (0, 100), "mtv_suv": (0.0, 1e6), "mtv_percent": (0.0, 100.0)}
+               "workers": (1, 256), "retries": (0, 100), "mtv_suv": (0.0, 1e6), "mtv_percent": (0.0, 100.0),
+               "sphere": (-1e5, 1e5), "box": (-1e5, 1e5)}
 
 
 def _check_flags(args):
@@ -129,7 +135,9 @@ def _check_flags(args):
         value = getattr(args, name, None)
         if value is None:
             continue
-        for v in (value if isinstance(value, (list, tuple)) else [value]):
+        values = value if isinstance(value, (list, tuple)) else [value]
+        values = [x for v in values for x in (v if isinstance(v, (list, tuple)) else [v])]   # --sphere, --box
+        for v in values:
             if not (math.isfinite(v) and lo <= v <= hi):
                 flag = "--" + {"start": "from", "end": "to"}.get(name, name).replace("_", "-")
                 raise _UsageError(f"{PROG}: {flag} must be between {lo:g} and {hi:g}, got {v:g}")
@@ -154,7 +162,11 @@ def run(args) -> dict:
                                      ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing,
                                      allow_outside_data=args.allow_outside_data, seg_paths=args.seg)
     if args.command == "segment":
-        return commands.segment_study(args.blend, args.add, args.out, args.allow_outside_data, log=_stderr_line)
+        if not (args.add or args.sphere or args.box):
+            raise _UsageError(f"{PROG} segment: give --add PATH, --sphere X Y Z R or --box X0 Y0 Z0 X1 Y1 Z1")
+        shapes = [("sphere", v) for v in args.sphere] + [("box", v) for v in args.box]
+        return commands.segment_study(args.blend, args.add, args.out, args.allow_outside_data, log=_stderr_line,
+                                      shapes=shapes)
     if args.command == "stats":
         return commands.stats_file(args.blend, args.out, args.segment, args.mtv_suv, args.mtv_percent)
     if args.command == "probe":

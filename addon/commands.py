@@ -396,9 +396,11 @@ def set_lh_regions(obj, modality: str, regions, enabled: bool = True):
 
 
 def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_outside_data: bool = False,
-                  log=print) -> dict:
-    """Add the segmentations at add_paths (RTSTRUCT, SEG, NIfTI/NRRD label maps) to the
-    study in `blend`, saved as out_blend (default: in place); see segmentation.add_segments."""
+                  log=print, shapes=()) -> dict:
+    """Add the segmentations at add_paths (RTSTRUCT, SEG, NIfTI/NRRD label maps) and the
+    placed VOIs in `shapes` (("sphere", (x, y, z, r)) or ("box", (x0, y0, z0, x1, y1, z1)),
+    patient mm) to the study in `blend`, saved as out_blend (default: in place); see
+    segmentation.add_segments."""
     from . import segmentation
     from .core import safe_write
     bundled.ensure_bundled_modules("openvdb")
@@ -408,6 +410,7 @@ def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_out
     inputs = [os.path.abspath(blend), *study_inputs(obj), *map(os.path.abspath, add_paths)]
     out_blend, vdb_out = check_study_outputs(out_blend or blend, inputs, in_place)
     segs, notes = segmentation.read_segments(obj, "ct", allow_outside_data, add_paths)
+    segs += [segmentation.placed_voi(obj, kind, values, f"{kind} {n + 1}") for n, (kind, values) in enumerate(shapes)]
     for line in notes:
         log(line)
     names = segmentation.add_segments(obj, segs, vdb_out)

@@ -218,6 +218,7 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("petct.add_segmentation", icon="ADD")
         row.operator("petct.probe", icon="EYEDROPPER")
+        layout.operator("petct.add_sphere_voi", icon="SPHERE")
         if not len(props.segments):
             layout.label(text="No segments: add an RTSTRUCT, SEG or label map")
             return

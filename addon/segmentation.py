@@ -43,6 +43,16 @@ def read_segments(obj, image_key: str = "ct", allow_outside_data: bool = False, 
     return found, notes
 
 
+def placed_voi(obj, kind: str, values, name: str):
+    """A sphere (x, y, z, r) or box (x0, y0, z0, x1, y1, z1) VOI in patient mm, on the PET's
+    lattice (what it measures; the CT's where there is no PET)."""
+    grids = patient_grids(obj)
+    image = grids["pet"] if "pet" in grids else grids["ct"]
+    if kind == "sphere":
+        return core_segments.sphere_segment(image, values[:3], values[3], name)
+    return core_segments.box_segment(image, values[:3], values[3:], name)
+
+
 def add_segments(obj, segs: list, vdb_out: str) -> list[str]:
     """The segments as mask grids in vdb_out (with every grid the study has; a segment of
     the same name as one the study has replaces it) and as items and meshes of the study.

@@ -40,6 +40,32 @@ class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
+class PETCT_OT_add_sphere_voi(StudyOperator, bpy.types.Operator):
+    """Add a spherical VOI at the 3D cursor (on the PET lattice), measured like a segment"""
+    bl_idname = "petct.add_sphere_voi"
+    bl_label = "Sphere VOI at Cursor"
+    bl_options = {"REGISTER", "UNDO"}
+
+    radius_mm: bpy.props.FloatProperty(name="Radius (mm)", default=10.0, min=0.5, max=500.0)
+
+    def execute(self, context):
+        import numpy as np
+        from ..addon import segmentation
+        obj = context.active_object
+        # The cursor in patient space: the study's object space is the VDB's, patient mm.
+        to_object = np.linalg.inv(np.array(obj.matrix_world))
+        centre_mm = (to_object @ np.array([*context.scene.cursor.location, 1.0]))[:3]
+        try:
+            seg = segmentation.placed_voi(obj, "sphere", (*centre_mm, self.radius_mm),
+                                          f"sphere {len(obj.petct.segments) + 1}")
+            segmentation.add_segments(obj, [seg], bpy.path.abspath(obj.data.filepath))
+            segmentation.measure(obj, [seg.name])
+        except (InputError, OSError) as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        return {"FINISHED"}
+
+
 class PETCT_OT_remove_segment(StudyOperator, bpy.types.Operator):
     """Remove the active segment: its mask grid, its surface and its measurements"""
     bl_idname = "petct.remove_segment"
@@ -136,5 +162,5 @@ class PETCT_OT_probe(bpy.types.Operator):
         self._area.header_text_set(probe_text(record))
 
 
-SEGMENT_OPERATORS = (PETCT_OT_add_segmentation, PETCT_OT_remove_segment, PETCT_OT_measure_segments,
+SEGMENT_OPERATORS = (PETCT_OT_add_segmentation, PETCT_OT_add_sphere_voi, PETCT_OT_remove_segment, PETCT_OT_measure_segments,
                      PETCT_OT_probe)

@@ -128,6 +128,9 @@ def test_manifest_errors_are_input_errors(tmp_path):
     with pytest.raises(InputError, match="is not still"):
         batch.read_manifest(str(bad))
     assert batch.parse_outputs("still:eevee;turntable:12:eevee") == [("still", "eevee", 0), ("turntable", "eevee", 12)]
+    bad.write_text("id,ct,outputs\nx,a,stats\n")
+    with pytest.raises(InputError, match="stats needs a segmentation"):
+        batch.read_manifest(str(bad))
 
 
 def test_without_a_scheduler_a_local_cluster_runs_the_cohort(tmp_path):
@@ -143,3 +146,22 @@ def test_without_a_scheduler_a_local_cluster_runs_the_cohort(tmp_path):
     assert json.loads(proc.stdout)["done"] == 1
     assert "dashboard" in proc.stderr
     assert (tmp_path / "out" / "a" / "still_reference.png").is_file()
+
+
+def test_stats_of_a_segmented_cohort_land_in_the_summary(tmp_path):
+    """A row with a segmentation column and the stats output: stats.csv beside the study and
+    each segment's SUVmax, SUVpeak, MTV and TLG in the summary (issue 18's stats output)."""
+    from conftest import shared_data_path
+    root = shared_data_path("ibsi_sts001_petct_mr")
+    manifest = tmp_path / "seg.json"
+    manifest.write_text(json.dumps([{"id": "sts001", "ct": f"{root}/dicom/CT/image", "pet": f"{root}/dicom/PET/image",
+                                     "segmentation": f"{root}/dicom/CT/mask/RS.dcm", "outputs": "stats"}]))
+    proc = subprocess.run([sys.executable, "-m", "petct_fusion", "batch", str(manifest), "--out",
+                           str(tmp_path / "out"), "--workers", "1"], capture_output=True, text=True,
+                          timeout=600, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    (row,) = json.loads(proc.stdout)["studies"]
+    (gtv,) = row["stats"]
+    assert gtv["segment"] == "GTV_Mass_CT" and gtv["suv_max"] == pytest.approx(7.91, abs=0.01)
+    assert {"suv_peak", "mtv_abs_ml", "tlg_abs", "volume_ml"} <= set(gtv)
+    assert (tmp_path / "out" / "sts001" / "stats.csv").read_text().startswith("segment,")

@@ -408,3 +408,17 @@ def test_probe_reports_the_first_visible_sample_and_the_suv_maximum():
     assert probe.probe_pixel(cam, 0, 0, ct, pet, params) == {"hit": False}   # 50 mm off: beside both grids
     with pytest.raises(ValueError, match="outside"):
         probe.probe_pixel(cam, 40, 0, ct, pet, params)
+
+
+def test_placed_sphere_and_box_vois_have_their_volumes():
+    image = image_grid(spacing_mm=(1.5, 1.5, 2.0))
+    ball = segments.sphere_segment(image, (2.0, -3.0, -10.0), 12.0, "ball")
+    assert ball.volume_ml == pytest.approx(4 / 3 * np.pi * 12.0 ** 3 / 1e3, rel=0.02)
+    assert np.allclose(segments.centroid_mm(ball.mask), (2.0, -3.0, -10.0), atol=0.2)
+    # Partial voxels at the edge: the fractions sum to the exact volume within 0.5%.
+    fraction_ml = float(ball.mask.values.sum()) * segments.voxel_volume_ml(image)
+    assert fraction_ml == pytest.approx(4 / 3 * np.pi * 12.0 ** 3 / 1e3, rel=0.005)
+    box = segments.box_segment(image, (-10.25, -10.25, -21.0), (9.25, 9.25, 1.0), "box")
+    assert box.voxels == 13 * 13 * 11
+    with pytest.raises(InputError, match="outside the image"):
+        segments.sphere_segment(image, (500.0, 0.0, 0.0), 5.0)

@@ -214,3 +214,31 @@ def test_probe_command_reads_the_gtv_under_the_centre(segmented, blender):
     again = segmentation.ProbeScene(obj).ray(origins[n], dirs[n], near[n], far[n])
     assert again["max_suv"] == record["max_suv"] and again["first_visible"] == record["first_visible"]
     assert "SUVbw" in segmentation.probe_text(again) and "HU" in segmentation.probe_text(again)
+
+
+def test_a_sphere_voi_from_the_command_and_at_the_cursor(segmented, blender, tmp_path):
+    """`segment --sphere` (patient mm) and the panel's Sphere VOI at Cursor give the same VOI
+    on the PET lattice when the cursor sits at that point."""
+    import shutil
+    from petct_fusion.addon import commands, segmentation, study
+    blend, _ = segmented
+    centre = (70.0, 12.0, -791.0)
+    record = commands.segment_study(blend, [], out_blend=str(tmp_path / "sphere.blend"), log=lambda m: None,
+                                    shapes=[("sphere", (*centre, 15.0))])
+    (added,) = record["segments"]
+    assert added["volume_ml"] == pytest.approx(4 / 3 * np.pi * 15 ** 3 / 1e3, rel=0.1)    # 4.7 mm PET voxels
+    stats = commands.stats_file(record["blend"], names=[added["name"]])["segments"][0]
+    assert stats["pet_voxels"] > 100 and stats["suv_max"] > 2.0
+    work = tmp_path / "cursor"
+    shutil.copytree(os.path.dirname(blend), work)
+    scene = commands.open_blend(str(work / os.path.basename(blend)))
+    obj = study.find_study(scene)
+    blender.context.view_layer.objects.active = obj
+    world = np.array(obj.matrix_world) @ np.array([*centre, 1.0])
+    scene.cursor.location = world[:3]
+    assert blender.ops.petct.add_sphere_voi(radius_mm=15.0) == {"FINISHED"}
+    item = obj.petct.segments[-1]
+    assert item.volume_ml == pytest.approx(added["volume_ml"], rel=1e-6)
+    assert json.loads(item.measurements)["suv_max"] == pytest.approx(stats["suv_max"], rel=1e-6)
+    from petct_fusion.addon.core import segments
+    assert np.linalg.norm(segments.centroid_mm(segmentation.patient_grids(obj)[item.grid]) - centre) < 1.0

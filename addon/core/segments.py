@@ -393,6 +393,51 @@ def _cielab_colour(lab16):
     return tuple(float(c) for c in np.clip(m @ xyz, 0.0, 1.0))
 
 
+# --- shapes the user places ------------------------------------------------------------------
+
+SHAPE_SUBSAMPLES = 4     # per axis: a voxel's inside fraction from 4^3 points
+
+
+def shape_segment(image: Grid, name: str, inside_mm, lo_mm, hi_mm, colour=(1.0, 0.85, 0.1)) -> Segment:
+    """A VOI the user places (sphere, box) as a fractional mask on the image's lattice:
+    each voxel's fraction inside from SHAPE_SUBSAMPLES^3 points; `inside_mm(points)` says
+    which patient-space points (mm, (n, 3)) are in; lo_mm/hi_mm bound the shape."""
+    corners = np.array([[x, y, z] for x in (lo_mm[0], hi_mm[0]) for y in (lo_mm[1], hi_mm[1])
+                        for z in (lo_mm[2], hi_mm[2])], float)
+    ijk = image.world_to_index(corners * 1e-3)
+    lo = np.maximum(np.floor(ijk.min(axis=0)).astype(int) - 1, 0)
+    hi = np.minimum(np.ceil(ijk.max(axis=0)).astype(int) + 2, image.shape)
+    if np.any(hi <= lo):
+        raise InputError(f"VOI {name!r} lies outside the image")
+    fraction = np.zeros(image.shape, np.float32)
+    sub = (np.arange(SHAPE_SUBSAMPLES) + 0.5) / SHAPE_SUBSAMPLES - 0.5
+    offsets = np.stack(np.meshgrid(sub, sub, sub, indexing="ij"), -1).reshape(-1, 3)
+    ii, jj = np.meshgrid(np.arange(lo[0], hi[0]), np.arange(lo[1], hi[1]), indexing="ij")
+    for k in range(lo[2], hi[2]):          # a slice at a time: bounded memory for any size
+        centres = np.stack([ii.ravel(), jj.ravel(), np.full(ii.size, k)], axis=1).astype(float)
+        points = (centres[:, None, :] + offsets[None]).reshape(-1, 3)
+        inside = inside_mm(image.index_to_world(points) * 1e3).reshape(len(centres), -1).mean(axis=1)
+        fraction[lo[0]:hi[0], lo[1]:hi[1], k] = inside.reshape(ii.shape)
+    if not (fraction >= INSIDE_FRACTION).any():
+        raise InputError(f"VOI {name!r} holds no voxel of the image (smaller than half a voxel?)")
+    return Segment(name, mask_grid(fraction, image.affine, name, colour, "VOI", 0), colour, "VOI", 0)
+
+
+def sphere_segment(image: Grid, centre_mm, radius_mm: float, name: str = "sphere") -> Segment:
+    c = np.asarray(centre_mm, float)
+    if not radius_mm > 0:
+        raise InputError("a sphere VOI needs a radius > 0 mm")
+    return shape_segment(image, name, lambda p: np.linalg.norm(p - c, axis=1) <= radius_mm,
+                         c - radius_mm, c + radius_mm)
+
+
+def box_segment(image: Grid, lo_mm, hi_mm, name: str = "box") -> Segment:
+    lo, hi = np.minimum(lo_mm, hi_mm).astype(float), np.maximum(lo_mm, hi_mm).astype(float)
+    if np.any(hi - lo <= 0):
+        raise InputError("a box VOI needs a size > 0 mm along every axis")
+    return shape_segment(image, name, lambda p: np.all((p >= lo) & (p <= hi), axis=1), lo, hi)
+
+
 # --- any file ------------------------------------------------------------------------------
 
 def load_segmentation(path: str, image: Grid, allow_outside_data: bool = False) -> tuple[list[Segment], list[str]]:
