@@ -2,7 +2,8 @@
 voxels, timed side by side in one run: the IBSI GTV (PET and CT, from their NIfTI images
 and masks), and spheres of growing radius in a synthetic PET (the cost curve as the VOI
 grows). `ours_seconds` is the whole record (SUVpeak, MTV, TLG included); `ours_basic_seconds`
-the statistics SimpleITK computes too (max, mean, sd, count); RTSTRUCT rasterisation timed
+the statistics SimpleITK computes too (max, mean, sd, count; SimpleITK timed on images built
+beforehand, ours including the mask lookup); RTSTRUCT rasterisation timed
 on the GTV's contours. Needs SimpleITK (requirements/latest.txt)."""
 import os
 import time
@@ -17,13 +18,18 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IBSI = os.path.join(os.path.dirname(ROOT), "shared", "data", "ibsi_sts001_petct_mr")
 
 
-def sitk_stats(values: np.ndarray, mask: np.ndarray, spacing_mm):
-    """SimpleITK on arrays indexed [i, j, k] (it takes [k, j, i])."""
+def sitk_images(values: np.ndarray, mask: np.ndarray, spacing_mm):
+    """SimpleITK images of arrays indexed [i, j, k] (it takes [k, j, i]); not timed."""
     import SimpleITK as sitk
     img = sitk.GetImageFromArray(np.ascontiguousarray(values.transpose(2, 1, 0)).astype(np.float64))
     lab = sitk.GetImageFromArray(np.ascontiguousarray(mask.transpose(2, 1, 0)).astype(np.uint8))
     for im in (img, lab):
         im.SetSpacing(tuple(float(s) for s in spacing_mm))
+    return img, lab
+
+
+def sitk_stats(img, lab):
+    import SimpleITK as sitk
     f = sitk.LabelStatisticsImageFilter()
     f.Execute(img, lab)
     return {"max": f.GetMaximum(1), "mean": f.GetMean(1), "count": f.GetCount(1)}
@@ -43,7 +49,8 @@ def compare(case: str, image: Grid, seg: segments.Segment, kind: str):
         return basic(values, voi.voi_mask(image, seg.mask))
     t_basic, mine = median_seconds(ours_basic, repeats=3)
     mask_on_image = voi.voi_mask(image, seg.mask)
-    t_sitk, theirs = median_seconds(lambda: sitk_stats(values, mask_on_image, image.spacing_mm), repeats=3)
+    images = sitk_images(values, mask_on_image, image.spacing_mm)
+    t_sitk, theirs = median_seconds(lambda: sitk_stats(*images), repeats=3)
     emit({"bench": "stats", "case": case, "voxels": int(mask_on_image.sum()),
           "ours_seconds": round(t_ours, 5), "ours_basic_seconds": round(t_basic, 5),
           "simpleitk_seconds": round(t_sitk, 5), "ratio_basic_vs_simpleitk": round(t_basic / t_sitk, 3),

@@ -422,3 +422,21 @@ def test_placed_sphere_and_box_vois_have_their_volumes():
     assert box.voxels == 13 * 13 * 11
     with pytest.raises(InputError, match="outside the image"):
         segments.sphere_segment(image, (500.0, 0.0, 0.0), 5.0)
+
+
+def test_suvpeak_by_fft_equals_the_direct_sum_at_the_image_edge():
+    """The FFT convolution against the plain sum over the sphere's voxels, with the VOI at the
+    image's corner (the sphere cut by the edge and renormalised)."""
+    rng = np.random.default_rng(3)
+    pet = pet_grid(rng.gamma(2.0, 1.0, (24, 20, 18)).astype(np.float32), (2.0, 2.5, 3.0))
+    voi_mask = np.zeros(pet.shape, bool)
+    voi_mask[:6, :5, :4] = True
+    voi_mask[15:19, 10:14, 8:12] = True
+    offsets, weights = voi.sphere_kernel(pet)
+    best = -np.inf
+    for c in np.argwhere(voi_mask):
+        q = c + offsets
+        ok = np.all((q >= 0) & (q < np.array(pet.shape)), axis=1)
+        best = max(best, float((weights[ok] * pet.values[tuple(q[ok].T)]).sum() / weights[ok].sum()))
+    peak, _ = voi.suv_peak(pet.values, voi_mask, pet)
+    assert peak == pytest.approx(best, rel=1e-9)

@@ -89,18 +89,27 @@ def sphere_kernel(grid: Grid, radius_mm: float = SUVPEAK_RADIUS_MM) -> tuple[np.
 
 def suv_peak(suv: np.ndarray, voi: np.ndarray, pet: Grid) -> tuple[float, np.ndarray]:
     """SUVpeak (rule above) and the index of the sphere's centre. Voxels of the sphere past
-    the image's edge are left out and the rest renormalised."""
-    centres = np.argwhere(voi)
+    the image's edge are left out and the rest renormalised. The sphere means over the VOI's
+    box come from one FFT convolution (cost ~ the box's voxels, whatever the sphere holds),
+    the image and its inside-indicator convolved alike for the renormalisation."""
     offsets, weights = sphere_kernel(pet)
-    total = np.zeros(len(centres))
-    weight_in = np.zeros(len(centres))
-    shape = np.array(suv.shape)
-    for off, w in zip(offsets, weights):
-        q = centres + off
-        ok = np.all((q >= 0) & (q < shape), axis=1)
-        total[ok] += w * suv[q[ok, 0], q[ok, 1], q[ok, 2]]
-        weight_in[ok] += w
-    means = total / weight_in
+    reach = np.abs(offsets).max(axis=0)
+    centres = np.argwhere(voi)
+    lo, hi = centres.min(axis=0) - reach, centres.max(axis=0) + reach + 1
+    shape = tuple(int(n) for n in hi - lo)
+    values = np.zeros(shape)
+    inside = np.zeros(shape)
+    src = tuple(slice(max(a, 0), min(b, n)) for a, b, n in zip(lo, hi, suv.shape))
+    dst = tuple(slice(s.start - a, s.stop - a) for s, a in zip(src, lo))
+    values[dst] = suv[src]
+    inside[dst] = 1.0
+    kernel = np.zeros(shape)
+    kernel[tuple((-offsets % shape).T)] = weights     # correlation: the kernel mirrored
+    k_hat = np.fft.rfftn(kernel, shape)
+    total = np.fft.irfftn(np.fft.rfftn(values, shape) * k_hat, shape)
+    weight_in = np.fft.irfftn(np.fft.rfftn(inside, shape) * k_hat, shape)
+    local = centres - lo
+    means = total[tuple(local.T)] / weight_in[tuple(local.T)]
     best = int(np.argmax(means))
     return float(means[best]), centres[best]
 
