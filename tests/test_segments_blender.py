@@ -148,18 +148,20 @@ def test_bad_segmentation_leaves_the_study_untouched(segmented, tmp_path, case):
     assert state() == before
 
 
-def test_eevee_shows_the_surface_in_its_colour(segmented, blender):
-    """The surface composites with the fused volume in EEVEE: with it shown, the GTV's pixels
-    turn to its colour; hidden, the image is the volume's alone."""
+@pytest.mark.parametrize("engine", ["eevee", "cycles"])
+def test_engines_show_the_surface_in_its_colour(segmented, blender, engine):
+    """The surface composites with the fused volume in EEVEE and Cycles: with it shown, the
+    GTV's pixels turn to its colour; hidden, the image is the volume's alone."""
     from petct_fusion.addon import commands, study
     scene = commands.open_blend(segmented[0])
     obj = study.find_study(scene)
     for item in obj.petct.segments:
         item.show = False
-    hidden, _ = commands.render_image(scene, "eevee", (64, 64), 4)
+    samples = 4 if engine == "eevee" else 16
+    hidden, _ = commands.render_image(scene, engine, (64, 64), samples)
     item = obj.petct.segments[0]
     item.show, item.colour = True, (0.0, 1.0, 0.0)
-    shown, _ = commands.render_image(scene, "eevee", (64, 64), 4)
+    shown, _ = commands.render_image(scene, engine, (64, 64), samples)
     changed = np.abs(shown - hidden).sum(axis=2) > 0.05
     assert changed.mean() > 0.02
     # Where the surface shows, green rises (its own glow: the study's world is black) under
