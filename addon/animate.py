@@ -18,7 +18,6 @@ from . import bundled, commands, study
 from .core import animation
 from .core.errors import InputError
 
-ENGINES = ("cycles", "eevee", "preview", "reference")
 
 
 def animate_file(blend: str, kind: str, frames: int, out_dir: str, engine: str = "preview", size=None,
@@ -32,8 +31,8 @@ def animate_file(blend: str, kind: str, frames: int, out_dir: str, engine: str =
 def check_request(kind, frames, engine, modality, axis, fps):
     if kind not in animation.KINDS:
         raise InputError(f"unknown animation kind {kind!r}; choose one of {', '.join(animation.KINDS)}")
-    if engine not in ENGINES:
-        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if engine not in commands.ENGINES:
+        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(commands.ENGINES)}")
     if frames < 1 or fps < 1:
         raise InputError("--frames and --fps must be >= 1")
     if modality not in ("ct", "pet") or axis not in animation.CLIP_AXES:

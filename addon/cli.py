@@ -11,6 +11,9 @@ import json
 import os
 import sys
 
+from .core.lh import METHODS as LH_METHODS
+from .core.modality import KEYS as MODALITY_KEYS
+
 PROG = "petct_fusion"
 
 
@@ -85,16 +88,16 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
     c = sub.add_parser("classify", help="LH-classify a study: FL/FH grids, LH histogram image, proposed 2D TF")
     c.add_argument("blend", help="the study .blend")
-    c.add_argument("--method", choices=("region", "gradient"), default="region",
+    c.add_argument("--method", choices=tuple(LH_METHODS), default="region",
                    help="inner/boundary criterion: region space (paper eq. 3-5) or gradient threshold")
-    c.add_argument("--modality", choices=("ct", "pet"), default="ct")
+    c.add_argument("--modality", choices=MODALITY_KEYS, default="ct")
     c.add_argument("--depth-groups", type=int, default=1, help="LH histograms grouped by depth (default 1)")
     c.add_argument("--out", help="the classified study .blend (default: overwrite the input)")
     n = sub.add_parser("denoise", help="add a denoised grid <modality>_denoised (the original is kept)")
     n.add_argument("blend", help="the study .blend")
     n.add_argument("--method", choices=("mlp", "diffusion", "nlm", "tv", "bilateral", "wavelet", "gaussian"),
                    default="mlp")
-    n.add_argument("--modality", choices=("ct", "pet"), default="ct")
+    n.add_argument("--modality", choices=MODALITY_KEYS, default="ct")
     n.add_argument("--noise-sd", type=float, help="noise sd in the modality's units (default: estimated)")
     n.add_argument("--out", help="the study .blend with the denoised grid (default: overwrite the input)")
     a = sub.add_parser("animate", help="render an animation: PNG frames and an MP4 (resumes an interrupted run)")
@@ -107,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
     a.add_argument("--from", dest="start", type=float, help="tf-sweep: first spike centre (default: window low)")
     a.add_argument("--to", dest="end", type=float, help="tf-sweep: last spike centre (default: window high)")
-    a.add_argument("--modality", choices=("ct", "pet"), default="ct", help="tf-sweep: whose spike moves")
+    a.add_argument("--modality", choices=MODALITY_KEYS, default="ct", help="tf-sweep: whose spike moves")
     a.add_argument("--axis", choices=("x", "y", "z"), default="y", help="clip: the axis flown along")
     a.add_argument("--fps", type=int, default=24)
     a.add_argument("--no-mp4", action="store_true", help="PNG frames only")

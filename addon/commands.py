@@ -14,11 +14,11 @@ import numpy as np
 
 from . import bundled, study
 from .core import dicom_write, imageio, loaders, phantom, volume_files
+from .cli import PROG
 from .core.errors import InputError
 
 ENGINES = ("cycles", "eevee", "reference", "preview")
 PREVIEW_QUALITIES = ("interactive", "full")
-PROG_NAME = "petct_fusion"
 
 
 def clear_scene():
@@ -128,7 +128,8 @@ def add_study(scene, grids, vdb_path: str):
     Standard view (the look is defined in linear values, SPEC 7)."""
     obj = study.create_study_object(grids, vdb_path, scene=scene)
     if scene.camera is None:
-        lo, hi = study.study_bounds(grids)
+        from .core.slicing import study_box
+        lo, hi = study_box(grids)
         study.setup_camera(scene, lo, hi)
     study.setup_world_and_colour(scene)
     return obj
@@ -153,7 +154,7 @@ def render_image(scene, engine: str, size=None, samples=None,
     obj = study.find_study(scene)
     for label, mod in (("CT", obj.petct.ct), ("PET", obj.petct.pet)):
         for warning in mod.to_style().spike.warnings():
-            print(f"{PROG_NAME}: warning: {label} {warning}", file=sys.stderr)
+            print(f"{PROG}: warning: {label} {warning}", file=sys.stderr)
     t = time.perf_counter()
     full_size = size or (scene.render.resolution_x, scene.render.resolution_y)
     if engine == "reference":
@@ -163,7 +164,7 @@ def render_image(scene, engine: str, size=None, samples=None,
         image, _ = preview.render_object(scene, obj, full_size, quality, obj.petct.preview_bits)
     else:
         study.ensure_vdb_convention(obj)
-        image = study.render_array(scene, engine, size, samples)
+        image = study.render_engine(scene, engine, size, samples)
         check_not_empty(scene, obj, engine, image)
     return image, time.perf_counter() - t
 
@@ -277,7 +278,6 @@ def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(
 
 
 DEMO_MIN_SPACING_MM = 0.5
-LH_METHODS = ("region", "gradient")
 
 
 def classify_study(blend: str, out_blend: str | None = None, method: str = "region",
@@ -314,8 +314,9 @@ def lh_source_grid(grids: dict, modality: str):
 
 def lh_input_grid(grids: dict, method: str, modality: str):
     """The grid LH classification reads (lh_source_grid), after checking the request."""
-    if method not in LH_METHODS:
-        raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(LH_METHODS)}")
+    from .core.lh import METHODS
+    if method not in METHODS:
+        raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(METHODS)}")
     require_grid(grids, modality)
     return lh_source_grid(grids, modality)
 
@@ -352,7 +353,7 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
            for suffix, values in (("fl", result.fl), ("fh", result.fh))}
     imageio_write_histogram(hist, regions, image_path)
     vdb_out = add_grids(obj, new, vdb_out)
-    obj["petct_lh"] = json.dumps({"modality": modality, "method": method,
+    obj.petct.lh_record = json.dumps({"modality": modality, "method": method,
                                   "thresholds": result.thresholds,
                                   "regions": [r.__dict__ for r in regions]})
     set_lh_regions(obj, modality, regions)

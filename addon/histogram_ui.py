@@ -5,6 +5,8 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
+from .core.modality import enum_items as _modality_items
+
 from .core import histogram
 from .core.errors import InputError
 
@@ -68,7 +70,7 @@ class PETCT_OT_show_histogram(bpy.types.Operator):
     bl_label = "Histogram"
     bl_options = {"REGISTER"}
 
-    modality: EnumProperty(name="Modality", default="ct", items=[("ct", "CT", ""), ("pet", "PET", "")])
+    modality: EnumProperty(name="Modality", default="ct", items=_modality_items())
 
     @classmethod
     def poll(cls, context):

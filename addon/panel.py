@@ -185,7 +185,7 @@ class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
             row = layout.row(align=True)
             row.prop(r, "colour", text="")
             row.prop(r, "opacity", slider=True)
-        _draw_image(layout, bpy.data.images.get(props.id_data.get("petct_lh_image", "")))
+        _draw_image(layout, props.lh_image)
 
 
 def _measure_lines(r: dict) -> list:

@@ -7,6 +7,7 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
                        IntProperty, PointerProperty, StringProperty)
 
+from .core.modality import enum_items
 from .core.transfer import LUTS, MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle, SpikeTF
 
 LUT_ITEMS = [(name, name.replace("_", " ").title(), f"{name} lookup table") for name in LUTS]
@@ -144,11 +145,29 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     lh_enabled: BoolProperty(update=_driven_changed, name="Use LH Regions", default=False,
                              description="Colour the classified modality by its (FL, FH) regions "
                                          "instead of its spike and lookup table")
-    lh_modality: EnumProperty(name="Classified", default="ct",
-                              items=[("ct", "CT", "FL/FH grids ct_fl, ct_fh"),
-                                     ("pet", "PET", "FL/FH grids pet_fl, pet_fh")])
+    lh_modality: EnumProperty(name="Classified", default="ct", items=enum_items())
     lh_regions: CollectionProperty(type=PETCT_LHRegionProps)
     lh_active_region: IntProperty(name="Active Region", default=0)
+    lh_record: StringProperty(name="Classification", default="",
+                              description="The last classification (JSON: modality, method, thresholds, "
+                                          "proposed regions); empty while unclassified")
+    lh_image: PointerProperty(name="LH Histogram", type=bpy.types.Image,
+                              description="The LH histogram image of the last classification")
+
+    # Each image grid's object-space (mm) -> voxel index map (JSON, set at import: study.index_map),
+    # for the material's In Grid masks and the cutaway's box.
+    index_maps_json: StringProperty(name="Index Maps", default="{}")
+
+    def index_maps(self) -> dict:
+        import json
+        try:
+            return json.loads(self.index_maps_json or "{}")
+        except ValueError:
+            return {}
+
+    def classified(self) -> bool:
+        """Whether the study holds FL/FH grids from a classification (lh_record is set)."""
+        return bool(self.lh_record)
 
     # Segments and their measurements (issue 16).
     segments: CollectionProperty(type=PETCT_SegmentProps)

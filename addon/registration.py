@@ -65,11 +65,12 @@ def _on_load(_filepath=None):
     of its material or drivers; rebuild them from the study's own properties (the single
     source of truth) and say so once. Then make the viewport show the preview."""
     from ..nodes.material import build_study_material, material_is_intact
-    from .study import note_session_vdbs, sync_viewport_display
+    from .study import migrate_id_properties, note_session_vdbs, sync_viewport_display
     note_session_vdbs()
     for obj in bpy.data.objects:
         if obj.type != "VOLUME" or not obj.petct.is_study:
             continue
+        migrate_id_properties(obj)
         if not material_is_intact(obj):
             build_study_material(obj)
             print(f"PET/CT Fusion: rebuilt the material of {obj.name!r} from its settings "

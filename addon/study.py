@@ -5,6 +5,7 @@ this module puts them into a scene and drives Blender's engines.
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 import tempfile
@@ -145,11 +146,11 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     obj = bpy.data.objects.new(name, vol)
     obj.scale = (1.0 / vdb.VDB_UNITS_PER_M,) * 3  # grids are in mm, the world in metres
     vol.render.space = "WORLD"  # extinction and emission per metre (SPEC 6), not per mm
-    obj["petct_index_from_object"] = {vdb.GRID_NAMES[g.modality]: index_map(g) for g in grids}
     (scene or bpy.context.scene).collection.objects.link(obj)
     vol.grids.load()
     props = obj.petct
     props.is_study = True
+    props.index_maps_json = json.dumps({vdb.GRID_NAMES[g.modality]: index_map(g) for g in grids})
     props.set_params(params)
     for g in grids:
         mod = props.ct if g.modality == "CT" else props.pet
@@ -159,6 +160,22 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     build_study_material(obj)
     sync_viewport_display(obj)
     return obj
+
+
+def migrate_id_properties(obj):
+    """Studies saved before the state moved into PETCT_StudyProps kept it in ID properties:
+    carry it over once (then the property group is the only place it lives)."""
+    props = obj.petct
+    old = obj.get("petct_index_from_object")
+    if old is not None:
+        props.index_maps_json = json.dumps(old.to_dict() if hasattr(old, "to_dict") else dict(old))
+        del obj["petct_index_from_object"]
+    if "petct_lh" in obj:
+        props.lh_record = str(obj["petct_lh"])
+        del obj["petct_lh"]
+    if "petct_lh_image" in obj:
+        props.lh_image = bpy.data.images.get(str(obj["petct_lh_image"]))
+        del obj["petct_lh_image"]
 
 
 def vdb_path_for(blend_path: str) -> str:
@@ -215,11 +232,6 @@ def index_map(grid: Grid) -> dict:
     """The grid's object-space (mm) -> voxel index map, for the material's In Grid mask."""
     inv = np.linalg.inv(np.diag([vdb.VDB_UNITS_PER_M] * 3 + [1.0]) @ grid.affine)
     return {"rows": inv[:3, :3].tolist(), "offset": inv[:3, 3].tolist(), "size": [float(n) for n in grid.shape]}
-
-
-def study_bounds(grids: list[Grid]):
-    pts = np.concatenate([g.corners_world() for g in grids])
-    return pts.min(axis=0), pts.max(axis=0)
 
 
 def setup_camera(scene, lo, hi, elevation_deg=35.0, azimuth_deg=-25.0, lens_mm=50.0):
@@ -423,7 +435,7 @@ def require_volume_engine(engine: str):
                          "preview, or use an official build from blender.org")
 
 
-def render_array(scene, engine: str, size=None, samples=None) -> np.ndarray:
+def render_engine(scene, engine: str, size=None, samples=None) -> np.ndarray:
     """Render with Blender's engine; linear RGB (h, w, 3), row 0 on top."""
     require_volume_engine(engine)
     setup_world_and_colour(scene)
@@ -471,7 +483,7 @@ def clip_of(obj):
     material has it) and the object's matrix."""
     from .core import clipping
     p = obj.petct
-    box = clipping.object_box(obj.get("petct_index_from_object", {}))
+    box = clipping.object_box(p.index_maps())
     if box is None:
         return None
     return clipping.study_clip(box[0], box[1], np.array(obj.matrix_world), tuple(p.clip_min),

@@ -59,7 +59,7 @@ def build_study_material(obj) -> bpy.types.Material:
     fusion = _group_node(nt, "Fusion", "Fusion", 500, 0)
     coords = nt.nodes.new("ShaderNodeTexCoord")
     coords.location = (-900, 0)
-    index_maps = obj.get("petct_index_from_object", {})
+    index_maps = props.index_maps()
     clip = _clip_node(nt, obj, coords, index_maps)
     for row, (prop, grid) in enumerate(MODALITIES):
         y = 300 - row * 600
@@ -78,7 +78,7 @@ def build_study_material(obj) -> bpy.types.Material:
         _drive(lut.inputs["High"], obj, f"petct.{prop}.window_hi")
         label = "CT" if prop == "ct" else "PET"
         alpha, colour = spike.outputs["Alpha"], lut.outputs["Colour"]
-        if prop == props.lh_modality and "petct_lh" in obj:  # classified: FL/FH grids exist
+        if prop == props.lh_modality and props.classified():  # FL/FH grids exist
             alpha, colour = _lh_branch(nt, obj, prop, alpha, colour, y)
         if grid in index_maps:
             alpha = _mask_to_grid(nt, coords, alpha, index_maps[grid], f"{label} In Grid", y)

@@ -2,6 +2,8 @@
 import bpy
 from bpy.props import EnumProperty, FloatProperty, IntProperty, StringProperty
 
+from ..addon.core.modality import enum_items as _modality_items
+
 from ..addon.core.errors import InputError
 from .common import StudyOperator
 
@@ -23,7 +25,7 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
         ("cycles", "Cycles", ""), ("reference", "Reference", "The numpy ray marcher (slow)")])
     start: FloatProperty(name="From", default=-200.0, description="TF sweep: first spike centre")
     end: FloatProperty(name="To", default=1200.0, description="TF sweep: last spike centre")
-    modality: EnumProperty(name="Modality", default="ct", items=[("ct", "CT", ""), ("pet", "PET", "")])
+    modality: EnumProperty(name="Modality", default="ct", items=_modality_items())
     directory: StringProperty(name="Folder", subtype="DIR_PATH", default="//animation/")
 
     def invoke(self, context, event):

@@ -8,6 +8,9 @@ import os
 import bpy
 from bpy.props import EnumProperty, IntProperty
 
+from ..addon.core.lh import METHODS as LH_METHODS
+from ..addon.core.modality import enum_items as _modality_items
+
 from .common import JobOperator, StudyOperator
 
 
@@ -18,10 +21,9 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
     what = "LH classification"
 
-    method: EnumProperty(name="Method", default="region", items=[
-        ("region", "Region Space", "Inner/boundary by neighbourhood deviation (paper eq. 3-5)"),
-        ("gradient", "Gradient", "Inner/boundary by a gradient magnitude threshold")])
-    modality: EnumProperty(name="Modality", default="ct", items=[("ct", "CT", ""), ("pet", "PET", "")])
+    method: EnumProperty(name="Method", default="region",
+                         items=[(k, label, text) for k, (label, text) in LH_METHODS.items()])
+    modality: EnumProperty(name="Modality", default="ct", items=_modality_items())
     depth_groups: IntProperty(name="Depth Groups", min=1, max=16, default=1)
 
     def _paths(self, obj):
@@ -46,7 +48,7 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
             image = bpy.data.images.load(image_path)
         else:
             image.reload()
-        obj["petct_lh_image"] = image.name   # the panel shows it
+        obj.petct.lh_image = image   # the panel shows it
         n = sum(1 for r in record["regions"] if r["kind"] == "boundary")
         self.report({"INFO"}, f"LH: {record['boundary_fraction']:.1%} boundary voxels, "
                               f"{n} boundary regions proposed; histogram image {name}")

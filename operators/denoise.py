@@ -2,6 +2,8 @@
 import bpy
 from bpy.props import EnumProperty, FloatProperty
 
+from ..addon.core.modality import enum_items as _modality_items
+
 from .common import JobOperator
 
 METHOD_ITEMS = [
@@ -23,7 +25,7 @@ class PETCT_OT_denoise(JobOperator, bpy.types.Operator):
     what = "Denoising"
 
     method: EnumProperty(name="Method", default="mlp", items=METHOD_ITEMS)
-    modality: EnumProperty(name="Modality", default="ct", items=[("ct", "CT", ""), ("pet", "PET", "")])
+    modality: EnumProperty(name="Modality", default="ct", items=_modality_items())
     noise_sd: FloatProperty(name="Noise SD", default=0.0, min=0.0,
                             description="Noise standard deviation in the modality's units (0: estimate)")
 

@@ -114,7 +114,8 @@ def test_hard_cases_render_without_nan(blender, empty_scene, tmp_path, engine, c
     ph = phantom.make_phantom(**kw)
     scene = empty_scene
     study.create_study_object([ph.ct, ph.pet], str(tmp_path / "s.vdb"))
-    lo, hi = study.study_bounds([ph.ct, ph.pet])
+    from petct_fusion.addon.core.slicing import study_box
+    lo, hi = study_box([ph.ct, ph.pet])
     cam = study.setup_camera(scene, lo, hi)
     if case == "camera_inside":
         cam.location = (0.0, -0.03, 0.02)

@@ -28,7 +28,7 @@ def test_classify_adds_fl_fh_grids_histogram_and_proposal(study_blend, tmp_path)
     assert np.all(fl <= fh + 1e-3) and np.allclose(grids["ct_fl"].affine, grids["ct"].affine)
     scene = commands.open_blend(str(out))
     obj = study.find_study(scene)
-    assert json.loads(obj["petct_lh"])["method"] == "region"
+    assert json.loads(obj.petct.lh_record)["method"] == "region"
     # The original study is untouched and still renders the same way.
     assert set(vdb.read_vdb(study.vdb_path_for(study_blend))) == {"ct", "pet"}
     image, _ = commands.render_image(scene, "preview", (32, 32))
@@ -70,7 +70,7 @@ def test_operator_reports_a_missing_grid_and_changes_nothing(study_blend):
         with bpy.context.temp_override(active_object=obj, object=obj), \
                 pytest.raises(RuntimeError, match="VDB file is missing"):
             bpy.ops.petct.classify_lh()
-        assert obj.data.filepath == path and "petct_lh" not in obj
+        assert obj.data.filepath == path and not obj.petct.classified()
     finally:
         os.rename(bpy.path.abspath(path) + ".away", bpy.path.abspath(path))
 
@@ -159,3 +159,19 @@ def test_region_operators_add_and_remove(classified):
             bpy.ops.petct.lh_region_add()
         with pytest.raises(RuntimeError, match="at most 8"):
             bpy.ops.petct.lh_region_add()
+
+
+def test_state_of_older_files_moves_into_the_property_group(blender, classified):
+    """Files saved while the study kept its index maps and classification in ID properties:
+    opened, their state lands in PETCT_StudyProps and the ID properties are gone."""
+    import json
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(classified)
+    obj = study.find_study(scene)
+    maps, record = obj.petct.index_maps(), obj.petct.lh_record
+    obj["petct_index_from_object"] = maps
+    obj["petct_lh"] = record
+    obj.petct.index_maps_json, obj.petct.lh_record = "{}", ""
+    study.migrate_id_properties(obj)
+    assert obj.petct.index_maps() == maps and json.loads(obj.petct.lh_record) == json.loads(record)
+    assert "petct_index_from_object" not in obj and "petct_lh" not in obj

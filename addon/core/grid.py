@@ -10,13 +10,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-# Values below this are empty space (opacity 0 in every renderer), and become the
-# inactive background of the sparse VDB grid. CT: air is -1000 HU with noise of a few
-# tens of HU; -975 lies below every tissue, lung parenchyma included (emphysema starts
-# at -950). PET: SUVbw below 0.05 is far below blood pool (~1.5) and any clinical threshold.
-# SEG: a segmentation's labels or fractions (core/segments.py); 0 is outside.
-DEFAULT_EMPTY_BELOW = {"CT": -975.0, "PT": 0.05, "SEG": 1e-6}
-DEFAULT_BACKGROUND = {"CT": -1000.0, "PT": 0.0, "SEG": 0.0}
+from .modality import BY_CODE
+
+# By DICOM modality code, from the modality records (core/modality.py).
+DEFAULT_EMPTY_BELOW = {code: m.empty_below for code, m in BY_CODE.items()}
+DEFAULT_BACKGROUND = {code: m.background for code, m in BY_CODE.items()}
 
 
 @dataclass

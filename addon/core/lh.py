@@ -125,6 +125,11 @@ def region_deviation(values: np.ndarray, radius: int = 1) -> tuple[np.ndarray, n
 
 # ---------------------------------------------------------------- tracking
 
+# The inner/boundary criteria (LHSettings.method): name -> (label, what it does).
+METHODS = {"region": ("Region Space", "Inner/boundary by neighbourhood deviation (paper eq. 3-5)"),
+           "gradient": ("Gradient", "Inner/boundary by a gradient magnitude threshold")}
+
+
 @dataclass
 class TrackSettings:
     step_mm: float = 0.5             # Heun step along the unit gradient
@@ -281,7 +286,7 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> L
     """FL and FH for every voxel of the grid. `progress(fraction)` is called between
     stages; raising from it cancels (the operator's Esc)."""
     s = settings or LHSettings()
-    if s.method not in ("region", "gradient"):
+    if s.method not in METHODS:
         raise ValueError(f"unknown LH method {s.method!r}; choose region or gradient")
     report = progress or (lambda f: None)
     values = grid.sanitized().astype(np.float32)

@@ -9,7 +9,9 @@ from . import dicom_read, limits, volume_files
 from .errors import InputError
 from .grid import Grid, slab_single_slices
 
-MODALITY_CODES = {"ct": "CT", "pet": "PT"}
+from .modality import IMAGES
+
+MODALITY_CODES = {m.key: m.code for m in IMAGES}
 
 
 def list_series(path: str) -> dict:

@@ -17,10 +17,11 @@ import numpy as np
 from . import limits
 from .errors import InputError
 from .grid import Grid, affine_from_axes
+from .modality import SEG
 
-MASK_MODALITY = "SEG"
+MASK_MODALITY = SEG.code
 MASK_UNITS = "fraction"
-MASK_EMPTY_BELOW = 1e-6      # a fraction below this is outside (inactive in the VDB)
+MASK_EMPTY_BELOW = SEG.empty_below      # a fraction below this is outside (inactive in the VDB)
 INSIDE_FRACTION = 0.5        # a voxel belongs to a segment when at least half of it is inside
 GRID_PREFIX = "seg_"
 # Distinct colours for segments whose file gives none (linear RGB).

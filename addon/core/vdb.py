@@ -15,7 +15,9 @@ from . import limits, safe_write
 from .errors import InputError
 from .grid import Grid
 
-GRID_NAMES = {"CT": "ct", "PT": "pet"}
+from .modality import BY_CODE
+
+GRID_NAMES = {code: m.key for code, m in BY_CODE.items() if code != "SEG"}
 FORMAT_VERSION = 1
 # VDB transforms are in millimetres (patient space as DICOM gives it); the Volume object
 # scales by 0.001 to metres. Cycles mis-samples grids whose voxels are a few thousandths

@@ -14,7 +14,9 @@ from .errors import InputError
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
 
 RAS_TO_LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
-UNITS = {"CT": "HU", "PT": "SUVbw", "SEG": "label"}
+from .modality import BY_CODE
+
+UNITS = {code: m.units for code, m in BY_CODE.items()}
 
 
 def _grid(values, affine_mm_lps, modality, meta) -> Grid:

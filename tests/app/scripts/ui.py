@@ -417,7 +417,7 @@ STEPS = [setup, tabs, *map_sidebar("petct_tab"), *EDITS, *PRESETS, *HISTOGRAM,
                "classified", timeout=240),
          pause(1.5), shot("sidebar_classified"),
          record("classified", lambda: {"regions": len(_p().lh_regions), "lh_enabled": _p().lh_enabled,
-                                       "image": d.study().get("petct_lh_image", "")}),
+                                       "image": _p().lh_image.name if _p().lh_image else ""}),
          drop, until(lambda: _volumes() > S["studies"], "dropped", timeout=60),
          record("dropped", lambda: _volumes() - S["studies"]), shot("after_drop")]
 d.run(STEPS[:int(os.environ.get("PETCT_UI_STEPS", len(STEPS)))])
