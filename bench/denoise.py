@@ -20,7 +20,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(ROOT))
 
-from petct_fusion.addon.core import denoise, lh, loaders  # noqa: E402
+from petct_fusion.addon.core import denoise, lh, loaders, phantom  # noqa: E402
 from petct_fusion.addon.core.records import emit  # noqa: E402
 
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
@@ -84,7 +84,7 @@ def classification_records(all_methods):
     """LH pair accuracy (gradient criterion) of the nested-spheres phantom, noisy, then
     denoised by each method (noise sd given), against no denoising."""
     for noise in (10.0, 20.0):
-        grid, truth, dist = lh.nested_spheres(n=64, noise=noise, seed=1)
+        grid, truth, dist = phantom.nested_spheres(n=64, noise=noise, seed=1)
         for method in ["none"] + [m for m in all_methods if m != "bm3d"]:
             g = grid
             t = time.perf_counter()

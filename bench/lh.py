@@ -18,7 +18,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(ROOT))
 
-from petct_fusion.addon.core import lh, loaders  # noqa: E402
+from petct_fusion.addon.core import filters, lh, loaders, phantom  # noqa: E402
 from petct_fusion.addon.core.records import emit, median_seconds  # noqa: E402
 
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
@@ -65,7 +65,7 @@ def _finite(sub):
 
 def accuracy_records():
     for noise in NOISE_LEVELS:
-        grid, truth, dist = lh.nested_spheres(n=64, noise=noise, seed=1)
+        grid, truth, dist = phantom.nested_spheres(n=64, noise=noise, seed=1)
         depth = lh.depth_mm(grid)
         for method in ("gradient", "region"):
             res = lh.classify(grid, lh.LHSettings(method=method))
@@ -83,7 +83,7 @@ def accuracy_records():
 
 def timed(label, grid):
     values = grid.sanitized()
-    t_mean, _ = median_seconds(lambda: lh.box_mean(values, 1), repeats=3)
+    t_mean, _ = median_seconds(lambda: filters.box_mean(values, 1), repeats=3)
     try:   # a well-kept library's 3x3x3 mean as a second baseline (scipy: tests and benchmarks only)
         from scipy import ndimage
         t_scipy, _ = median_seconds(lambda: ndimage.uniform_filter(values, size=3, mode="nearest"), repeats=3)
@@ -107,7 +107,7 @@ def timed(label, grid):
 def main():
     if "--speed-only" not in sys.argv:
         accuracy_records()
-    grid, _, _ = lh.nested_spheres(shape=(256, 256, 161), noise=5.0)
+    grid, _, _ = phantom.nested_spheres(shape=(256, 256, 161), noise=5.0)
     timed("nested spheres 256x256x161", grid)
     ibsi = os.path.join(SHARED, "ibsi_sts001_petct_mr", "dicom", "CT", "image")
     if os.path.isdir(ibsi):

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from petct_fusion.addon.core import lh
+from petct_fusion.addon.core import filters, lh, phantom
 from petct_fusion.addon.core.grid import Grid, scaled_affine
 
 
-nested_spheres = lh.nested_spheres
+nested_spheres = phantom.nested_spheres
 accuracy = lh.pair_accuracy
 
 
@@ -23,7 +23,7 @@ def test_noise_free_boundaries_find_their_materials(method):
 def test_gradient_is_in_value_per_mm_and_respects_anisotropy():
     n = 24
     ramp = np.broadcast_to(np.arange(n, dtype=np.float32)[None, None, :] * 10.0, (n, n, n)).copy()
-    g = lh.gradient_mm(ramp, (1.0, 1.0, 2.5), sigma_mm=2.0)
+    g = filters.gradient_mm(ramp, (1.0, 1.0, 2.5), sigma_mm=2.0)
     core = (slice(6, -6),) * 3
     assert np.allclose(g[2][core], 10.0 / 2.5, rtol=1e-4)  # 10 per voxel over 2.5 mm
     assert np.allclose(g[0][core], 0.0, atol=1e-4) and np.allclose(g[1][core], 0.0, atol=1e-4)
@@ -32,7 +32,7 @@ def test_gradient_is_in_value_per_mm_and_respects_anisotropy():
 def test_region_statistics_follow_equations_3_and_4():
     v = np.zeros((5, 5, 5), np.float32)
     v[2, 2, 2] = 27.0
-    m, dev = lh.region_deviation(v, radius=1)
+    m, dev = filters.region_deviation(v, radius=1)
     assert m[2, 2, 2] == pytest.approx(1.0)
     assert dev[2, 2, 2] == pytest.approx((26 * 1.0 + 26.0) / 27)
 

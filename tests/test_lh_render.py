@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from conftest import front_ortho_camera
-from petct_fusion.addon.core import lh, reference
+from petct_fusion.addon.core import lh, phantom, reference
 from petct_fusion.addon.core.grid import Grid, scaled_affine
 from petct_fusion.addon.core.jobs import Cancelled, Job
 from petct_fusion.addon.core.transfer import (MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle,
@@ -40,7 +40,7 @@ def test_regions_survive_the_params_round_trip():
 
 
 def _shell_study():
-    grid, truth, dist = lh.nested_spheres(n=24, blur_vox=1.0, spacing_mm=(4.0, 4.0, 4.0))
+    grid, truth, dist = phantom.nested_spheres(n=24, blur_vox=1.0, spacing_mm=(4.0, 4.0, 4.0))
     grid.affine = scaled_affine((4.0,) * 3, origin_mm=-(np.array(grid.shape) - 1) / 2 * 4.0)
     return grid, lh.classify(grid, lh.LHSettings(method="gradient"))
 
@@ -68,7 +68,7 @@ def test_reference_renders_the_regions_from_the_fl_fh_grids():
 
 
 def test_cancel_stops_classification_at_its_next_report():
-    grid, _, _ = lh.nested_spheres(n=32, noise=5.0)
+    grid, _, _ = phantom.nested_spheres(n=32, noise=5.0)
     job = Job(lambda progress: lh.classify(grid, progress=progress))
     job.cancel()           # before it starts: the first report raises
     job.start()
@@ -86,10 +86,10 @@ def test_depth_groups_separate_boundaries_that_overlap_in_lh_space():
     v = np.zeros(shape, np.float32)
     for cy in (12.0, 36.0):
         v = np.where(np.sqrt((i - 11.5) ** 2 + (j - cy) ** 2 + (k - 11.5) ** 2) < 7, 100.0, v)
-    from petct_fusion.addon.core.lh import _shift_sum, gaussian_kernels
+    from petct_fusion.addon.core.filters import gaussian_kernels, shift_sum
     g, _ = gaussian_kernels(1.0)
     for axis in range(3):
-        v = _shift_sum(v, g, axis)
+        v = shift_sum(v, g, axis)
     grid = Grid(v.astype(np.float32), scaled_affine((1.0, 1.0, 1.0)), "CT", "HU")
     res = lh.classify(grid, lh.LHSettings(method="gradient"))
     depth = lh.depth_mm(grid, (0, 1, 0))   # front view: j is depth

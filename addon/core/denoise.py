@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .lh import _shift_sum, estimate_noise_sd, gaussian_kernels  # one noise estimate for LH and denoising
+from .filters import estimate_noise_sd, gaussian_kernels, shift_sum  # shared with LH classification
 
 METHODS = ("mlp", "diffusion", "gaussian", "nlm", "tv", "bilateral", "wavelet")
 SKIMAGE_METHODS = ("nlm", "tv", "bilateral", "wavelet")
@@ -102,7 +102,7 @@ def gaussian(values: np.ndarray, spacing_mm, sigma_mm: float) -> np.ndarray:
     for axis in range(3):
         if out.shape[axis] > 1:
             g, _ = gaussian_kernels(sigma_mm / float(spacing_mm[axis]))
-            out = _shift_sum(out, g, axis)
+            out = shift_sum(out, g, axis)
     return out.astype(np.float64)
 
 

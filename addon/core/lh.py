@@ -25,105 +25,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .filters import estimate_noise_sd, gaussian_kernels, gradient_mm, region_deviation
 from .grid import Grid
+from .transfer import LHRegionTF
 
-
-# ---------------------------------------------------------------- filtering
-
-def _shift_sum(a: np.ndarray, kernel: np.ndarray, axis: int) -> np.ndarray:
-    """1D correlation along one axis with edge replication, as sums of shifted arrays
-    (kernels are short: radius 3-4 sigma)."""
-    r = len(kernel) // 2
-    pad = [(0, 0)] * a.ndim
-    pad[axis] = (r, r)
-    p = np.pad(a, pad, mode="edge")
-    out = np.zeros(a.shape, dtype=np.float32)
-    n = a.shape[axis]
-    for k, w in enumerate(kernel):
-        if w == 0:
-            continue
-        sl = [slice(None)] * a.ndim
-        sl[axis] = slice(k, k + n)
-        out += np.float32(w) * p[tuple(sl)]
-    return out
-
-
-def gaussian_kernels(sigma_vox: float):
-    """Sampled Gaussian and its derivative (per voxel), radius ceil(3 sigma)."""
-    if sigma_vox <= 0:
-        return np.array([1.0]), np.array([-0.5, 0.0, 0.5])  # central difference
-    r = max(1, int(np.ceil(3 * sigma_vox)))
-    x = np.arange(-r, r + 1, dtype=np.float64)
-    g = np.exp(-0.5 * (x / sigma_vox) ** 2)
-    g /= g.sum()
-    dg = -x / sigma_vox ** 2 * g
-    dg /= -(dg * x).sum()  # a unit ramp differentiates to exactly 1 per voxel
-    # Correlation form: out[i] = sum_k w[k] a[i + k - r]; the derivative kernel flips.
-    return g, dg[::-1].copy()
-
-
-def gradient_mm(values: np.ndarray, spacing_mm, sigma_mm: float = 1.0) -> np.ndarray:
-    """Derivative-of-Gaussian gradient (value units per mm), shape (3, *values.shape).
-    sigma_mm is isotropic in world units; per axis it becomes sigma_mm / spacing."""
-    v = np.asarray(values, dtype=np.float32)
-    spacing = np.asarray(spacing_mm, float)
-    smooth, deriv = [], []
-    for axis in range(3):
-        g, dg = gaussian_kernels(sigma_mm / spacing[axis] if v.shape[axis] > 1 else 0.0)
-        smooth.append(g)
-        deriv.append(dg)
-    grads = []
-    for axis in range(3):
-        out = v
-        for other in range(3):
-            kernel = deriv[other] if other == axis else smooth[other]
-            if v.shape[other] == 1 and other == axis:
-                out = np.zeros_like(v)  # no extent along this axis: no derivative
-                break
-            if v.shape[other] > 1 or other == axis:
-                out = _shift_sum(out, kernel, other)
-        grads.append(out / np.float32(spacing[axis]))
-    return np.stack(grads)
-
-
-def box_mean(values: np.ndarray, radius: int) -> np.ndarray:
-    """Mean over the (2r+1)^3 neighbourhood (edges replicated), by cumulative sums."""
-    v = np.asarray(values, dtype=np.float64)
-    out = v
-    for axis in range(3):
-        pad = [(0, 0)] * 3
-        pad[axis] = (radius + 1, radius)
-        c = np.cumsum(np.pad(out, pad, mode="edge"), axis=axis)
-        n = v.shape[axis]
-        hi = [slice(None)] * 3
-        lo = [slice(None)] * 3
-        hi[axis] = slice(2 * radius + 1, 2 * radius + 1 + n)
-        lo[axis] = slice(0, n)
-        out = (c[tuple(hi)] - c[tuple(lo)]) / (2 * radius + 1)
-    return out.astype(np.float32)
-
-
-def region_deviation(values: np.ndarray, radius: int = 1) -> tuple[np.ndarray, np.ndarray]:
-    """Paper equations 3 and 4: the neighbourhood mean m and the mean absolute deviation v
-    of the voxel and its neighbours within `radius` voxels (a (2r+1)^3 cube)."""
-    v = np.asarray(values, dtype=np.float32)
-    m = box_mean(v, radius)
-    p = np.pad(v, radius, mode="edge")
-    dev = np.zeros(v.shape, dtype=np.float32)
-    tmp = np.empty(v.shape, dtype=np.float32)   # one scratch volume: no temporaries per shift
-    size = 2 * radius + 1
-    nx, ny, nz = v.shape
-    for i in range(size):
-        for j in range(size):
-            for k in range(size):
-                np.subtract(p[i:i + nx, j:j + ny, k:k + nz], m, out=tmp)
-                np.abs(tmp, out=tmp)
-                dev += tmp
-    dev /= np.float32(size ** 3)
-    return m, dev
-
-
-# ---------------------------------------------------------------- tracking
 
 # The inner/boundary criteria (LHSettings.method): name -> (label, what it does).
 METHODS = {"region": ("Region Space", "Inner/boundary by neighbourhood deviation (paper eq. 3-5)"),
@@ -243,20 +148,6 @@ class LHResult:
     def pairs(self, mask=None) -> np.ndarray:
         m = self.boundary if mask is None else mask
         return np.stack([self.fl[m], self.fh[m]], axis=1)
-
-
-def estimate_noise_sd(values: np.ndarray) -> float:
-    """Robust noise sd: median absolute deviation of first differences / 0.6745 / sqrt 2
-    (edges are few, so they barely move the median). Along the first axis, or the last
-    for a single row; from at most 32 slices of a volume, which suffice."""
-    v = np.asarray(values)
-    if v.ndim == 3:
-        v = v[:, :, ::max(1, v.shape[2] // 32)]
-    d = np.diff(v, axis=0 if v.shape[0] > 1 else -1).ravel()
-    d = d[np.isfinite(d)]
-    if not d.size:
-        return 0.0
-    return float(np.median(np.abs(d - np.median(d))) / 0.6745 / np.sqrt(2))
 
 
 def noise_gradient_sd(noise: float, spacing_mm, sigma_mm: float) -> float:
@@ -387,17 +278,27 @@ def log_image(hist: LHHistogram, group: int | None = None) -> np.ndarray:
 # ---------------------------------------------------------------- proposal
 
 @dataclass
-class Region:
-    """A rectangle in (FL, FH) with a colour and an opacity: one entry of a 2D TF."""
-    kind: str                        # "material" (on the diagonal) or "boundary"
-    fl: tuple[float, float]
-    fh: tuple[float, float]
-    colour: tuple[float, float, float]
-    opacity: float
-    voxels: int
+class Region(LHRegionTF):
+    """A proposed entry of the 2D TF: the rectangle itself (transfer.LHRegionTF, what every
+    renderer draws) with what the proposal knows of it."""
+    kind: str = "boundary"           # "material" (on the diagonal) or "boundary"
+    voxels: int = 0
+
+    @classmethod
+    def span(cls, kind: str, fl, fh, colour, opacity: float, voxels: int) -> "Region":
+        return cls(float(fl[0]), float(fl[1]), float(fh[0]), float(fh[1]), tuple(colour), float(opacity),
+                   kind, int(voxels))
+
+    @property
+    def fl(self) -> tuple[float, float]:
+        return self.fl_lo, self.fl_hi
+
+    @property
+    def fh(self) -> tuple[float, float]:
+        return self.fh_lo, self.fh_hi
 
     def contains(self, fl, fh):
-        return (fl >= self.fl[0]) & (fl <= self.fl[1]) & (fh >= self.fh[0]) & (fh <= self.fh[1])
+        return (fl >= self.fl_lo) & (fl <= self.fl_hi) & (fh >= self.fh_lo) & (fh <= self.fh_hi)
 
 
 def _smooth2d(a: np.ndarray, passes: int = 2) -> np.ndarray:
@@ -442,7 +343,7 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
     fl, fh = result.fl.ravel(), result.fh.ravel()
     lo, hi = float(fl.min()), float(fh.max())
     if not hi > lo:
-        return [Region("material", (lo, lo), (lo, lo), _PALETTE[0], 0.1, int(fl.size))]
+        return [Region.span("material", (lo, lo), (lo, lo), _PALETTE[0], 0.1, int(fl.size))]
     edges = np.linspace(lo, hi, bins + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
     counts, _, _ = np.histogram2d(fl, fh, bins=[edges, edges])
@@ -462,7 +363,7 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         b = centres[i] + (centres[nxt] - centres[i]) / 2 if nxt is not None else hi
         sel = (fl == fh) & (fl >= a) & (fl <= b)
         opacity = 0.0 if n == 0 else MATERIAL_OPACITY   # the lowest (air, background) always clear
-        regions.append(Region("material", (a, b), (a, b), _PALETTE[len(regions) % 8], opacity, int(sel.sum())))
+        regions.append(Region.span("material", (a, b), (a, b), _PALETTE[len(regions) % 8], opacity, int(sel.sum())))
     # Boundaries: off-diagonal peaks (FH > FL).
     off = np.where(diag_band | (np.subtract.outer(np.arange(bins), np.arange(bins)) > 0), 0.0, smooth)
     peaks = _peaks(off, min_fraction)
@@ -480,7 +381,7 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         a0, a1 = edges[max(i - w, 0)], edges[min(i + w + 1, bins)]
         b0, b1 = edges[max(j - w, 0)], edges[min(j + w + 1, bins)]
         sel = result.boundary.ravel() & (fl >= a0) & (fl <= a1) & (fh >= b0) & (fh <= b1)
-        regions.append(Region("boundary", (float(a0), float(a1)), (float(b0), float(b1)),
+        regions.append(Region.span("boundary", (float(a0), float(a1)), (float(b0), float(b1)),
                               _PALETTE[len(regions) % 8], BOUNDARY_OPACITY, int(sel.sum())))
     return [_pad_ends(r, lo, hi, (hi - lo) / bins) for r in regions]
 
@@ -491,7 +392,7 @@ def _pad_ends(region: Region, lo: float, hi: float, pad: float) -> Region:
     outside, and an edge there would make the renderers disagree."""
     def grow(a, b):
         return (a - pad if a <= lo else a, b + pad if b >= hi else b)
-    return Region(region.kind, grow(*region.fl), grow(*region.fh), region.colour, region.opacity,
+    return Region.span(region.kind, grow(*region.fl), grow(*region.fh), region.colour, region.opacity,
                   region.voxels)
 
 
@@ -504,32 +405,6 @@ def _merge_close(peaks, heights, min_gap):
             continue
         out.append(i)
     return out
-
-
-# ---------------------------------------------------------------- a phantom with known truth
-
-def nested_spheres(n: int = 48, blur_vox: float = 1.5, noise: float = 0.0, spacing_mm=(1.0, 1.0, 1.0),
-                   shape=None, seed: int = 0):
-    """Background 0, a shell of 100 (radius 0.375 n) around a core of 200 (radius 0.1875 n),
-    blurred by a Gaussian of blur_vox voxels, plus Gaussian noise of sd `noise`. Returns the
-    grid, the true (FL, FH) of each voxel's nearest interface, and the distance to it (voxels)."""
-    shape = tuple(shape or (n, n, n))
-    centre = (np.array(shape) - 1) / 2
-    axes = [np.arange(m, dtype=np.float32) - c for m, c in zip(shape, centre)]
-    i, j, k = np.meshgrid(*axes, indexing="ij")
-    r = np.sqrt(i ** 2 + j ** 2 + k ** 2)
-    r_core, r_shell = 0.1875 * min(shape), 0.375 * min(shape)
-    v = np.where(r < r_core, 200.0, np.where(r < r_shell, 100.0, 0.0)).astype(np.float32)
-    g, _ = gaussian_kernels(blur_vox)
-    for axis in range(3):
-        v = _shift_sum(v, g, axis)
-    if noise:
-        v += np.random.default_rng(seed).normal(0, noise, v.shape).astype(np.float32)
-    inner = np.abs(r - r_core) < np.abs(r - r_shell)
-    truth = np.where(inner[..., None], np.float32([100.0, 200.0]), np.float32([0.0, 100.0]))
-    dist = np.minimum(np.abs(r - r_core), np.abs(r - r_shell))
-    from .grid import scaled_affine
-    return Grid(v, scaled_affine(spacing_mm), "CT", "HU"), truth, dist
 
 
 def pair_accuracy(result: LHResult, truth: np.ndarray, dist: np.ndarray, tol: float = 15.0,

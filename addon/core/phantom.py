@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .filters import gaussian_kernels, shift_sum
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid, scaled_affine
 
 SPHERE_DIAMETERS_MM = (10.0, 13.0, 17.0, 22.0, 28.0, 37.0)
@@ -211,3 +212,28 @@ def head_phantom(ct_spacing_mm=(1.5, 1.5, 1.5), pet_spacing_mm=(3.0, 3.0, 3.0), 
     pet = Grid(suv.astype(np.float32), scaled_affine(pet_sp, pet_origin), "PT", "SUVbw",
                background=DEFAULT_BACKGROUND["PT"], empty_below=DEFAULT_EMPTY_BELOW["PT"])
     return ct, pet
+
+
+# ---------------------------------------------------------------- the LH phantom with known truth
+
+def nested_spheres(n: int = 48, blur_vox: float = 1.5, noise: float = 0.0, spacing_mm=(1.0, 1.0, 1.0),
+                   shape=None, seed: int = 0):
+    """Background 0, a shell of 100 (radius 0.375 n) around a core of 200 (radius 0.1875 n),
+    blurred by a Gaussian of blur_vox voxels, plus Gaussian noise of sd `noise`. Returns the
+    grid, the true (FL, FH) of each voxel's nearest interface, and the distance to it (voxels)."""
+    shape = tuple(shape or (n, n, n))
+    centre = (np.array(shape) - 1) / 2
+    axes = [np.arange(m, dtype=np.float32) - c for m, c in zip(shape, centre)]
+    i, j, k = np.meshgrid(*axes, indexing="ij")
+    r = np.sqrt(i ** 2 + j ** 2 + k ** 2)
+    r_core, r_shell = 0.1875 * min(shape), 0.375 * min(shape)
+    v = np.where(r < r_core, 200.0, np.where(r < r_shell, 100.0, 0.0)).astype(np.float32)
+    g, _ = gaussian_kernels(blur_vox)
+    for axis in range(3):
+        v = shift_sum(v, g, axis)
+    if noise:
+        v += np.random.default_rng(seed).normal(0, noise, v.shape).astype(np.float32)
+    inner = np.abs(r - r_core) < np.abs(r - r_shell)
+    truth = np.where(inner[..., None], np.float32([100.0, 200.0]), np.float32([0.0, 100.0]))
+    dist = np.minimum(np.abs(r - r_core), np.abs(r - r_shell))
+    return Grid(v, scaled_affine(spacing_mm), "CT", "HU"), truth, dist
