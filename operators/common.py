@@ -7,6 +7,16 @@ from ..addon.core.jobs import Cancelled, Job
 POLL_S = 0.2
 
 
+def reported(op, work) -> set:
+    """Run work(); an input or file error becomes the operator's error report (Cancelled)."""
+    try:
+        work()
+    except (InputError, OSError) as e:
+        op.report({"ERROR"}, str(e))
+        return {"CANCELLED"}
+    return {"FINISHED"}
+
+
 class StudyOperator:
     """Poll for operators that act on the active PET/CT study object."""
 

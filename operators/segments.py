@@ -7,7 +7,7 @@ from bpy.props import StringProperty
 from bpy_extras import view3d_utils
 
 from ..addon.core.errors import InputError
-from .common import StudyOperator
+from .common import StudyOperator, reported
 
 
 class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
@@ -55,15 +55,13 @@ class PETCT_OT_add_sphere_voi(StudyOperator, bpy.types.Operator):
         # The cursor in patient space: the study's object space is the VDB's, patient mm.
         to_object = np.linalg.inv(np.array(obj.matrix_world))
         centre_mm = (to_object @ np.array([*context.scene.cursor.location, 1.0]))[:3]
-        try:
-            seg = segmentation.placed_voi(obj, "sphere", (*centre_mm, self.radius_mm),
-                                          f"sphere {len(obj.petct.segments) + 1}")
+        name = f"sphere {len(obj.petct.segments) + 1}"
+
+        def add():
+            seg = segmentation.placed_voi(obj, "sphere", (*centre_mm, self.radius_mm), name)
             segmentation.add_segments(obj, [seg], bpy.path.abspath(obj.data.filepath))
             segmentation.measure(obj, [seg.name])
-        except (InputError, OSError) as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        return {"FINISHED"}
+        return reported(self, add)
 
 
 class PETCT_OT_remove_segment(StudyOperator, bpy.types.Operator):
@@ -82,12 +80,8 @@ class PETCT_OT_remove_segment(StudyOperator, bpy.types.Operator):
     def execute(self, context):
         from ..addon import segmentation
         obj = context.active_object
-        try:
-            segmentation.remove_segment(obj, obj.petct.active_segment, bpy.path.abspath(obj.data.filepath))
-        except (InputError, OSError) as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        return {"FINISHED"}
+        return reported(self, lambda: segmentation.remove_segment(obj, obj.petct.active_segment,
+                                                                  bpy.path.abspath(obj.data.filepath)))
 
 
 class PETCT_OT_measure_segments(StudyOperator, bpy.types.Operator):
@@ -102,13 +96,7 @@ class PETCT_OT_measure_segments(StudyOperator, bpy.types.Operator):
 
     def execute(self, context):
         from ..addon import segmentation
-        try:
-            records = segmentation.measure(context.active_object)
-        except (InputError, OSError) as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
-        self.report({"INFO"}, f"measured {len(records)} segment(s)")
-        return {"FINISHED"}
+        return reported(self, lambda: segmentation.measure(context.active_object))
 
 
 class PETCT_OT_probe(bpy.types.Operator):
