@@ -31,8 +31,10 @@ def topology(ng) -> str:
     names = {n: f"{n.bl_idname}{':' + n.operation if hasattr(n, 'operation') else ''}" for n in ng.nodes}
     for label in sorted(names.values()):
         lines.append(f"  node {label}")
-    links = sorted(f"  link {names[lk.from_node]}.{lk.from_socket.identifier} -> "
-                   f"{names[lk.to_node]}.{lk.to_socket.identifier}" for lk in ng.links)
+    def socket(sock):   # a group's own sockets by name (their identifiers count up on every rebuild)
+        return sock.name if sock.node.bl_idname in ("NodeGroupInput", "NodeGroupOutput") else sock.identifier
+    links = sorted(f"  link {names[lk.from_node]}.{socket(lk.from_socket)} -> "
+                   f"{names[lk.to_node]}.{socket(lk.to_socket)}" for lk in ng.links)
     return "\n".join(lines + links) + "\n"
 
 
