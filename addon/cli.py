@@ -11,9 +11,6 @@ import json
 import os
 import sys
 
-from .core.lh import METHODS as LH_METHODS
-from .core.modality import KEYS as MODALITY_KEYS
-
 PROG = "petct_fusion"
 
 
@@ -31,6 +28,9 @@ def _size(parser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # Here, not at the top: registration imports this module when Blender starts.
+    from .core.lh import METHODS as LH_METHODS
+    from .core.modality import KEYS as MODALITY_KEYS
     p = _Parser(prog=PROG, description="PET/CT Fusion: import, render and explore fused PET/CT studies.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     d = sub.add_parser("demo", help="digital NEMA phantom -> DICOM -> VDB -> Cycles and reference renders")

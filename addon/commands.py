@@ -14,6 +14,7 @@ import numpy as np
 
 from . import bundled, study
 from .core import dicom_write, imageio, loaders, phantom, volume_files
+from .core.segments import grid_name as segments_grid_name
 from .cli import PROG
 from .core.errors import InputError
 
@@ -107,11 +108,11 @@ def build_study(grids, out_blend: str, segs=()):
     vdb_path = study.vdb_path_for(out_blend)
     new_files = [p for p in (vdb_path, os.path.abspath(out_blend)) if not os.path.exists(p)]
     try:
+        from . import segmentation
         scene = clear_scene()
-        obj = add_study(scene, grids, vdb_path)
-        if segs:
-            from . import segmentation
-            segmentation.add_segments(obj, list(segs), vdb_path)
+        names = [segments_grid_name(n) for n in range(1, len(segs) + 1)]
+        obj = add_study(scene, grids, vdb_path, {n: s.mask for s, n in zip(segs, names)})
+        segmentation.attach_segments(obj, list(segs), names)
         study.configure_render(scene, "cycles", size=(256, 256), samples=64)
         study.save_blend(out_blend)
     except BaseException:
@@ -122,11 +123,12 @@ def build_study(grids, out_blend: str, segs=()):
     return obj
 
 
-def add_study(scene, grids, vdb_path: str):
-    """The grids as a study object in `scene` (the CLI's new scene, or the user's scene for
-    the operator), with a camera framing it when the scene has none, a black world and the
-    Standard view (the look is defined in linear values, SPEC 7)."""
-    obj = study.create_study_object(grids, vdb_path, scene=scene)
+def add_study(scene, grids, vdb_path: str, masks: dict | None = None):
+    """The grids (and a new study's segment masks by grid name) as a study object in
+    `scene` (the CLI's new scene, or the user's scene for the operator), with a camera
+    framing it when the scene has none, a black world and the Standard view (the look is
+    defined in linear values, SPEC 7)."""
+    obj = study.create_study_object(grids, vdb_path, scene=scene, extra=masks)
     if scene.camera is None:
         from .core.slicing import study_box
         lo, hi = study_box(grids)
@@ -347,7 +349,7 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
     from .core import vdb
     from ..nodes.material import build_study_material
     result, regions, hist = computed
-    src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath))[modality]
+    src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath), [modality])[modality]
     new = {f"{modality}_{suffix}": type(src)(values, src.affine, src.modality, src.units, src.background,
                                              src.empty_below, {"lh_method": method, "lh_of": modality})
            for suffix, values in (("fl", result.fl), ("fh", result.fh))}
@@ -521,7 +523,7 @@ def apply_denoised(obj, modality: str, method: str, values, noise_sd: float, vdb
     """Every stored grid plus `<modality>_denoised` (replacing an older one) to vdb_out,
     temporary name then rename; the study object then reads the new file."""
     from .core import vdb
-    src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath))[modality]
+    src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath), [modality])[modality]
     name = modality + DENOISED_SUFFIX
     vdb_out = add_grids(obj, {name: type(src)(values, src.affine, src.modality, src.units, src.background, src.empty_below,
                                     {"denoised_by": method, "noise_sd": float(noise_sd), "denoised_of": modality})},

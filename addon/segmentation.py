@@ -22,17 +22,18 @@ SMOOTH_REPEAT = 4
 SURFACE_GLOW = 0.6        # emission strength of a segment's surface (see sync_segment)
 
 
-def patient_grids(obj) -> dict:
-    """The study's grids in patient space (as imported, before the object's transform)."""
+def patient_grids(obj, names=None) -> dict:
+    """The study's grids (all, or those named) in patient space (as imported, before the
+    object's transform)."""
     from . import bundled
     bundled.ensure_bundled_modules("openvdb")
-    return vdb.read_vdb(bpy.path.abspath(obj.data.filepath))
+    return vdb.read_vdb(bpy.path.abspath(obj.data.filepath), names)
 
 
 def read_segments(obj, image_key: str = "ct", allow_outside_data: bool = False, paths=()):
     """Segments from files, rasterised onto (RTSTRUCT) or checked against the study's image
     (`image_key`); returns (segments, notes). Nothing is written."""
-    grids = patient_grids(obj)
+    grids = patient_grids(obj, [image_key])
     if image_key not in grids:
         raise InputError(f"the study has no {image_key} grid to place the segmentation on")
     found, notes = [], []
@@ -46,7 +47,7 @@ def read_segments(obj, image_key: str = "ct", allow_outside_data: bool = False, 
 def placed_voi(obj, kind: str, values, name: str):
     """A sphere (x, y, z, r) or box (x0, y0, z0, x1, y1, z1) VOI in patient mm, on the PET's
     lattice (what it measures; the CT's where there is no PET)."""
-    grids = patient_grids(obj)
+    grids = patient_grids(obj, ["pet", "ct"])
     image = grids["pet"] if "pet" in grids else grids["ct"]
     if kind == "sphere":
         return core_segments.sphere_segment(image, values[:3], values[3], name)
@@ -58,10 +59,18 @@ def add_segments(obj, segs: list, vdb_out: str) -> list[str]:
     the same name as one the study has replaces it) and as items and meshes of the study.
     Returns the grid names given."""
     from .commands import add_grids
-    props = obj.petct
+    names = grid_names(obj.petct, segs)
+    add_grids(obj, {n: s.mask for s, n in zip(segs, names)}, vdb_out)
+    attach_segments(obj, segs, names)
+    return names
+
+
+def grid_names(props, segs: list) -> list[str]:
+    """The VDB grid name of each segment: that of a study segment of the same name (it is
+    replaced), else the next free seg_N."""
     by_name = {item.name: item.grid for item in props.segments}
     taken = {item.grid for item in props.segments}
-    new, names = {}, []
+    names = []
     next_index = 1
     for s in segs:
         name = by_name.get(s.name)
@@ -70,9 +79,14 @@ def add_segments(obj, segs: list, vdb_out: str) -> list[str]:
                 next_index += 1
             name = core_segments.grid_name(next_index)
             taken.add(name)
-        new[name] = s.mask
         names.append(name)
-    add_grids(obj, new, vdb_out)
+    return names
+
+
+def attach_segments(obj, segs: list, names: list[str]):
+    """The segments (their grids already in the study's VDB under `names`) as the study's
+    items, each with its surface."""
+    props = obj.petct
     for s, name in zip(segs, names):
         item = next((i for i in props.segments if i.grid == name), None) or props.segments.add()
         item.grid, item.name, item.source, item.label = name, s.name, s.source, int(s.label)
@@ -199,14 +213,14 @@ def measure(obj, names=None) -> list[dict]:
     """Measurements of the study's segments (all, or those named), stored on each item for
     the panel and returned as records (core/voi.py); the PET's SUV factor and rule with them."""
     props = obj.petct
-    grids = patient_grids(obj)
-    pet, ct = grids.get("pet"), grids.get("ct")
     records = []
     items = [i for i in props.segments if names is None or i.name in names]
     if names is not None and len(items) != len(set(names)):
         known = ", ".join(i.name for i in props.segments) or "none"
         raise InputError(f"no segment named {', '.join(sorted(set(names) - {i.name for i in items}))} "
                          f"(the study has: {known})")
+    grids = patient_grids(obj, ["pet", "ct", *(i.grid for i in items)])
+    pet, ct = grids.get("pet"), grids.get("ct")
     for item in items:
         if item.grid not in grids:
             raise InputError(f"segment {item.name!r}: its grid {item.grid} is missing from the study's VDB")
@@ -228,15 +242,6 @@ def stored_record(item) -> dict:
         return json.loads(item.measurements) if item.measurements else {}
     except ValueError:
         return {}
-
-
-def mask_world_box(obj, item) -> tuple[np.ndarray, np.ndarray]:
-    """The segment mask's box in world space (for framing and tests)."""
-    grids = patient_grids(obj)
-    g = grids[item.grid]
-    to_world = np.array(obj.matrix_world) @ np.diag([vdb.VDB_UNITS_PER_M] * 3 + [1.0])
-    pts = g.corners_world() @ to_world[:3, :3].T + to_world[:3, 3]
-    return pts.min(axis=0), pts.max(axis=0)
 
 
 class ProbeScene:

@@ -66,8 +66,9 @@ def read_this_session(vdb_path: str) -> bool:
 
 
 def reload_volume(obj, vdb_path: str):
-    """Point the study's Volume at vdb_path (a file this session has not read: see
-    fresh_vdb_path), load its grids and re-evaluate what depends on them."""
+    """Point the study's Volume at vdb_path, load its grids and re-evaluate what depends
+    on them. Grids added to a file need a path Blender has not read this session
+    (fresh_vdb_path): it keeps a path's grid list for the session."""
     obj.data.filepath = vdb_path
     _session_vdbs.add(os.path.normcase(os.path.abspath(vdb_path)))
     obj.data.grids.load()
@@ -129,9 +130,11 @@ def find_study(scene=None):
     raise InputError("no PET/CT study object in this scene")
 
 
-def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME, scene=None):
-    """Write grids to vdb_path and load them as one Volume object (linked to `scene`, the
-    current one by default) with the fused material."""
+def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME, scene=None,
+                        extra: dict | None = None):
+    """Write grids (and `extra`, more grids by name: a new study's segment masks) to
+    vdb_path in one file and load them as one Volume object (linked to `scene`, the current
+    one by default) with the fused material."""
     from ..nodes.material import build_study_material
     bundled.ensure_bundled_modules("openvdb")
     params = default_params()
@@ -139,7 +142,9 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
         style = params.ct if g.modality == "CT" else params.pet
         g.metadata.setdefault("window_lo", style.window_lo)
         g.metadata.setdefault("window_hi", style.window_hi)
-    vdb.write_vdb(vdb_path, grids, sample_offset_voxels())
+    extra = extra or {}
+    vdb.write_vdb(vdb_path, [*grids, *extra.values()], sample_offset_voxels(),
+                  [vdb.GRID_NAMES[g.modality] for g in grids] + list(extra))
     vol = bpy.data.volumes.new(name)
     vol.filepath = vdb_path
     _session_vdbs.add(os.path.normcase(os.path.abspath(vdb_path)))

@@ -473,7 +473,8 @@ def load_segmentation(path: str, image: Grid, allow_outside_data: bool = False) 
 def _check_overlap(segments: list[Segment], image: Grid, path: str):
     """Labels outside the image are a mismatched file: refuse when a segment's box does not
     meet the image's at all (placed by its own geometry, it would float beside the study)."""
-    lo_i, hi_i = image.corners_world(0.5).min(axis=0), image.corners_world(0.5).max(axis=0)
+    corners = image.corners_world(0.5)
+    lo_i, hi_i = corners.min(axis=0), corners.max(axis=0)
     for s in segments:
         c = s.mask.corners_world(0.5)
         if np.any(c.min(axis=0) > hi_i) or np.any(c.max(axis=0) < lo_i):

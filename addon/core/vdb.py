@@ -136,10 +136,15 @@ def rewrite_sample_offset(path: str, sample_offset_voxels: float):
     _write_atomic(path, grids)
 
 
-def read_vdb(path: str) -> dict[str, Grid]:
-    """Read the grids this project wrote, dense, with their affines and metadata."""
+def read_vdb(path: str, names=None) -> dict[str, Grid]:
+    """Read the grids this project wrote (all, or those in `names` that the file holds),
+    dense, with their affines and metadata."""
     import openvdb
-    grids, _meta = openvdb.readAll(path)
+    if names is None:
+        grids, _meta = openvdb.readAll(path)
+    else:
+        held = {m.name for m in openvdb.readAllGridMetadata(path)}
+        grids = [openvdb.read(path, n) for n in names if n in held]
     out = {}
     for g in grids:
         meta = dict(g.metadata)
