@@ -92,6 +92,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="inner/boundary criterion: region space (paper eq. 3-5) or gradient threshold")
     c.add_argument("--modality", choices=MODALITY_KEYS, default="ct")
     c.add_argument("--depth-groups", type=int, default=1, help="LH histograms grouped by depth (default 1)")
+    c.add_argument("--device", choices=("auto", "gpu", "cpu"), default="auto",
+                   help="where the tracks run: the GPU's compute shaders (auto: when this Blender has "
+                        "them) or numpy on the CPU, the reference")
     c.add_argument("--out", help="the classified study .blend (default: overwrite the input)")
     n = sub.add_parser("denoise", help="add a denoised grid <modality>_denoised (the original is kept)")
     n.add_argument("blend", help="the study .blend")
@@ -175,7 +178,8 @@ def run(args) -> dict:
     if args.command == "probe":
         return commands.probe_file(args.blend, args.pixel[0], args.pixel[1], tuple(args.size) if args.size else None)
     if args.command == "classify":
-        return commands.classify_study(args.blend, args.out, args.method, args.modality, args.depth_groups)
+        return commands.classify_study(args.blend, args.out, args.method, args.modality, args.depth_groups,
+                                       device=args.device)
     if args.command == "denoise":
         return commands.denoise_study(args.blend, args.out, args.method, args.modality, args.noise_sd)
     if args.command == "animate":

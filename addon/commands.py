@@ -283,7 +283,7 @@ DEMO_MIN_SPACING_MM = 0.5
 
 
 def classify_study(blend: str, out_blend: str | None = None, method: str = "region",
-                   modality: str = "ct", groups: int = 1, progress=None) -> dict:
+                   modality: str = "ct", groups: int = 1, progress=None, device: str = "auto") -> dict:
     """LH-classify one modality of the study in `blend` and save it as `out_blend` (default:
     in place); see classify_object. The input's own VDB is never changed when out differs."""
     from .core import safe_write
@@ -294,17 +294,19 @@ def classify_study(blend: str, out_blend: str | None = None, method: str = "regi
     out_blend, vdb_out = check_study_outputs(out_blend or blend, inputs, in_place)
     image_path = safe_write.check_sibling(f"{os.path.splitext(out_blend)[0]}_lh_{modality}.png",
                                           safe_write.is_own_png, "LH histogram image", inputs)
-    record = classify_object(obj, method, modality, groups, vdb_out, image_path, progress)
+    record = classify_object(obj, method, modality, groups, vdb_out, image_path, progress, device)
     study.save_blend(out_blend)
     return {"blend": out_blend, **record}
 
 
 def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, image_path: str,
-                    progress=None) -> dict:
+                    progress=None, device: str = "auto") -> dict:
     """Classify one modality of a study object and apply the result (classify_grids, then
     apply_classification); see those. Nothing changes on failure or cancel."""
+    from . import lh_gpu
     grid = lh_input_grid(study.study_grids(obj), method, modality)
-    computed = classify_grids(grid, method, groups, progress)
+    tracker, _ = lh_gpu.tracker(device)
+    computed = classify_grids(grid, method, groups, progress, tracker)
     return apply_classification(obj, modality, method, computed, vdb_out, image_path)
 
 
@@ -330,10 +332,11 @@ def require_grid(grids: dict, modality: str):
     return grids[modality]
 
 
-def classify_grids(grid, method: str, groups: int = 1, progress=None):
-    """The bpy-free part (safe in a worker thread): FL/FH, the proposal and the histogram."""
+def classify_grids(grid, method: str, groups: int = 1, progress=None, tracker=None):
+    """The bpy-free part (safe in a worker thread; a GPU tracker hands its work to the main
+    thread): FL/FH, the proposal and the histogram. The result records where it tracked."""
     from .core import lh
-    result = lh.classify(grid, lh.LHSettings(method=method), progress)
+    result = lh.classify(grid, lh.LHSettings(method=method), progress, tracker)
     regions = lh.propose(result)
     hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grid), groups=max(1, groups))
     return result, regions, hist
@@ -356,12 +359,13 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
     imageio_write_histogram(hist, regions, image_path)
     vdb_out = add_grids(obj, new, vdb_out)
     obj.petct.lh_record = json.dumps({"modality": modality, "method": method,
-                                  "thresholds": result.thresholds,
+                                  "thresholds": result.thresholds, "tracked_on": result.tracked_on,
                                   "regions": [r.__dict__ for r in regions]})
     set_lh_regions(obj, modality, regions)
     build_study_material(obj)
     return {"vdb": vdb_out, "histogram": image_path, "method": method,
             "modality": modality, "boundary_fraction": round(float(result.boundary.mean()), 4),
+            "tracked_on": result.tracked_on,
             "regions": [{"kind": r.kind, "fl": [round(v, 2) for v in r.fl], "fh": [round(v, 2) for v in r.fh],
                          "voxels": r.voxels} for r in regions]}
 

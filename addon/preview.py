@@ -637,12 +637,15 @@ def _set_lh_regions(shader, u, fl_fh, regions):
     _set(u, "lhColour", colour)
 
 
-def _buffer_array(buf) -> np.ndarray:
-    """A gpu.types.Buffer as numpy. Blender 4.5's buffer protocol reports the wrong
-    strides (a transposed view), so there the values go through a list."""
-    if bpy.app.version >= (5, 0, 0):
-        return np.asarray(buf, np.float32)
-    return np.asarray(buf.to_list(), np.float32)
+def buffer_array(buf) -> np.ndarray:
+    """A gpu.types.Buffer as numpy (a view: copy it to keep it). Blender 4.5's buffer
+    protocol reports Fortran strides for memory laid out in C order, so there the view is
+    rebuilt with C strides over the same memory."""
+    a = np.asarray(buf)
+    if bpy.app.version >= (5, 0, 0) or a.ndim < 2:
+        return a
+    strides = tuple(int(np.prod(a.shape[n + 1:])) * a.itemsize for n in range(a.ndim))
+    return np.lib.stride_tricks.as_strided(a, a.shape, strides)
 
 
 class Target:
@@ -685,7 +688,7 @@ def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
             fb.clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
             plan = draw_slices(textures, params, View.from_camera(camera),
                                frame_quality(textures, params, q), **kw)
-        pixels = _buffer_array(offscreen.texture_color.read())
+        pixels = buffer_array(offscreen.texture_color.read())
     finally:
         offscreen.free()
     rgba = pixels.reshape(h, w, 4)[::-1]

@@ -45,8 +45,7 @@ def assignment_accuracy(result, truth, dist, depth, groups, band=1.5):
     for g in range(groups):
         sel = (depth >= edges[g]) & (depth < edges[g + 1])
         sub = lh.LHResult(np.where(sel, result.fl, np.nan), np.where(sel, result.fh, np.nan),
-                          result.boundary & sel, result.gradient_magnitude, result.settings,
-                          result.thresholds)
+                          result.boundary & sel, result.settings, result.thresholds)
         regions = [r for r in lh.propose(_finite(sub)) if r.kind == "boundary"]
         for r in regions:
             centre = (np.mean(r.fl), np.mean(r.fh))
@@ -59,8 +58,7 @@ def assignment_accuracy(result, truth, dist, depth, groups, band=1.5):
 def _finite(sub):
     """The group's voxels only (propose works on flat arrays)."""
     keep = np.isfinite(sub.fl)
-    return lh.LHResult(sub.fl[keep], sub.fh[keep], sub.boundary[keep], sub.gradient_magnitude[keep],
-                       sub.settings, sub.thresholds)
+    return lh.LHResult(sub.fl[keep], sub.fh[keep], sub.boundary[keep], sub.settings, sub.thresholds)
 
 
 def accuracy_records():

@@ -31,11 +31,12 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
         return vdb_path, os.path.splitext(vdb_path)[0] + f"_lh_{self.modality}.png"
 
     def prepare(self, context):
-        from ..addon import commands, study
+        from ..addon import commands, lh_gpu, study
         obj = context.active_object
         grid = commands.lh_input_grid(study.study_grids(obj), self.method, self.modality)  # main thread
         method, groups = self.method, self.depth_groups
-        return lambda progress: commands.classify_grids(grid, method, groups, progress)
+        tracker, _ = lh_gpu.tracker("auto")   # its GPU work comes back to this thread (JobOperator)
+        return lambda progress: commands.classify_grids(grid, method, groups, progress, tracker)
 
     def apply(self, context, computed):
         from ..addon import commands
@@ -50,7 +51,8 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
             image.reload()
         obj.petct.lh_image = image   # the panel shows it
         n = sum(1 for r in record["regions"] if r["kind"] == "boundary")
-        self.report({"INFO"}, f"LH: {record['boundary_fraction']:.1%} boundary voxels, "
+        self.report({"INFO"}, f"LH: {record['boundary_fraction']:.1%} boundary voxels "
+                              f"(tracked on the {record['tracked_on'].upper()}), "
                               f"{n} boundary regions proposed; histogram image {name}")
         return {"FINISHED"}
 

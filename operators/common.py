@@ -2,7 +2,7 @@
 import bpy
 
 from ..addon.core.errors import InputError
-from ..addon.core.jobs import Cancelled, Job
+from ..addon.core.jobs import Cancelled, Job, run_main_thread_calls
 
 POLL_S = 0.2
 
@@ -70,6 +70,7 @@ class JobOperator(StudyOperator):
             job.cancel()
         if event.type != "TIMER":
             return {"RUNNING_MODAL"} if job.cancelled else {"PASS_THROUGH"}
+        run_main_thread_calls()   # GPU work the job hands to this thread (core/jobs.py)
         wm = context.window_manager
         wm.progress_update(int(100 * job.fraction))
         if not job.done:

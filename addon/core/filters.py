@@ -7,21 +7,60 @@ from __future__ import annotations
 import numpy as np
 
 
-def shift_sum(a: np.ndarray, kernel: np.ndarray, axis: int) -> np.ndarray:
-    """1D correlation along one axis with edge replication, as sums of shifted arrays
-    (kernels are short: radius 3-4 sigma)."""
+class Workspace:
+    """Reused float32 volumes by name. Slab-by-slab work (lh.classify) asks for the same
+    few volumes again and again: fresh large arrays cost a page fault per page each time,
+    which on some machines outweighs the arithmetic many times over."""
+
+    def __init__(self):
+        self._flat = {}
+
+    def array(self, name: str, shape) -> np.ndarray:
+        """A contiguous float32 array of `shape` (contents undefined) backed by the buffer
+        `name`, which grows when needed and is reused otherwise."""
+        n = int(np.prod(shape))
+        flat = self._flat.get(name)
+        if flat is None or flat.size < n:
+            flat = self._flat[name] = np.empty(n, np.float32)
+        return flat[:n].reshape(shape)
+
+
+def _scratch(ws, name, shape):
+    return np.empty(shape, np.float32) if ws is None else ws.array(name, shape)
+
+
+def shift_sum(a: np.ndarray, kernel: np.ndarray, axis: int, out=None, scratch=None) -> np.ndarray:
+    """1D correlation along one axis with edge replication: out[i] = sum_k w[k] a[clamp(i + k - r)],
+    as sums of shifted views accumulated in place (kernels are short: radius 3-4 sigma), never
+    a padded copy. `out` and `scratch` (float32, a's shape, not a itself) may be given: large
+    fresh arrays cost a page fault per page, more than the arithmetic on some machines."""
+    a = np.asarray(a, dtype=np.float32)
     r = len(kernel) // 2
-    pad = [(0, 0)] * a.ndim
-    pad[axis] = (r, r)
-    p = np.pad(a, pad, mode="edge")
-    out = np.zeros(a.shape, dtype=np.float32)
     n = a.shape[axis]
+
+    def along(sl):
+        index = [slice(None)] * a.ndim
+        index[axis] = sl
+        return tuple(index)
+
+    out = np.empty(a.shape, dtype=np.float32) if out is None else out
+    out.fill(0.0)
+    tmp = np.empty(a.shape, dtype=np.float32) if scratch is None else scratch
+    first, last = a[along(slice(0, 1))], a[along(slice(n - 1, n))]
     for k, w in enumerate(kernel):
         if w == 0:
             continue
-        sl = [slice(None)] * a.ndim
-        sl[axis] = slice(k, k + n)
-        out += np.float32(w) * p[tuple(sl)]
+        w = np.float32(w)
+        d = min(max(k - r, -n), n)   # this tap reads a[i + d]; beyond the ends, the end voxel
+        if d >= 0:
+            src, dst, edge, edge_value = along(slice(d, n)), along(slice(0, n - d)), along(slice(n - d, n)), last
+        else:
+            src, dst, edge, edge_value = along(slice(0, n + d)), along(slice(-d, n)), along(slice(0, -d)), first
+        scratch = tmp[dst]
+        np.multiply(a[src], w, out=scratch)
+        out[dst] += scratch
+        if d:
+            out[edge] += w * edge_value
     return out
 
 
@@ -39,55 +78,54 @@ def gaussian_kernels(sigma_vox: float):
     return g, dg[::-1].copy()
 
 
-def gradient_mm(values: np.ndarray, spacing_mm, sigma_mm: float = 1.0) -> np.ndarray:
+def gradient_mm(values: np.ndarray, spacing_mm, sigma_mm: float = 1.0, ws: Workspace | None = None) -> np.ndarray:
     """Derivative-of-Gaussian gradient (value units per mm), shape (3, *values.shape).
-    sigma_mm is isotropic in world units; per axis it becomes sigma_mm / spacing."""
+    sigma_mm is isotropic in world units; per axis it becomes sigma_mm / spacing. Three
+    separable passes per component through two work volumes (from `ws` when given; the
+    result is then one of its volumes too, valid until the next call)."""
     v = np.asarray(values, dtype=np.float32)
     spacing = np.asarray(spacing_mm, float)
-    smooth, deriv = [], []
+    kernels = [gaussian_kernels(sigma_mm / spacing[axis] if v.shape[axis] > 1 else 0.0) for axis in range(3)]
+    grads = _scratch(ws, "gradient", (3,) + v.shape)
+    work = [_scratch(ws, f"work{n}", v.shape) for n in range(2)]
+    scratch = _scratch(ws, "scratch", v.shape)
     for axis in range(3):
-        g, dg = gaussian_kernels(sigma_mm / spacing[axis] if v.shape[axis] > 1 else 0.0)
-        smooth.append(g)
-        deriv.append(dg)
-    grads = []
-    for axis in range(3):
-        out = v
-        for other in range(3):
-            kernel = deriv[other] if other == axis else smooth[other]
-            if v.shape[other] == 1 and other == axis:
-                out = np.zeros_like(v)  # no extent along this axis: no derivative
-                break
-            if v.shape[other] > 1 or other == axis:
-                out = shift_sum(out, kernel, other)
-        grads.append(out / np.float32(spacing[axis]))
-    return np.stack(grads)
+        if v.shape[axis] == 1:
+            grads[axis].fill(0.0)
+            continue  # no extent along this axis: no derivative
+        passes = [(other, kernels[other][1] if other == axis else kernels[other][0])
+                  for other in range(3) if v.shape[other] > 1 or other == axis]
+        src = v
+        for n, (other, kernel) in enumerate(passes):
+            dst = grads[axis] if n == len(passes) - 1 else work[n % 2]
+            src = shift_sum(src, kernel, other, out=dst, scratch=scratch)
+        grads[axis] /= np.float32(spacing[axis])
+    return grads
 
 
-def box_mean(values: np.ndarray, radius: int) -> np.ndarray:
-    """Mean over the (2r+1)^3 neighbourhood (edges replicated), by cumulative sums."""
-    v = np.asarray(values, dtype=np.float64)
+def box_mean(values: np.ndarray, radius: int, ws: Workspace | None = None) -> np.ndarray:
+    """Mean over the (2r+1)^3 neighbourhood (edges replicated): three separable passes of
+    a uniform kernel, in float32 like every filter here."""
+    kernel = np.full(2 * radius + 1, 1.0 / (2 * radius + 1))
+    v = np.asarray(values, dtype=np.float32)
+    work = [_scratch(ws, f"mean{n}", v.shape) for n in range(2)]
+    scratch = _scratch(ws, "scratch", v.shape)
     out = v
     for axis in range(3):
-        pad = [(0, 0)] * 3
-        pad[axis] = (radius + 1, radius)
-        c = np.cumsum(np.pad(out, pad, mode="edge"), axis=axis)
-        n = v.shape[axis]
-        hi = [slice(None)] * 3
-        lo = [slice(None)] * 3
-        hi[axis] = slice(2 * radius + 1, 2 * radius + 1 + n)
-        lo[axis] = slice(0, n)
-        out = (c[tuple(hi)] - c[tuple(lo)]) / (2 * radius + 1)
-    return out.astype(np.float32)
+        out = shift_sum(out, kernel, axis, out=work[axis % 2], scratch=scratch)
+    return out
 
 
-def region_deviation(values: np.ndarray, radius: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def region_deviation(values: np.ndarray, radius: int = 1, ws: Workspace | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Paper equations 3 and 4: the neighbourhood mean m and the mean absolute deviation v
     of the voxel and its neighbours within `radius` voxels (a (2r+1)^3 cube)."""
     v = np.asarray(values, dtype=np.float32)
-    m = box_mean(v, radius)
-    p = np.pad(v, radius, mode="edge")
-    dev = np.zeros(v.shape, dtype=np.float32)
-    tmp = np.empty(v.shape, dtype=np.float32)   # one scratch volume: no temporaries per shift
+    m = box_mean(v, radius, ws)
+    p = _scratch(ws, "padded", tuple(n + 2 * radius for n in v.shape))
+    _pad_edge_into(v, radius, p)
+    dev = _scratch(ws, "deviation", v.shape)
+    dev.fill(0.0)
+    tmp = _scratch(ws, "scratch", v.shape)   # one scratch volume: no temporaries per shift
     size = 2 * radius + 1
     nx, ny, nz = v.shape
     for i in range(size):
@@ -98,6 +136,18 @@ def region_deviation(values: np.ndarray, radius: int = 1) -> tuple[np.ndarray, n
                 dev += tmp
     dev /= np.float32(size ** 3)
     return m, dev
+
+
+def _pad_edge_into(v: np.ndarray, r: int, p: np.ndarray):
+    """p = np.pad(v, r, mode="edge"), written into p."""
+    nx, ny, nz = v.shape
+    p[r:r + nx, r:r + ny, r:r + nz] = v
+    p[:r, r:r + ny, r:r + nz] = v[:1]
+    p[r + nx:, r:r + ny, r:r + nz] = v[-1:]
+    p[:, :r, r:r + nz] = p[:, r:r + 1, r:r + nz]
+    p[:, r + ny:, r:r + nz] = p[:, r + ny - 1:r + ny, r:r + nz]
+    p[:, :, :r] = p[:, :, r:r + 1]
+    p[:, :, r + nz:] = p[:, :, r + nz - 1:r + nz]
 
 
 # ---------------------------------------------------------------- tracking

@@ -7,7 +7,43 @@ or failed job changes nothing.
 """
 from __future__ import annotations
 
+import queue
 import threading
+
+_main_thread_calls: "queue.Queue" = queue.Queue()
+
+
+def on_main_thread(fn):
+    """fn() on the main thread, from any thread: GPU work must run where Blender's GPU
+    context lives. From a worker, the call waits until the operator polling the job runs
+    it (run_main_thread_calls); on the main thread it runs at once."""
+    if threading.current_thread() is threading.main_thread():
+        return fn()
+    done = threading.Event()
+    box = {}
+
+    def call():
+        try:
+            box["result"] = fn()
+        except BaseException as e:  # re-raised in the worker
+            box["error"] = e
+        finally:
+            done.set()
+    _main_thread_calls.put(call)
+    done.wait()
+    if "error" in box:
+        raise box["error"]
+    return box["result"]
+
+
+def run_main_thread_calls():
+    """Run the calls workers are waiting on (the main thread's poll does this)."""
+    while True:
+        try:
+            call = _main_thread_calls.get_nowait()
+        except queue.Empty:
+            return
+        call()
 
 
 class Cancelled(Exception):

@@ -21,11 +21,12 @@ alone (the extension bundles no scipy):
 """
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .filters import estimate_noise_sd, gaussian_kernels, gradient_mm, region_deviation
+from .filters import Workspace, estimate_noise_sd, gaussian_kernels, gradient_mm, region_deviation
 from .grid import Grid
 from .transfer import LHRegionTF
 
@@ -80,7 +81,7 @@ def track(values: np.ndarray, grad: np.ndarray, spacing_mm, seeds: np.ndarray, d
     called after each step (raising from it cancels)."""
     field = packed_field(values, grad) if field is None else field
     spacing = np.asarray(spacing_mm, float)
-    shape = np.array(values.shape, float)
+    shape = np.array(field.shape[:3], float)
     pos = seeds.astype(np.float64).copy()
     here = trilinear_packed(field, pos)       # (g, value) at each track's current point
     value = here[:, 3].astype(np.float64)
@@ -141,9 +142,9 @@ class LHResult:
     fl: np.ndarray                   # float32, volume shape
     fh: np.ndarray
     boundary: np.ndarray             # bool
-    gradient_magnitude: np.ndarray   # value / mm
     settings: LHSettings
     thresholds: dict
+    tracked_on: str = "cpu"          # where the tracks ran: "cpu" (numpy) or "gpu"
 
     def pairs(self, mask=None) -> np.ndarray:
         m = self.boundary if mask is None else mask
@@ -173,21 +174,130 @@ def region_noise_threshold(noise: float, radius: int) -> float:
     return float(mean + 4 * np.sqrt(1 - 2 / np.pi) / np.sqrt(n) * noise)
 
 
-def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> LHResult:
-    """FL and FH for every voxel of the grid. `progress(fraction)` is called between
-    stages; raising from it cancels (the operator's Esc)."""
+SLAB_VOXELS = 1 << 24   # voxels per slab: a 512x512 CT goes 64 slices at a time
+
+
+def classify(grid: Grid, settings: LHSettings | None = None, progress=None, tracker=None,
+             slab_voxels: int = SLAB_VOXELS) -> LHResult:
+    """FL and FH for every voxel of the grid, slab by slab along the slices (SlabPlan): each
+    voxel's gradient is computed once, and a slab's tracks see every voxel they can reach,
+    so the result does not depend on the slab size. `tracker` tracks one slab's boundary
+    voxels (default: NumpyTracker, the reference; the Blender layer offers one on the GPU).
+    `progress(fraction)` is called between stages; raising from it cancels (Esc)."""
     s = settings or LHSettings()
     if s.method not in METHODS:
         raise ValueError(f"unknown LH method {s.method!r}; choose region or gradient")
     report = progress or (lambda f: None)
-    values = grid.sanitized().astype(np.float32)
+    tracker = tracker or NumpyTracker()
+    values = grid.sanitized().astype(np.float32)   # our own copy: it becomes FL in place
     spacing = grid.spacing_mm
-    grad = gradient_mm(values, spacing, s.sigma_mm)
-    report(0.3)
-    mag = np.sqrt((grad ** 2).sum(axis=0))
+    thresholds, cut, floor = _thresholds(values, spacing, s)
+    plan = SlabPlan.make(values.shape, spacing, s, slab_voxels)
+    fh = np.empty_like(values)
+    boundary = np.zeros(values.shape, bool)
+    window = _FieldWindow(values, spacing, s.sigma_mm)
+    eps = s.track.epsilon if s.track.epsilon is not None else thresholds["gradient"]
+    pending = None                                 # the previous slab's FL, written once no slab reads it
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        prepared = pool.submit(_prepare, window, plan, 0, s, cut, floor)
+        for n in range(plan.count):
+            field, core_boundary, (a, b), (lo, hi) = prepared.result()
+            if pending is not None:
+                values[:, :, pending[0]:pending[1]] = pending[2]
+            if n + 1 < plan.count:            # the next slab's filters run while this one tracks
+                prepared = pool.submit(_prepare, window, plan, n + 1, s, cut, floor)
+            boundary[:, :, a:b] = core_boundary
+            fl_core, fh_core = tracker(field, core_boundary, a - lo, spacing, eps, s.track,
+                                       lambda f, n=n: report((n + f) / plan.count))
+            fh[:, :, a:b] = fh_core
+            pending = (a, b, fl_core)
+            report((n + 1) / plan.count)
+    values[:, :, pending[0]:pending[1]] = pending[2]
+    return LHResult(values, fh, boundary, s, thresholds, tracker.device)
+
+
+@dataclass
+class SlabPlan:
+    """Slabs of whole slices (the last axis) and how far beyond its slab a track can read:
+    a Heun step moves at most step_mm along any axis, so max_steps + 1 steps (the last
+    one's probe) plus one trilinear neighbour bound it."""
+    bounds: list          # [(a, b)] slice ranges of the slabs
+    reach: int            # slices a track can read beyond its slab
+    count: int
+
+    @classmethod
+    def make(cls, shape, spacing_mm, s: LHSettings, slab_voxels: int) -> "SlabPlan":
+        nz = shape[2]
+        reach = int(np.ceil((s.track.max_steps + 1) * s.track.step_mm / spacing_mm[2])) + 1
+        per_slab = max(reach, s.radius + 1, int(slab_voxels // max(shape[0] * shape[1], 1)))
+        bounds = [(a, min(a + per_slab, nz)) for a in range(0, nz, per_slab)]
+        return cls(bounds, reach, len(bounds))
+
+    def window(self, n: int, nz: int) -> tuple[int, int]:
+        a, b = self.bounds[n]
+        return max(a - self.reach, 0), min(b + self.reach, nz)
+
+
+class _FieldWindow:
+    """The packed field (gradient and value) of a moving range of slices. Each slice's
+    gradient is computed once, from its values and the kernel's reach beyond them (the
+    result is the same as over the whole volume: edges are replicated at the volume's ends
+    only). Windows alternate between two reused buffers, so the one a tracker still reads
+    is never overwritten by the next."""
+
+    def __init__(self, values, spacing_mm, sigma_mm):
+        self.values, self.spacing, self.sigma = values, spacing_mm, sigma_mm
+        nz = values.shape[2]
+        self.kernel_reach = max(1, int(np.ceil(3 * sigma_mm / spacing_mm[2]))) if nz > 1 else 0
+        self.lo = self.hi = 0
+        self.ws = Workspace()
+        self.turn = 0
+        self.field = None
+
+    def get(self, lo: int, hi: int) -> np.ndarray:
+        """The field of slices [lo, hi); windows only move up (lo and hi never decrease)."""
+        nx, ny, nz = self.values.shape
+        self.turn ^= 1
+        field = self.ws.array(f"field{self.turn}", (nx, ny, hi - lo, 4))
+        start = max(lo, self.hi)
+        if self.field is not None and lo < self.hi:   # the slices both windows hold
+            field[:, :, :start - lo] = self.field[:, :, lo - self.lo:start - self.lo]
+        if start < hi:
+            a, b = max(start - self.kernel_reach, 0), min(hi + self.kernel_reach, nz)
+            chunk = self.ws.array("chunk", (nx, ny, b - a))
+            chunk[...] = self.values[:, :, a:b]
+            grad = gradient_mm(chunk, self.spacing, self.sigma, self.ws)
+            new = field[:, :, start - lo:]
+            for axis in range(3):
+                new[..., axis] = grad[axis][:, :, start - a:hi - a]
+            new[..., 3] = chunk[:, :, start - a:hi - a]
+        self.field, self.lo, self.hi = field, lo, hi
+        return field
+
+
+def _prepare(window: _FieldWindow, plan: SlabPlan, n: int, s: LHSettings, cut: float, floor: float):
+    """Slab n's field window and its boundary voxels (the inner/boundary criterion)."""
+    nz = window.values.shape[2]
+    a, b = plan.bounds[n]
+    lo, hi = plan.window(n, nz)
+    field = window.get(lo, hi)
+    core = field[:, :, a - lo:b - lo]
+    mag = np.sqrt((core[..., :3] ** 2).sum(axis=-1))
+    if s.method == "gradient":
+        boundary = mag > cut
+    else:
+        r0, r1 = max(a - s.radius, 0), min(b + s.radius, nz)
+        _, dev = region_deviation(window.values[:, :, r0:r1], s.radius, window.ws)
+        boundary = dev[:, :, a - r0:b - r0] > cut
+    boundary &= mag > floor   # a plateau has no direction to track along
+    return field, boundary, (a, b), (lo, hi)
+
+
+def _thresholds(values: np.ndarray, spacing, s: LHSettings):
+    """The criterion's threshold (`cut`), the round-off floor and the record of both.
+    Defaults: just above what noise alone gives, and a small fraction of the value range so
+    that a noise-free volume still has inner voxels."""
     value_range = float(values.max() - values.min()) if values.size else 0.0
-    # Default thresholds: just above what noise alone gives, and a small fraction of the
-    # value range so that a noise-free volume still has inner voxels.
     noise = estimate_noise_sd(values)
     g_thr = s.gradient_threshold
     if g_thr is None:
@@ -197,27 +307,33 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> L
     # Float round-off on a plateau is not a boundary: thresholds never go below this.
     floor = 1e-5 * max(float(np.abs(values).max()) if values.size else 0.0, 1.0)
     if s.method == "gradient":
-        boundary = mag > max(g_thr, floor)
-    else:
-        _, dev = region_deviation(values, s.radius)
-        r = s.r if s.r is not None else max(region_noise_threshold(noise, s.radius), 0.01 * value_range)
-        thresholds["r"] = float(r)
-        boundary = dev > max(r, floor)
-    boundary &= mag > floor  # a plateau has no direction to track along
-    report(0.5)
-    fl = values.copy()
-    fh = values.copy()
-    seeds = np.argwhere(boundary).astype(np.float64)
-    eps = s.track.epsilon if s.track.epsilon is not None else g_thr
-    if len(seeds):
-        field = packed_field(values, grad)
-        low = track(values, grad, spacing, seeds, -1.0, eps, s.track, lambda f: report(0.5 + 0.25 * f), field)
-        report(0.75)
-        high = track(values, grad, spacing, seeds, +1.0, eps, s.track, lambda f: report(0.75 + 0.25 * f), field)
-        b = tuple(seeds.astype(np.int64).T)
-        fl[b], fh[b] = np.minimum(low, high), np.maximum(low, high)
-    report(1.0)
-    return LHResult(fl, fh, boundary, mag.astype(np.float32), s, thresholds)
+        return thresholds, max(g_thr, floor), floor
+    r = s.r if s.r is not None else max(region_noise_threshold(noise, s.radius), 0.01 * value_range)
+    thresholds["r"] = float(r)
+    return thresholds, max(r, floor), floor
+
+
+class NumpyTracker:
+    """The reference tracker: track() over one slab's boundary voxels, in numpy."""
+    device = "cpu"
+
+    def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings: TrackSettings,
+                 progress=None):
+        """FL and FH of the slab's voxels (`boundary`: the slab's own slices, which begin at
+        slice z0 of `field`); inner voxels keep their value."""
+        values = field[:, :, z0:z0 + boundary.shape[2], 3]
+        fl, fh = values.copy(), values.copy()
+        seeds = np.argwhere(boundary).astype(np.float64)
+        if len(seeds):
+            seeds_in_field = seeds + np.array([0.0, 0.0, z0])
+            report = progress or (lambda f: None)
+            low = track(None, None, spacing_mm, seeds_in_field, -1.0, epsilon, settings,
+                        lambda f: report(0.5 * f), field)
+            high = track(None, None, spacing_mm, seeds_in_field, +1.0, epsilon, settings,
+                         lambda f: report(0.5 + 0.5 * f), field)
+            b = tuple(seeds.astype(np.int64).T)
+            fl[b], fh[b] = np.minimum(low, high), np.maximum(low, high)
+        return fl, fh
 
 
 # ---------------------------------------------------------------- depth and histograms
@@ -225,13 +341,17 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None) -> L
 def depth_mm(grid: Grid, view_dir=(0.0, 1.0, 0.0)) -> np.ndarray:
     """Distance (mm) of each voxel centre from the volume's front plane along the view
     direction (world), the paper's "distance from the viewer" made independent of where
-    the viewer stands. Default: the Front view (looking along +Y, anterior first)."""
+    the viewer stands. Default: the Front view (looking along +Y, anterior first). Depth is
+    affine in the index, so it is built by broadcasting: one float32 volume, no index grid."""
     d = np.asarray(view_dir, float)
     d = d / np.linalg.norm(d)
-    ijk = np.stack(np.meshgrid(*[np.arange(n) for n in grid.shape], indexing="ij"), axis=-1)
-    world_mm = (ijk.reshape(-1, 3) @ grid.affine[:3, :3].T + grid.affine[:3, 3]) * 1e3
-    t = world_mm @ d
-    return (t - t.min()).reshape(grid.shape).astype(np.float32)
+    per_index = (grid.affine[:3, :3].T @ d) * 1e3      # mm of depth per step along i, j, k
+    nx, ny, nz = grid.shape
+    axes = [np.arange(n, dtype=np.float64) * step for n, step in zip((nx, ny, nz), per_index)]
+    lows = [float(a.min()) for a in axes]
+    t = (axes[0] - lows[0]).astype(np.float32)[:, None, None] + \
+        (axes[1] - lows[1]).astype(np.float32)[None, :, None]
+    return t + (axes[2] - lows[2]).astype(np.float32)[None, None, :]
 
 
 @dataclass
@@ -241,28 +361,70 @@ class LHHistogram:
     depth_edges_mm: np.ndarray       # groups + 1
 
 
+CHUNK = 1 << 22        # voxels binned at a time: histograms of any volume in bounded memory
+QUANTILE_SAMPLES = 1 << 22
+
+
+def bin_index(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Bin of each value for uniform edges as numpy's histograms bin them (left-closed,
+    the last bin closed on the right), -1 outside: by arithmetic, and by a search of the
+    edges only for the few values within round-off of an edge."""
+    bins = len(edges) - 1
+    lo, hi = float(edges[0]), float(edges[-1])
+    f = (x.astype(np.float64) - lo) * (bins / (hi - lo))
+    i = f.astype(np.int64)
+    frac = f - i
+    near = (frac < 1e-9) | (frac > 1.0 - 1e-9)
+    if near.any():
+        i[near] = np.searchsorted(edges, x[near], side="right") - 1
+    np.minimum(i, bins - 1, out=i)          # the top edge belongs to the last bin
+    i[(x < lo) | (x > hi) | ~np.isfinite(x)] = -1
+    return i
+
+
+def counts_2d(fl: np.ndarray, fh: np.ndarray, edges: np.ndarray, mask=None) -> np.ndarray:
+    """(bins, bins) int64 counts of (FL, FH) pairs: np.histogram2d's result, chunk by chunk
+    (flat views; no copy of the volume)."""
+    bins = len(edges) - 1
+    counts = np.zeros(bins * bins, np.int64)
+    fl, fh = fl.reshape(-1), fh.reshape(-1)
+    m = None if mask is None else mask.reshape(-1)
+    for start in range(0, fl.size, CHUNK):
+        sl = slice(start, start + CHUNK)
+        a, b = bin_index(fl[sl], edges), bin_index(fh[sl], edges)
+        keep = (a >= 0) & (b >= 0)
+        if m is not None:
+            keep &= m[sl]
+        counts += np.bincount((a * bins + b)[keep], minlength=bins * bins)
+    return counts.reshape(bins, bins)
+
+
 def histogram(result: LHResult, bins: int = 128, depth=None, groups: int = 1,
               value_range=None, include_inner: bool = True) -> LHHistogram:
-    """LH histogram (FL on one axis, FH on the other), optionally grouped by depth."""
-    mask = np.ones(result.fl.shape, bool) if include_inner else result.boundary.copy()
-    fl, fh = result.fl[mask], result.fh[mask]
-    lo, hi = value_range or (float(min(fl.min(), fh.min())), float(max(fl.max(), fh.max())))
+    """LH histogram (FL on one axis, FH on the other), optionally grouped by depth (groups
+    of equal voxel counts: the quantiles of depth, from at most QUANTILE_SAMPLES voxels)."""
+    mask = None if include_inner else result.boundary
+    if value_range:
+        lo, hi = value_range
+    elif mask is None:
+        lo, hi = float(min(result.fl.min(), result.fh.min())), float(max(result.fl.max(), result.fh.max()))
+    else:
+        lo, hi = float(min(result.fl[mask].min(), result.fh[mask].min())), \
+            float(max(result.fl[mask].max(), result.fh[mask].max()))
     if not hi > lo:
         hi = lo + 1.0
     edges = np.linspace(lo, hi, bins + 1)
     if depth is None or groups <= 1:
-        d = np.zeros(fl.shape)
-        d_edges = np.array([0.0, 1.0])
-        groups = 1
-    else:
-        d = depth[mask]
-        d_edges = np.quantile(d, np.linspace(0, 1, groups + 1))
-        d_edges[-1] += 1e-6
+        return LHHistogram(counts_2d(result.fl, result.fh, edges, mask)[None], edges, np.array([0.0, 1.0]))
+    d = depth.reshape(-1) if mask is None else depth[mask]
+    d_edges = np.quantile(d[::max(1, d.size // QUANTILE_SAMPLES)], np.linspace(0, 1, groups + 1))
+    d_edges[-1] = max(d_edges[-1], float(d.max())) + 1e-6
     counts = np.zeros((groups, bins, bins), dtype=np.int64)
-    g_index = np.clip(np.searchsorted(d_edges, d, side="right") - 1, 0, groups - 1)
     for g in range(groups):
-        sel = g_index == g
-        counts[g], _, _ = np.histogram2d(fl[sel], fh[sel], bins=[edges, edges])
+        sel = (depth >= d_edges[g]) & (depth < d_edges[g + 1]) if g else depth < d_edges[1]
+        if mask is not None:
+            sel &= mask
+        counts[g] = counts_2d(result.fl, result.fh, edges, sel)
     return LHHistogram(counts, edges, d_edges)
 
 
@@ -346,7 +508,7 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         return [Region.span("material", (lo, lo), (lo, lo), _PALETTE[0], 0.1, int(fl.size))]
     edges = np.linspace(lo, hi, bins + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
-    counts, _, _ = np.histogram2d(fl, fh, bins=[edges, edges])
+    counts = counts_2d(fl, fh, edges)
     smooth = _smooth2d(np.log1p(counts))
     diag_band = np.abs(np.subtract.outer(np.arange(bins), np.arange(bins))) <= 1
     regions = []

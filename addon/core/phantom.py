@@ -237,3 +237,72 @@ def nested_spheres(n: int = 48, blur_vox: float = 1.5, noise: float = 0.0, spaci
     truth = np.where(inner[..., None], np.float32([100.0, 200.0]), np.float32([0.0, 100.0]))
     dist = np.minimum(np.abs(r - r_core), np.abs(r - r_shell))
     return Grid(v, scaled_affine(spacing_mm), "CT", "HU"), truth, dist
+
+
+# ---------------------------------------------------------------- a whole-body torso at any size
+
+TORSO_HU = {"air": -1000.0, "fat": -100.0, "soft": 40.0, "lung": -850.0, "liver": 60.0,
+            "kidney": 30.0, "aorta": 45.0, "bone": 700.0, "marrow": 250.0}
+TORSO_SUV = {"air": 0.0, "fat": 0.3, "soft": 0.8, "lung": 0.4, "liver": 2.2, "kidney": 3.5,
+             "aorta": 1.6, "bone": 0.6, "marrow": 1.2, "lesion": 9.0}
+TORSO_FOV_MM = 500.0   # scanners' usual display field of view
+
+
+def _ellipse(x, y, cx, cy, ax, ay):
+    return ((x - cx) / ax) ** 2 + ((y - cy) / ay) ** 2 <= 1.0
+
+
+def torso_labels(shape=(512, 512, 300), spacing_mm=(0.977, 0.977, 2.0)) -> tuple[np.ndarray, list]:
+    """(label volume uint8, names): a torso from pelvis (k = 0) to shoulders: body of fat
+    and soft tissue, lungs in the upper 45%, liver and kidneys in the middle, aorta and a
+    spine of cortical bone around marrow along the whole length, and three lesions. Built
+    slab by slab (2D ellipses per slice), so any size costs one uint8 volume."""
+    names = ["air", "fat", "soft", "lung", "liver", "kidney", "aorta", "bone", "marrow", "lesion"]
+    code = {n: i for i, n in enumerate(names)}
+    nx, ny, nz = shape
+    sx, sy, sz = spacing_mm
+    x = ((np.arange(nx) - (nx - 1) / 2) * sx)[:, None]
+    y = ((np.arange(ny) - (ny - 1) / 2) * sy)[None, :]
+    labels = np.zeros(shape, np.uint8)
+    length_mm = nz * sz
+    lesions = [(60.0, -20.0, 0.75, 12.0), (-70.0, 10.0, 0.55, 18.0), (30.0, 40.0, 0.3, 10.0)]
+    for k in range(nz):
+        t = k / max(nz - 1, 1)            # 0 pelvis .. 1 shoulders
+        z_mm = k * sz
+        width = 170.0 + 20.0 * np.sin(np.pi * t)
+        sl = np.zeros((nx, ny), np.uint8)
+        sl[_ellipse(x, y, 0, 0, width, 115.0)] = code["fat"]
+        sl[_ellipse(x, y, 0, 5.0, width - 15.0, 100.0)] = code["soft"]
+        if t > 0.55:                      # thorax
+            for side in (-1, 1):
+                sl[_ellipse(x, y, side * 80.0, -5.0, 60.0, 75.0 * min(1.0, (t - 0.55) / 0.1))] = code["lung"]
+        if 0.35 < t < 0.62:               # liver (patient's right = -x in this layout), kidneys
+            sl[_ellipse(x, y, -60.0, -10.0, 85.0, 70.0)] = code["liver"]
+        if 0.3 < t < 0.45:
+            for side in (-1, 1):
+                sl[_ellipse(x, y, side * 70.0, 55.0, 28.0, 35.0)] = code["kidney"]
+        sl[_ellipse(x, y, -25.0, 35.0, 12.0, 12.0)] = code["aorta"]
+        sl[_ellipse(x, y, 0.0, 70.0, 22.0, 18.0)] = code["bone"]
+        sl[_ellipse(x, y, 0.0, 70.0, 17.0, 13.0)] = code["marrow"]
+        for lx, ly, lt, r in lesions:
+            dz = z_mm - lt * length_mm
+            if abs(dz) < r:
+                sl[_ellipse(x, y, lx, ly, np.sqrt(r * r - dz * dz), np.sqrt(r * r - dz * dz))] = code["lesion"]
+        labels[:, :, k] = sl
+    return labels, names
+
+
+def torso_phantom(shape=(512, 512, 300), spacing_mm=None, noise_hu: float = 15.0, seed: int = 0) -> Grid:
+    """A whole-body-like CT in HU of the given shape (torso_labels), with Gaussian noise of
+    sd noise_hu everywhere (air too, as in a real CT). Default spacing: a 500 mm field of
+    view in-plane and 2 mm slices (the usual whole-body CT of a PET/CT)."""
+    if spacing_mm is None:
+        spacing_mm = (TORSO_FOV_MM / shape[0], TORSO_FOV_MM / shape[1], 2.0)
+    labels, names = torso_labels(shape, spacing_mm)
+    hu = np.array([TORSO_HU.get(n, TORSO_HU["soft"]) for n in names], np.float32)
+    values = hu[labels]
+    del labels
+    rng = np.random.default_rng(seed)
+    for k in range(values.shape[2]):      # slab by slab: no float64 volume of noise
+        values[:, :, k] += rng.standard_normal(values.shape[:2], dtype=np.float32) * np.float32(noise_hu)
+    return Grid(values, scaled_affine(spacing_mm), "CT", "HU")

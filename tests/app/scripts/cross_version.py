@@ -47,7 +47,7 @@ def shots():
     target = mod.Target(region.width, region.height, "RGBA32F")
     try:
         target.draw(mod.study_textures(obj), obj.petct.to_params(), view, "full", **mod._draw_options(obj))
-        px = mod._buffer_array(target.offscreen.texture_color.read()).reshape(region.height, region.width, 4)[::-1]
+        px = mod.buffer_array(target.offscreen.texture_color.read()).reshape(region.height, region.width, 4)[::-1]
     finally:
         target.free()
     d.RESULT["offscreen"] = d.save_array("offscreen", px)

@@ -29,7 +29,7 @@ def offscreen(name):
     target = mod.Target(w, h, "RGBA32F")
     try:
         target.draw(textures, obj.petct.to_params(), view, "full", **mod._draw_options(obj))
-        px = mod._buffer_array(target.offscreen.texture_color.read()).reshape(h, w, 4)[::-1]
+        px = mod.buffer_array(target.offscreen.texture_color.read()).reshape(h, w, 4)[::-1]
     finally:
         target.free()
     d.RESULT.setdefault("offscreen", {})[name] = d.save_array(name, px)
