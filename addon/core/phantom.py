@@ -306,3 +306,24 @@ def torso_phantom(shape=(512, 512, 300), spacing_mm=None, noise_hu: float = 15.0
     for k in range(values.shape[2]):      # slab by slab: no float64 volume of noise
         values[:, :, k] += rng.standard_normal(values.shape[:2], dtype=np.float32) * np.float32(noise_hu)
     return Grid(values, scaled_affine(spacing_mm), "CT", "HU")
+
+
+def torso_pet(ct_shape=(512, 512, 300), ct_spacing_mm=None, pet_spacing_mm=(4.0, 4.0, 4.0),
+              noise_fraction: float = PET_NOISE_FRACTION, seed: int = 0) -> Grid:
+    """The PET (SUVbw) of torso_phantom's body on its own coarser grid over the same field
+    of view (first voxel centres aligned at the CT's first corner), with Poisson-like noise
+    (sd proportional to the square root of the uptake)."""
+    if ct_spacing_mm is None:
+        ct_spacing_mm = (TORSO_FOV_MM / ct_shape[0], TORSO_FOV_MM / ct_shape[1], 2.0)
+    extent_mm = np.asarray(ct_shape) * np.asarray(ct_spacing_mm, float)
+    shape = tuple(max(1, int(round(e / s))) for e, s in zip(extent_mm, pet_spacing_mm))
+    spacing = extent_mm / np.asarray(shape)
+    labels, names = torso_labels(shape, spacing)
+    suv = np.array([TORSO_SUV[n] for n in names], np.float32)[labels]
+    rng = np.random.default_rng(seed)
+    suv += (rng.standard_normal(suv.shape, dtype=np.float32) * noise_fraction
+            * np.sqrt(np.maximum(suv, 0.0) * TORSO_SUV["soft"]))
+    np.maximum(suv, 0.0, out=suv)
+    # Same first corner as the CT: voxel centres half a voxel in from it.
+    origin = (spacing - np.asarray(ct_spacing_mm, float)) / 2
+    return Grid(suv, scaled_affine(spacing, origin), "PT", "SUVbw")

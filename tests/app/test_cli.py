@@ -99,7 +99,7 @@ def test_classify_denoise_and_animate_run_in_the_application(app, app_study):
     assert rec["grid"] == "ct_denoised"
     classified = os.path.join(out, "classified.blend")
     rec = _record(app.blender_cli("classify", denoised, "--method", "gradient", "--out", classified))
-    assert rec["regions"] and os.path.isfile(rec["histogram"])
+    assert rec["regions"] and os.path.isfile(rec["histogram"]) and rec["tracked_on"] == "gpu"
     frames = os.path.join(out, "turntable")
     rec = _record(app.blender_cli("animate", classified, "--kind", "turntable", "--frames", "3", "--out", frames,
                                   "--engine", "preview", "--size", "32", "32"))

@@ -84,6 +84,7 @@ def test_jobs_show_progress_and_esc_leaves_the_study_as_it_was(ui, job):
 def test_a_finished_classification_shows_its_regions_and_image(ui):
     done = ui["classified"]
     assert done["regions"] > 0 and done["lh_enabled"] and done["image"]
+    assert done["tracked_on"] == "gpu"   # the job's GPU work came back to the main thread and ran
     rect = ui["sidebar"]
     assert np.abs(_shot(ui, "sidebar_classified", rect) - _shot(ui, "sidebar_scrolled", rect)).max() > 0.3
 

@@ -9,6 +9,7 @@ them: hover and ask Blender which button it is (driver.ButtonMap).
 Blender takes events only between steps; a click counts only on a button the mouse has
 already hovered in an earlier step, so every click is two steps (hover, then press)."""
 import hashlib
+import json
 import os
 import sys
 
@@ -417,7 +418,8 @@ STEPS = [setup, tabs, *map_sidebar("petct_tab"), *EDITS, *PRESETS, *HISTOGRAM,
                "classified", timeout=240),
          pause(1.5), shot("sidebar_classified"),
          record("classified", lambda: {"regions": len(_p().lh_regions), "lh_enabled": _p().lh_enabled,
-                                       "image": _p().lh_image.name if _p().lh_image else ""}),
+                                       "image": _p().lh_image.name if _p().lh_image else "",
+                                       "tracked_on": json.loads(_p().lh_record or "{}").get("tracked_on")}),
          drop, until(lambda: _volumes() > S["studies"], "dropped", timeout=60),
          record("dropped", lambda: _volumes() - S["studies"]), shot("after_drop")]
 d.run(STEPS[:int(os.environ.get("PETCT_UI_STEPS", len(STEPS)))])

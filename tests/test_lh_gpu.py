@@ -1,0 +1,91 @@
+"""LH tracking on the GPU (addon/lh_gpu.py, compute shaders through Blender's gpu module)
+against the numpy reference, voxel by voxel: phantoms, a real CT, slabs, the worker-thread
+hand-off of the operator, and the command line's --device."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import import_phantom, run_python, shared_data_path
+from petct_fusion.addon.core import jobs, lh, phantom
+from petct_fusion.addon.core.grid import Grid
+
+
+@pytest.fixture(scope="module")
+def gpu_tracker(blender):
+    from petct_fusion.addon import lh_gpu
+    tracker, why = lh_gpu.tracker("auto")
+    assert tracker is not None, why   # every Blender line we support has compute shaders (llvmpipe too)
+    return tracker
+
+
+def _agreement(reference, result):
+    """The GPU result against the reference: the same boundary voxels, and the spread of
+    their FL/FH differences (value units)."""
+    np.testing.assert_array_equal(result.boundary, reference.boundary)
+    b = reference.boundary
+    inner_equal = np.array_equal(result.fl[~b], reference.fl[~b]) and np.array_equal(result.fh[~b], reference.fh[~b])
+    d = np.maximum(np.abs(result.fl - reference.fl), np.abs(result.fh - reference.fh))[b]
+    return inner_equal, d
+
+
+@pytest.mark.parametrize("method", ["region", "gradient"])
+def test_gpu_tracks_like_the_reference_on_the_lh_phantom(gpu_tracker, method):
+    grid, truth, dist = phantom.nested_spheres(n=48, noise=5.0, seed=1)
+    s = lh.LHSettings(method=method)
+    cpu = lh.classify(grid, s)
+    gpu = lh.classify(grid, s, tracker=gpu_tracker)
+    assert gpu.tracked_on == "gpu" and cpu.tracked_on == "cpu"
+    inner_equal, d = _agreement(cpu, gpu)
+    assert inner_equal and len(d) > 1000
+    assert d.max() < 0.01                      # float32 on both sides: round-off only
+    assert lh.pair_accuracy(gpu, truth, dist) == pytest.approx(lh.pair_accuracy(cpu, truth, dist), abs=1e-3)
+
+
+def test_gpu_tracks_like_the_reference_on_a_real_ct(gpu_tracker):
+    from petct_fusion.addon.core import loaders
+    ct = loaders.load_volume(shared_data_path("ibsi_sts001_petct_mr", "dicom", "CT", "image"), "ct")[0]
+    grid = Grid(ct.values[:, :, 20:40], ct.affine, ct.modality, ct.units)   # 20 slices through the tumour
+    cpu = lh.classify(grid)
+    gpu = lh.classify(grid, tracker=gpu_tracker)
+    inner_equal, d = _agreement(cpu, gpu)
+    assert inner_equal and cpu.boundary.mean() > 0.1
+    # A float32 step can end a track one step earlier or later where a stop rule is met to
+    # round-off; that is rare, and the rest agrees to round-off.
+    assert (d > 1.0).mean() < 1e-3
+    assert np.quantile(d, 0.99) < 0.05
+
+
+def test_gpu_slabs_and_worker_thread_give_the_same_result(gpu_tracker):
+    grid = phantom.torso_phantom((48, 40, 60), spacing_mm=(8.0, 8.0, 1.0), noise_hu=10.0)
+    whole = lh.classify(grid, tracker=gpu_tracker)
+    slabs = lh.classify(grid, tracker=gpu_tracker, slab_voxels=48 * 40)
+    np.testing.assert_array_equal(slabs.boundary, whole.boundary)
+    np.testing.assert_allclose(slabs.fl, whole.fl, atol=1e-3)
+    np.testing.assert_allclose(slabs.fh, whole.fh, atol=1e-3)
+    # From a worker (the operator's job) the GPU work runs on the main thread, which polls.
+    job = jobs.Job(lambda progress: lh.classify(grid, progress=progress, tracker=gpu_tracker,
+                                                slab_voxels=48 * 40)).start()
+    while not job.wait(0.02):
+        jobs.run_main_thread_calls()
+    assert job.error is None, job.error
+    np.testing.assert_array_equal(job.result.fl, slabs.fl)
+    np.testing.assert_array_equal(job.result.fh, slabs.fh)
+
+
+def test_cli_classifies_on_either_device_alike(blender, tmp_path_factory, tmp_path):
+    blend = import_phantom(tmp_path_factory, "classify_device", 4, 8)[0]
+    from petct_fusion.addon.core import vdb
+    grids = {}
+    for device in ("cpu", "gpu"):
+        out = tmp_path / f"{device}.blend"
+        proc = run_python(["-m", "petct_fusion", "classify", blend, "--device", device, "--out", str(out)])
+        assert proc.returncode == 0, proc.stderr
+        record = json.loads(proc.stdout.strip().splitlines()[-1])
+        assert record["tracked_on"] == device
+        grids[device] = vdb.read_vdb(record["vdb"], ["ct_fl", "ct_fh"])
+    for name in ("ct_fl", "ct_fh"):
+        d = np.abs(grids["cpu"][name].values - grids["gpu"][name].values)
+        assert (d > 1.0).mean() < 1e-3 and np.quantile(d, 0.999) < 0.05
+    proc = run_python(["-m", "petct_fusion", "classify", blend, "--device", "tpu"])
+    assert proc.returncode != 0 and "--device" in proc.stderr

@@ -1,0 +1,129 @@
+"""LH classification at whole-body scale, in the core (bpy-free): slabs give the same
+result as one pass, the chunked histogram is numpy's, the reused-buffer filters are the
+plain formulas, the torso phantom, and GPU work handed from a worker to the main thread."""
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from petct_fusion.addon.core import filters, jobs, lh, phantom
+
+
+def _padded_correlation(a, kernel, axis):
+    """The textbook form: pad by the edge, then a weighted sum of shifted copies."""
+    r = len(kernel) // 2
+    pad = [(0, 0)] * a.ndim
+    pad[axis] = (r, r)
+    p = np.pad(a.astype(np.float64), pad, mode="edge")
+    n = a.shape[axis]
+    out = np.zeros(a.shape)
+    for k, w in enumerate(kernel):
+        out += w * np.take(p, np.arange(k, k + n), axis=axis)
+    return out
+
+
+@pytest.mark.parametrize("shape", [(1, 5, 7), (3, 1, 2), (2, 2, 2), (9, 4, 3), (12, 10, 8)])
+def test_shift_sum_is_the_edge_replicated_correlation(shape):
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=shape).astype(np.float32)
+    g, dg = filters.gaussian_kernels(1.3)
+    ws = filters.Workspace()
+    for axis in range(3):
+        for kernel in (g, dg, np.ones(11) / 11):   # a kernel longer than the axis too
+            want = _padded_correlation(a, kernel, axis)
+            np.testing.assert_allclose(filters.shift_sum(a, kernel, axis), want, atol=1e-5)
+            out, scratch = ws.array("o", shape), ws.array("s", shape)
+            np.testing.assert_allclose(filters.shift_sum(a, kernel, axis, out, scratch), want, atol=1e-5)
+
+
+def test_reused_work_volumes_give_the_same_filters():
+    rng = np.random.default_rng(2)
+    ws = filters.Workspace()
+    for shape in [(20, 16, 12), (8, 9, 10), (20, 16, 12)]:    # a buffer grows, then is reused
+        v = rng.normal(size=shape).astype(np.float32)
+        np.testing.assert_array_equal(filters.gradient_mm(v, (0.8, 0.8, 2.0), 1.0, ws),
+                                      filters.gradient_mm(v, (0.8, 0.8, 2.0), 1.0))
+        m_ws, d_ws = filters.region_deviation(v, 1, ws)
+        m, d = filters.region_deviation(v, 1)
+        np.testing.assert_array_equal(m_ws, m)
+        np.testing.assert_array_equal(d_ws, d)
+        # eq. 3-4 by their definition
+        p = np.pad(v, 1, mode="edge")
+        nb = np.stack([p[i:i + shape[0], j:j + shape[1], k:k + shape[2]]
+                       for i in range(3) for j in range(3) for k in range(3)])
+        np.testing.assert_allclose(m, nb.mean(axis=0), atol=1e-5)
+        np.testing.assert_allclose(d, np.abs(nb - nb.mean(axis=0)).mean(axis=0), atol=1e-5)
+
+
+@pytest.mark.parametrize("method", ["region", "gradient"])
+def test_slabs_give_the_result_of_one_pass(method):
+    """Thin slabs (many windows, tracks crossing slab ends) against the whole volume at once."""
+    grid = phantom.torso_phantom((48, 40, 60), spacing_mm=(8.0, 8.0, 1.0), noise_hu=10.0)
+    s = lh.LHSettings(method=method)
+    whole = lh.classify(grid, s)
+    plan = lh.SlabPlan.make(grid.shape, grid.spacing_mm, s, 48 * 40)
+    assert plan.count >= 2 and plan.reach < grid.shape[2]
+    slabs = lh.classify(grid, s, slab_voxels=48 * 40)
+    np.testing.assert_array_equal(slabs.boundary, whole.boundary)
+    assert whole.boundary.mean() > 0.01
+    np.testing.assert_allclose(slabs.fl, whole.fl, atol=1e-3)
+    np.testing.assert_allclose(slabs.fh, whole.fh, atol=1e-3)
+    assert slabs.thresholds == whole.thresholds and slabs.tracked_on == "cpu"
+    np.testing.assert_array_equal(grid.values, phantom.torso_phantom((48, 40, 60), (8.0, 8.0, 1.0), 10.0).values)
+
+
+def test_chunked_histogram_is_numpys(monkeypatch):
+    rng = np.random.default_rng(3)
+    monkeypatch.setattr(lh, "CHUNK", 777)
+    on_edges = rng.choice(np.linspace(-3, 7, 41), 5000).astype(np.float32)   # values exactly on edges
+    for fl in (rng.normal(size=5000).astype(np.float32), on_edges):
+        fh = fl + np.abs(rng.normal(size=fl.size)).astype(np.float32)
+        lo, hi = float(fl.min()), float(fh.max())
+        for bins in (7, 40, 96, 256):
+            for edges in (np.linspace(lo, hi, bins + 1), np.linspace(lo + 0.5, hi - 0.5, bins + 1)):
+                want, _, _ = np.histogram2d(fl, fh, bins=[edges, edges])
+                np.testing.assert_array_equal(lh.counts_2d(fl, fh, edges), want)
+                mask = fl > 0
+                want, _, _ = np.histogram2d(fl[mask], fh[mask], bins=[edges, edges])
+                np.testing.assert_array_equal(lh.counts_2d(fl, fh, edges, mask), want)
+
+
+def test_depth_is_the_distance_along_the_view():
+    grid = phantom.torso_phantom((6, 5, 4), spacing_mm=(2.0, 3.0, 4.0), noise_hu=0.0)
+    d = lh.depth_mm(grid, (0.0, 1.0, 0.0))
+    assert d.dtype == np.float32 and d.shape == grid.shape
+    np.testing.assert_allclose(d[0, :, 0], np.arange(5) * 3.0)
+    np.testing.assert_allclose(lh.depth_mm(grid, (1.0, 1.0, 0.0))[:, 0, 0], np.arange(6) * 2.0 / np.sqrt(2), rtol=1e-6)
+
+
+def test_torso_phantom_has_the_tissues_of_a_whole_body_ct():
+    grid = phantom.torso_phantom((128, 128, 60), noise_hu=0.0)
+    assert grid.shape == (128, 128, 60) and grid.units == "HU"
+    np.testing.assert_allclose(grid.spacing_mm, (500 / 128, 500 / 128, 2.0))
+    values = set(np.unique(grid.values).tolist())
+    assert {phantom.TORSO_HU[t] for t in ("air", "fat", "soft", "lung", "liver", "bone", "marrow")} <= values
+    assert (grid.values[:, :, -1] == phantom.TORSO_HU["lung"]).any()      # lungs above
+    assert not (grid.values[:, :, 0] == phantom.TORSO_HU["lung"]).any()   # pelvis below
+    noisy = phantom.torso_phantom((32, 32, 8), noise_hu=15.0)
+    assert filters.estimate_noise_sd(noisy.values) == pytest.approx(15.0, rel=0.15)
+
+
+def test_a_worker_hands_gpu_work_to_the_main_thread():
+    seen = {}
+
+    def work(progress):
+        seen["worker"] = threading.current_thread() is threading.main_thread()
+        value = jobs.on_main_thread(lambda: threading.current_thread() is threading.main_thread())
+        with pytest.raises(ZeroDivisionError):
+            jobs.on_main_thread(lambda: 1 / 0)       # errors come back to the worker
+        return value
+
+    job = jobs.Job(work).start()
+    deadline = time.time() + 10
+    while not job.done and time.time() < deadline:   # what the operator's timer does
+        jobs.run_main_thread_calls()
+        time.sleep(0.01)
+    assert job.done and job.error is None
+    assert job.result is True and seen["worker"] is False
+    assert jobs.on_main_thread(lambda: 42) == 42     # on the main thread: at once
