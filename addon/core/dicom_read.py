@@ -311,6 +311,9 @@ class _FrameReader:
         return self.cached[frame]
 
 
+BLOCK_SLICES = 32
+
+
 def drive(steps, progress=None):
     """Run a generator of progress fractions to its end; return what it returns."""
     while True:
@@ -398,18 +401,27 @@ def load_series_steps(info: SeriesInfo):
     padding = getattr(ref, "PixelPaddingValue", None)
     background = DEFAULT_BACKGROUND.get(info.modality, 0.0)
     n_padded = 0
+    # Slices go through a block of BLOCK_SLICES planes, then into the volume together: the
+    # volume's slice index runs fastest, so one plane alone would scatter single floats
+    # over all of it (three times the cost of the whole read on a 512x512x300 CT).
+    block = np.empty((min(BLOCK_SLICES, len(headers)), rows, columns), np.float32)
+    plane = np.empty((rows, columns), np.float64)
     for k, (h, p) in enumerate(zip(headers, paths)):
         where = f"{label} file {os.path.basename(p if isinstance(p, str) else p[0])}"
         px = reader.read(p, where)
         slope, intercept = _rescale(h, where)
         _check_rescaled_range(px, slope, intercept, where)
-        plane = px.astype(np.float64) * slope + intercept
+        np.multiply(px, slope, out=plane, dtype=np.float64)
+        plane += intercept
         if padding is not None:
             # Padding marks pixels outside the scanned field: empty space, not a value.
             pad = px == padding
             n_padded += int(pad.sum())
             plane[pad] = background
-        values[:, :, k] = plane.T
+        b = k % len(block)
+        block[b] = plane
+        if b == len(block) - 1 or k == len(headers) - 1:
+            values[:, :, k - b:k + 1] = block[:b + 1].transpose(2, 1, 0)
         yield (k + 1) / len(headers)
     if n_padded:
         notes.append(f"{n_padded} padding pixels (PixelPaddingValue {padding}) set to empty space")
