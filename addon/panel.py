@@ -148,7 +148,11 @@ class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):
         for view in ("axial", "coronal", "sagittal"):
             row.operator("petct.orthogonal_view", text=view.title()).view = view
         layout.operator("petct.clear_clip", icon="X")
-        from .preview import last_frame
+        from .preview import last_frame, texture_summary
+        summary = texture_summary(_study(context))
+        if summary:
+            for n, line in enumerate(summary.split("; ")):
+                layout.label(text=line, icon="INFO" if n else "NONE")
         frame = last_frame()
         if frame:
             layout.label(text=f"Last frame: {frame['quality']}, {frame['planes']} planes, "

@@ -22,6 +22,7 @@ from gpu_extras.batch import batch_for_shader
 from .core import bricks, preintegration, slicing
 from .core.camera import CameraModel
 from .core.errors import InputError
+from .core.grid import block_mean, texture_factors
 from .core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS, lut_colour
 
 LUT_TEXELS = 1024          # piecewise-linear tables resampled finely enough (error < 1e-3)
@@ -282,12 +283,21 @@ def _linear_filtering(texture):
         set_filter(True)
 
 
+TEXEL_BYTES = {"8": 1, "16": 2, LH_BITS: 4}
+
+
 class ModalityTexture:
     """One modality on the GPU: its 3D texture, how to decode it, and its index map."""
 
-    def __init__(self, grid, bits: str = "16"):
+    def __init__(self, grid, bits: str = "16", factors=None):
+        """`factors`: the block sizes of a reduction (core.grid.block_mean) when the grid is
+        beyond the GPU's 3D texture size or memory budget; by default from texture_factors."""
         if bits not in BIT_DEPTHS + (LH_BITS,):
             raise ValueError(f"bit depth must be one of {BIT_DEPTHS}")
+        self.full_shape = grid.shape
+        self.reduction = tuple(factors or texture_factors(grid.shape, TEXEL_BYTES[bits]))
+        grid = block_mean(grid, self.reduction)   # the grid this texture holds (its own lattice)
+        self.grid = grid
         values = grid.sanitized().astype(np.float32)  # NaN and inf -> background (SPEC 2)
         nx, ny, nz = values.shape
         # OpenGL's x runs fastest: upload the [i, j, k] array in k, j, i order.
@@ -304,7 +314,7 @@ class ModalityTexture:
         _linear_filtering(self.texture)
         self.brick_ranges = bricks.brick_ranges(values)   # empty-space skipping (visible_box)
         self.size = (nx, ny, nz)
-        self.bytes = flat.size * {"8": 1, "16": 2, LH_BITS: 4}[bits]
+        self.bytes = flat.size * TEXEL_BYTES[bits]
         self.index_from_world = np.linalg.inv(grid.affine)
         self.empty_below = float(grid.empty_below) if np.isfinite(grid.empty_below) else -3.0e38
 
@@ -325,11 +335,13 @@ class StudyTextures:
     uploads = 0
 
     def __init__(self, grids: dict, bits: str = "16", lh_grids: dict | None = None):
-        self.grids = grids
         self.bits = bits
         self.lh_grids = lh_grids or {}   # modality key -> (FL grid, FH grid), uploaded on first use
         self._lh = {}
         self.modalities = {key: ModalityTexture(g, bits) for key, g in grids.items()}
+        # What the planes follow: the lattices the textures hold (reduced ones where the GPU
+        # could not take a grid whole: no more planes than the textures can show).
+        self.grids = {key: mod.grid for key, mod in self.modalities.items()}
         StudyTextures.uploads += len(self.modalities)
         self._luts = {}
         self._dummy3d = gpu.types.GPUTexture((1, 1, 1), format="R16F",
@@ -375,7 +387,8 @@ class StudyTextures:
         if key not in self.lh_grids:
             return None
         if key not in self._lh:
-            self._lh[key] = tuple(ModalityTexture(g, LH_BITS) for g in self.lh_grids[key])
+            factors = self.modalities[key].reduction if key in self.modalities else None
+            self._lh[key] = tuple(ModalityTexture(g, LH_BITS, factors) for g in self.lh_grids[key])
             StudyTextures.uploads += 2
         return self._lh[key]
 
@@ -390,6 +403,16 @@ class StudyTextures:
     def texture_bytes(self) -> int:
         return (sum(m.bytes for m in self.modalities.values())
                 + sum(t.bytes for pair in self._lh.values() for t in pair))
+
+    def summary(self) -> str:
+        """One line for the panel: texture memory, and any grid reduced to fit the GPU."""
+        parts = [f"GPU textures {self.texture_bytes / 2 ** 20:.1f} MB"]
+        for key, mod in self.modalities.items():
+            if mod.reduction != (1, 1, 1):
+                f = "x".join(map(str, mod.reduction))
+                parts.append(f"{key.upper()} reduced {f} to {'x'.join(map(str, mod.size))} "
+                             f"(from {'x'.join(map(str, mod.full_shape))}) for the GPU")
+        return "; ".join(parts)
 
 
 # ---------------------------------------------------------------- drawing
@@ -699,6 +722,12 @@ def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
 # ---------------------------------------------------------------- study cache
 
 _study_cache: dict = {}
+
+
+def texture_summary(obj) -> str | None:
+    """The panel's line on the study's GPU textures, once they are uploaded."""
+    cached = _study_cache.get(obj.name)
+    return cached[1].summary() if cached is not None else None
 
 
 def study_textures(obj, bits: str = "16") -> StudyTextures:

@@ -127,3 +127,28 @@ def test_a_worker_hands_gpu_work_to_the_main_thread():
     assert job.done and job.error is None
     assert job.result is True and seen["worker"] is False
     assert jobs.on_main_thread(lambda: 42) == 42     # on the main thread: at once
+
+
+def test_texture_factors_fit_the_limit_and_the_budget():
+    from petct_fusion.addon.core.grid import texture_factors
+    assert texture_factors((512, 512, 300), 2) == (1, 1, 1)
+    assert texture_factors((512, 512, 2500), 2, max_texels=2048, budget_bytes=1 << 40) == (1, 1, 2)
+    f = texture_factors((512, 512, 1200), 2, budget_bytes=256 << 20)
+    reduced = [-(-n // k) for n, k in zip((512, 512, 1200), f)]
+    assert np.prod(reduced) * 2 <= 256 << 20 and max(f) <= 3
+    assert reduced[2] <= 1200 // 2   # the longest axis goes first
+
+
+def test_block_mean_keeps_positions_and_means():
+    from petct_fusion.addon.core.grid import Grid, block_mean, scaled_affine
+    i, j, k = np.meshgrid(np.arange(9.0), np.arange(6.0), np.arange(10.0), indexing="ij")
+    grid = Grid((2 * i + 3 * j - k).astype(np.float32), scaled_affine((1.0, 2.0, 3.0), (5.0, 6.0, 7.0)), "CT", "HU")
+    small = block_mean(grid, (3, 2, 4))          # k: 10 slices -> 3 blocks, the last one padded
+    assert small.shape == (3, 3, 3) and small.metadata["reduced_by"] == [3, 2, 4]
+    centre_index = np.array([1.0, 0.5, 1.5])      # block (0, 0, 0): voxels 0-2, 0-1, 0-3
+    np.testing.assert_allclose(small.affine @ [0, 0, 0, 1], grid.affine @ [*centre_index, 1])
+    # A linear field's block mean is its value at the block centre (away from the padding).
+    np.testing.assert_allclose(small.values[:, :, :2], (2 * (3 * np.arange(3) + 1))[:, None, None]
+                               + (3 * (2 * np.arange(3) + 0.5))[None, :, None]
+                               - (4 * np.arange(2) + 1.5)[None, None, :], atol=1e-5)
+    assert block_mean(grid, (1, 1, 1)) is grid

@@ -196,3 +196,29 @@ def thin_spike_case(n=32, size=96):
     p.ct.spike.centre, p.ct.spike.left_width, p.ct.spike.right_width, p.ct.spike.alpha_max = 0.0, 3.0, 3.0, 0.5
     p.ct.window_lo, p.ct.window_hi = -1000, 600
     return ct, p, front_ortho_camera(size, size, 0.08, 0.3)
+
+
+def test_a_grid_beyond_the_gpu_limits_is_reduced_said_and_still_close(phantom, monkeypatch):
+    """A CT larger than the 3D texture limit (here made small) is shown block-averaged,
+    never a failed allocation: the panel's line says so, the planes follow the reduced
+    lattice, and the image stays near the full-resolution reference (measured RMSE 0.0056
+    with the CT's 104x80x66 texture reduced 2x2x2, an eighth of its memory, against 0.0016
+    unreduced)."""
+    from petct_fusion.addon import commands, preview
+    from petct_fusion.addon.core import grid as grid_module
+    scene, obj = phantom
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    preview._study_cache.clear()
+    full = preview.study_textures(obj)
+    assert "reduced" not in full.summary() and "GPU textures" in full.summary()
+    ct_shape = full.modalities["ct"].size
+    monkeypatch.setattr(grid_module, "MAX_3D_TEXELS", max(ct_shape) // 2 + 1)
+    preview._study_cache.clear()
+    textures = preview.study_textures(obj)
+    ct = textures.modalities["ct"]
+    assert ct.full_shape == ct_shape and max(ct.size) <= max(ct_shape) // 2 + 1 and max(ct.reduction) == 2
+    assert textures.texture_bytes < full.texture_bytes
+    assert "CT reduced" in preview.texture_summary(obj)
+    image, _ = commands.render_image(scene, "preview", SIZE, quality="full")
+    assert compare(image, ref)["rmse"] <= 0.01
+    preview._study_cache.clear()

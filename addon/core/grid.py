@@ -109,3 +109,51 @@ def slab_single_slices(grid: Grid) -> tuple[Grid, bool]:
                     dict(grid.metadata))
         changed = True
     return grid, changed
+
+
+# ---------------------------------------------------------------- reduction for GPU textures
+
+MAX_3D_TEXELS = 2048                 # the 3D texture size OpenGL 4.5 guarantees on every axis
+TEXTURE_BUDGET_BYTES = 1 << 30       # per modality texture (a quarter of a 4 GB GPU)
+
+
+def texture_factors(shape, bytes_per_voxel: int, max_texels: int | None = None,
+                    budget_bytes: int | None = None) -> tuple[int, int, int]:
+    """Integer block sizes per axis that bring a volume within the texture size limit and the
+    memory budget (default MAX_3D_TEXELS, TEXTURE_BUDGET_BYTES): (1, 1, 1) when it fits.
+    Axes with the most texels are reduced first, so the reduced voxels stay as near cubic
+    as the lattice allows."""
+    max_texels = max_texels or MAX_3D_TEXELS
+    budget_bytes = budget_bytes or TEXTURE_BUDGET_BYTES
+    factors = [max(1, -(-int(n) // max_texels)) for n in shape]
+
+    def reduced():
+        return [-(-int(n) // f) for n, f in zip(shape, factors)]
+    while int(np.prod(reduced())) * bytes_per_voxel > budget_bytes:
+        sizes = reduced()
+        axis = int(np.argmax(sizes))
+        if sizes[axis] <= 1:
+            break
+        factors[axis] += 1
+    return tuple(factors)
+
+
+def block_mean(grid: Grid, factors) -> Grid:
+    """The grid on a coarser lattice: each voxel the mean of a block of factors[a] voxels per
+    axis (the last block of an axis padded by its edge voxel), centred where the block's
+    voxel centres are. NaN and inf count as the background (SPEC 2), as everywhere."""
+    f = tuple(int(x) for x in factors)
+    if f == (1, 1, 1):
+        return grid
+    v = grid.sanitized()
+    pad = [(0, (-n) % k) for n, k in zip(v.shape, f)]
+    if any(p[1] for p in pad):
+        v = np.pad(v, pad, mode="edge")
+    shape = tuple(n // k for n, k in zip(v.shape, f))
+    means = v.reshape(shape[0], f[0], shape[1], f[1], shape[2], f[2]).mean(axis=(1, 3, 5), dtype=np.float64)
+    scale = np.eye(4)
+    scale[:3, :3] = np.diag(f)
+    scale[:3, 3] = (np.array(f) - 1) / 2.0    # reduced index 0 sits at the first block's centre
+    meta = {**grid.metadata, "reduced_by": list(f), "full_shape": list(grid.shape)}
+    return Grid(means.astype(np.float32), grid.affine @ scale, grid.modality, grid.units, grid.background,
+                grid.empty_below, meta)

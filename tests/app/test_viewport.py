@@ -92,3 +92,16 @@ def test_controls_change_what_the_viewport_shows(viewport):
     clipped = linear("control_clip").mean(axis=2) > 0.01
     lit = default.mean(axis=2) > 0.01
     assert 0.25 * lit.sum() < clipped.sum() < 0.75 * lit.sum()                        # half cut away
+
+
+def test_a_study_beyond_the_gpu_limits_is_reduced_shown_and_said(viewport):
+    """The panel's texture line (memory per study; the reduction when there is one), and a
+    study over the 3D texture limit drawn block-averaged in the live viewport as offscreen."""
+    assert viewport["texture_summary"].startswith("GPU textures ") and "reduced" not in viewport["texture_summary"]
+    assert "CT reduced " in viewport["reduced_summary"]
+    assert max(viewport["reduced_ct_size"]) <= viewport["limit"] < max(viewport["full_ct_size"])
+    shot, background = viewport["linear"]("reduced"), viewport["linear"]("reduced_background")
+    rgba = np.load(viewport["offscreen"]["reduced"])
+    expected = np.clip(rgba[..., :3] + (1.0 - rgba[..., 3:4]) * background, 0.0, 1.0)
+    assert expected.max() > 0.3
+    assert _rmse(shot, expected) <= 0.003

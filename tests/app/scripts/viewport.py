@@ -182,6 +182,26 @@ def controls_change_image():
     p.clip_max = (1.0, 1.0, 1.0)
 
 
+def reduced_textures():
+    """A study beyond the GPU's limits (the 3D texture limit made small here): the viewport
+    shows it block-averaged, like its offscreen render, and the panel's line says so."""
+    grid_module = sys.modules[mod.__name__.rsplit(".", 1)[0] + ".core.grid"]
+    d.RESULT["texture_summary"] = mod.texture_summary(d.study())
+    obj = d.study()
+    d.RESULT["full_ct_size"] = list(mod.study_textures(obj, obj.petct.preview_bits).modalities["ct"].size)
+    d.RESULT["limit"] = limit = max(d.RESULT["full_ct_size"]) // 2 + 1
+    saved = grid_module.MAX_3D_TEXELS
+    grid_module.MAX_3D_TEXELS = limit
+    mod._study_cache.clear()
+    try:
+        case("reduced")
+        d.RESULT["reduced_summary"] = mod.texture_summary(obj)
+        d.RESULT["reduced_ct_size"] = list(mod.study_textures(obj, obj.petct.preview_bits).modalities["ct"].size)
+    finally:
+        grid_module.MAX_3D_TEXELS = saved
+        mod._study_cache.clear()
+
+
 d.run([setup, calibrate, solid_perspective, material_preview, material_shot, ortho, ortho_shot,
        camera_view, camera_shot, mesh_in_front, mesh_in_front_shot, opaque_with_plane_behind,
-       plane_shot, controls_change_image])
+       plane_shot, controls_change_image, reduced_textures])
