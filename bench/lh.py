@@ -7,7 +7,10 @@ spread of the boundary voxels' (FL, FH) around their true pair (the paper's clai
 region criterion concentrates the clusters); and the proposal's assignment accuracy with
 and without depth grouping. Speed: seconds and peak traced memory for a 256x256x161 volume
 and the real CTs, with one 3x3x3 mean filter pass over the same volume timed in the same
-run (goal: <= 20x that pass).
+run (goal: <= 20x that pass), for the numpy tracker (the reference) and the GPU's compute
+shader (addon/lh_gpu.py; where this Python has bpy); and the whole-body case of issue 17, a
+512x512x300 torso CT (core/phantom.torso_phantom), on both. `--speed-only` skips accuracy;
+`--no-numpy-whole-body` skips the reference's long run on the torso.
 """
 import os
 import sys
@@ -61,14 +64,29 @@ def _finite(sub):
     return lh.LHResult(sub.fl[keep], sub.fh[keep], sub.boundary[keep], sub.settings, sub.thresholds)
 
 
+def gpu_tracker():
+    """The GPU tracker where this Python is Blender's (bpy), else None."""
+    try:
+        import bpy  # noqa: F401
+    except ImportError:
+        return None
+    from petct_fusion.addon import lh_gpu
+    return lh_gpu.tracker("auto")[0]
+
+
+def trackers():
+    gpu = gpu_tracker()
+    return [("cpu", None)] + ([("gpu", gpu)] if gpu is not None else [])
+
+
 def accuracy_records():
     for noise in NOISE_LEVELS:
         grid, truth, dist = phantom.nested_spheres(n=64, noise=noise, seed=1)
         depth = lh.depth_mm(grid)
-        for method in ("gradient", "region"):
-            res = lh.classify(grid, lh.LHSettings(method=method))
-            rec = {"bench": "lh", "case": f"nested spheres, noise sd {noise}: {method}",
-                   "noise_sd": noise, "method": method,
+        for (device, tracker), method in [(t, m) for t in trackers() for m in ("gradient", "region")]:
+            res = lh.classify(grid, lh.LHSettings(method=method), tracker=tracker)
+            rec = {"bench": "lh", "case": f"nested spheres, noise sd {noise}: {method} ({device})",
+                   "noise_sd": noise, "method": method, "tracked_on": res.tracked_on,
                    "pair_accuracy": round(lh.pair_accuracy(res, truth, dist), 4),
                    "median_pair_error": round(spread(res, truth, dist), 2),
                    "boundary_fraction": round(float(res.boundary.mean()), 4),
@@ -79,7 +97,7 @@ def accuracy_records():
             emit(rec)
 
 
-def timed(label, grid):
+def timed(label, grid, methods=("gradient", "region"), devices=None):
     values = grid.sanitized()
     t_mean, _ = median_seconds(lambda: filters.box_mean(values, 1), repeats=3)
     try:   # a well-kept library's 3x3x3 mean as a second baseline (scipy: tests and benchmarks only)
@@ -87,12 +105,26 @@ def timed(label, grid):
         t_scipy, _ = median_seconds(lambda: ndimage.uniform_filter(values, size=3, mode="nearest"), repeats=3)
     except ImportError:
         t_scipy = None
-    for method in ("gradient", "region"):
+    results = {}
+    for (device, tracker), method in [(t, m) for t in trackers() for m in methods]:
+        if devices and device not in devices:
+            continue
         tracemalloc.start()
-        t, res = median_seconds(lambda: lh.classify(grid, lh.LHSettings(method=method)), repeats=1)
+        t, res = median_seconds(lambda: lh.classify(grid, lh.LHSettings(method=method), tracker=tracker),
+                                repeats=1)
         _, peak = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-        emit({"bench": "lh", "case": f"{label}: {method}", "shape": list(grid.shape), "method": method,
+        extra = {}
+        if (method, "cpu") in results and device == "gpu":   # the reference in the same run
+            ref_t, ref = results[(method, "cpu")]
+            d = np.maximum(np.abs(res.fl - ref.fl), np.abs(res.fh - ref.fh))[ref.boundary]
+            extra = {"numpy_seconds": round(ref_t, 2), "speedup_vs_numpy": round(ref_t / t, 2),
+                     "same_boundary": bool(np.array_equal(res.boundary, ref.boundary)),
+                     "fraction_differing_over_1": round(float((d > 1).mean()), 6) if d.size else 0.0,
+                     "p99_difference": round(float(np.quantile(d, 0.99)), 5) if d.size else 0.0}
+        results[(method, device)] = (t, res)
+        emit({"bench": "lh", "case": f"{label}: {method} ({device})", "shape": list(grid.shape), "method": method,
+              "tracked_on": res.tracked_on, **extra,
               "seconds": round(t, 2), "mean_filter_3x3x3_seconds": round(t_mean, 3),
               "ratio_to_mean_filter": round(t / t_mean, 1),
               "scipy_uniform_filter_seconds": None if t_scipy is None else round(t_scipy, 3),
@@ -113,6 +145,9 @@ def main():
     head = os.path.join(SHARED, "vtk_headsq_ct", "headsq", "quarter.nhdr")
     if os.path.isfile(head):
         timed("vtk_headsq CT", loaders.load_volume(head, "ct")[0])
+    torso = phantom.torso_phantom((512, 512, 300))
+    devices = ("gpu",) if "--no-numpy-whole-body" in sys.argv else None
+    timed("torso CT 512x512x300 (whole-body)", torso, methods=("region",), devices=devices)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ import bpy
 from ..addon.core.reference import EXTENT_PAD_VOXELS
 from ..addon.core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS
 
-GROUP_VERSION = 6  # 2: Opacity to Extinction; 3: In Grid mask; 4: LH Region; 5: Clip; 6: laid out
 PREFIX = "PETCT "
 
 
@@ -211,7 +210,15 @@ def _build_fusion(ng):
     ng.links.new(_vmath(ng, "SCALE", premult, scale=per_alpha), o["Emission"])
 
 
-LH_SLOT_INPUTS = ("FL Low", "FL High", "FH Low", "FH High", "Colour", "Opacity")
+# The LH Region group's inputs per slot and the region property each follows: the group's
+# sockets and the material's drivers both read this one table.
+LH_SLOT_INPUTS = {"FL Low": "fl_lo", "FL High": "fl_hi", "FH Low": "fh_lo", "FH High": "fh_hi",
+                  "Colour": "colour", "Opacity": "opacity"}
+
+
+def lh_slot_socket(n: int, name: str) -> str:
+    """The LH Region input of slot n (from 1) for LH_SLOT_INPUTS key `name`."""
+    return f"R{n} {name}"
 
 
 def _build_lh_region(ng):
@@ -223,13 +230,14 @@ def _build_lh_region(ng):
     for n in range(1, MAX_LH_REGIONS + 1):
         for name in LH_SLOT_INPUTS:
             kind = "NodeSocketColor" if name == "Colour" else "NodeSocketFloat"
-            _socket(ng, f"R{n} {name}", "INPUT", kind=kind, default=0.0 if kind == "NodeSocketFloat" else None)
+            _socket(ng, lh_slot_socket(n, name), "INPUT", kind=kind,
+                    default=0.0 if kind == "NodeSocketFloat" else None)
     _socket(ng, "Alpha", "OUTPUT")
     _socket(ng, "Colour", "OUTPUT", kind="NodeSocketColor")
     i, o = _io(ng)
     alpha = weight = premult = None
     for n in range(1, MAX_LH_REGIONS + 1):
-        r = lambda name: i[f"R{n} {name}"]
+        r = lambda name: i[lh_slot_socket(n, name)]
         # x >= lo is 1 - (x < lo); x <= hi is 1 - (x > hi): edges belong to the region.
         tests = [_math(ng, "SUBTRACT", 1.0, _math(ng, "LESS_THAN", i["FL"], r("FL Low"))),
                  _math(ng, "SUBTRACT", 1.0, _math(ng, "GREATER_THAN", i["FL"], r("FL High"))),
@@ -247,31 +255,44 @@ def _build_lh_region(ng):
     ng.links.new(_vmath(ng, "SCALE", premult, scale=inv), o["Colour"])
 
 
-BUILDERS = {
-    "LH Region": _build_lh_region,
-    "Spike TF": _build_spike,
-    "Opacity to Extinction": _build_extinction,
-    "In Grid": _build_in_grid,
-    "Clip": _build_clip,
-    "Fusion": _build_fusion,
-    **{f"LUT {name}": (lambda ng, n=name: _build_lut(ng, n)) for name in LUTS},
+# kind -> (version, builder). A group's version goes up when its builder changes, and only
+# that group is rebuilt in files made before. History up to 6 (one version for all then):
+# 2 Opacity to Extinction; 3 In Grid mask; 4 LH Region; 5 Clip; 6 every group laid out.
+GROUPS = {
+    "LH Region": (6, _build_lh_region),
+    "Spike TF": (6, _build_spike),
+    "Opacity to Extinction": (6, _build_extinction),
+    "In Grid": (6, _build_in_grid),
+    "Clip": (6, _build_clip),
+    "Fusion": (6, _build_fusion),
+    **{f"LUT {name}": (6, lambda ng, n=name: _build_lut(ng, n)) for name in LUTS},
 }
 
 
+def group_version(kind: str) -> int:
+    return GROUPS[kind][0]
+
+
+def is_current(ng) -> bool:
+    """Whether a node group of ours is at its kind's version (False for one not ours)."""
+    kind = ng.name[len(PREFIX):] if ng is not None and ng.name.startswith(PREFIX) else None
+    return kind in GROUPS and ng.get("petct_version", 0) >= group_version(kind)
+
+
 def ensure_group(kind: str):
-    """The node group for `kind`, built or upgraded to GROUP_VERSION; one copy only."""
+    """The node group for `kind`, built or upgraded to its version; one copy only."""
     name = PREFIX + kind
     ng = bpy.data.node_groups.get(name)
-    if ng is not None and ng.get("petct_version", 0) >= GROUP_VERSION:
+    if ng is not None and ng.get("petct_version", 0) >= group_version(kind):
         return ng
     if ng is None:
         ng = bpy.data.node_groups.new(name, "ShaderNodeTree")
     else:
         ng.nodes.clear()
         ng.interface.clear()
-    BUILDERS[kind](ng)
+    GROUPS[kind][1](ng)
     layout(ng)
-    ng["petct_version"] = GROUP_VERSION
+    ng["petct_version"] = group_version(kind)
     return ng
 
 

@@ -118,7 +118,7 @@ def material_is_intact(obj) -> bool:
     nodes = mat.node_tree.nodes
     for name in ("Fusion", "CT Spike", "PET Spike", "CT LUT", "PET LUT"):
         node = nodes.get(name)
-        if node is None or node.node_tree is None or node.node_tree.get("petct_version", 0) < groups.GROUP_VERSION:
+        if node is None or not groups.is_current(node.node_tree):
             return False
     anim = mat.node_tree.animation_data
     drivers = list(anim.drivers) if anim else []
@@ -182,9 +182,8 @@ def drive_lh_regions(obj):
         return
     count = min(len(props.lh_regions), MAX_LH_REGIONS)
     for n in range(MAX_LH_REGIONS):
-        for name, path in (("FL Low", "fl_lo"), ("FL High", "fl_hi"), ("FH Low", "fh_lo"),
-                           ("FH High", "fh_hi"), ("Opacity", "opacity"), ("Colour", "colour")):
-            sock = region.inputs[f"R{n + 1} {name}"]
+        for name, path in groups.LH_SLOT_INPUTS.items():
+            sock = region.inputs[groups.lh_slot_socket(n + 1, name)]
             if name == "Colour":
                 sock.driver_remove("default_value")
                 if n < count:

@@ -15,9 +15,26 @@ def test_groups_build_once_and_upgrade_in_place(blender):
     n_nodes = len(spike.nodes)
     spike.nodes.clear()
     upgraded = groups.ensure_group("Spike TF")
-    assert upgraded == spike and upgraded["petct_version"] == groups.GROUP_VERSION
+    assert upgraded == spike and upgraded["petct_version"] == groups.group_version("Spike TF")
     assert len(upgraded.nodes) == n_nodes
     assert "PETCT Opacity to Extinction" in blender.data.node_groups
+
+
+def test_a_new_version_of_one_group_rebuilds_that_group_only(blender, monkeypatch):
+    from petct_fusion.nodes import groups
+    fusion, spike = groups.ensure_group("Fusion"), groups.ensure_group("Spike TF")
+    fusion_nodes = [n.name for n in fusion.nodes]
+    marker = spike.nodes.new("NodeFrame")   # would vanish in a rebuild
+    marker.name = "test marker"
+    version, build = groups.GROUPS["Fusion"]
+    monkeypatch.setitem(groups.GROUPS, "Fusion", (version + 1, build))
+    assert not groups.is_current(fusion) and groups.is_current(spike)
+    assert groups.ensure_group("Fusion")["petct_version"] == version + 1
+    assert sorted(n.name for n in fusion.nodes) == sorted(fusion_nodes)
+    assert groups.ensure_group("Spike TF").nodes.get("test marker") is not None
+    spike.nodes.remove(spike.nodes["test marker"])
+    monkeypatch.undo()
+    fusion["petct_version"] = version   # back as the other tests expect it
 
 
 def test_every_lut_has_a_group(blender):
@@ -50,7 +67,7 @@ def test_slicer_pet_heat_is_linearised_display_colour():
 def test_every_group_is_laid_out_not_piled(blender):
     """A user opening a node group sees its nodes spread out (no two at one place)."""
     from petct_fusion.nodes import groups
-    for kind in groups.BUILDERS:
+    for kind in groups.GROUPS:
         ng = groups.ensure_group(kind)
         places = [tuple(round(v) for v in n.location) for n in ng.nodes]
         assert len(set(places)) == len(places), kind

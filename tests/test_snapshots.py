@@ -40,7 +40,7 @@ def topology(ng) -> str:
 
 def test_node_group_topology(blender):
     from petct_fusion.nodes import groups
-    text = "".join(topology(groups.ensure_group(kind)) for kind in sorted(groups.BUILDERS))
+    text = "".join(topology(groups.ensure_group(kind)) for kind in sorted(groups.GROUPS))
     check("node_groups.txt", text)
 
 
