@@ -152,3 +152,15 @@ def test_block_mean_keeps_positions_and_means():
                                + (3 * (2 * np.arange(3) + 0.5))[None, :, None]
                                - (4 * np.arange(2) + 1.5)[None, None, :], atol=1e-5)
     assert block_mean(grid, (1, 1, 1)) is grid
+
+
+@pytest.mark.parametrize("groups", [2, 3, 5])
+def test_depth_groups_hold_every_voxel_once(groups):
+    grid, _, _ = phantom.nested_spheres(n=24, noise=3.0, seed=2)
+    res = lh.classify(grid, lh.LHSettings(method="gradient"))
+    depth = lh.depth_mm(grid, (0.0, 1.0, 0.0))
+    for inner in (True, False):
+        one = lh.histogram(res, bins=16, depth=depth, groups=1, include_inner=inner)
+        split = lh.histogram(res, bins=16, depth=depth, groups=groups, include_inner=inner)
+        np.testing.assert_array_equal(split.counts.sum(axis=0), one.counts[0])
+        assert one.counts.sum() == (res.fl.size if inner else res.boundary.sum())

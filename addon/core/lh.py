@@ -418,10 +418,17 @@ def histogram(result: LHResult, bins: int = 128, depth=None, groups: int = 1,
         return LHHistogram(counts_2d(result.fl, result.fh, edges, mask)[None], edges, np.array([0.0, 1.0]))
     d = depth.reshape(-1) if mask is None else depth[mask]
     d_edges = np.quantile(d[::max(1, d.size // QUANTILE_SAMPLES)], np.linspace(0, 1, groups + 1))
-    d_edges[-1] = max(d_edges[-1], float(d.max())) + 1e-6
+    d_edges[-1] = max(d_edges[-1], float(d.max())) + 1e-6   # the record's upper edge
     counts = np.zeros((groups, bins, bins), dtype=np.int64)
     for g in range(groups):
-        sel = (depth >= d_edges[g]) & (depth < d_edges[g + 1]) if g else depth < d_edges[1]
+        # The first group open below, the last open above: every voxel lands in exactly one,
+        # whatever precision the comparisons run in (numpy 1.x compares float32 depths with
+        # the edges in float32).
+        sel = np.ones(depth.shape, bool)
+        if g:
+            sel &= depth >= d_edges[g]
+        if g < groups - 1:
+            sel &= depth < d_edges[g + 1]
         if mask is not None:
             sel &= mask
         counts[g] = counts_2d(result.fl, result.fh, edges, sel)
