@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .core import grid as grid_limits
 from .core.jobs import on_main_thread
 
 LOCAL_SIZE = (8, 8, 4)
-MAX_3D_TEXELS = 2048     # the 3D texture size OpenGL 4.5 guarantees on every axis
 
 _TRACK_SOURCE = """
 /* Textures hold the numpy [i][j][k] arrays as they lie in memory (k fastest): texel (k, j, i). */
@@ -149,11 +149,15 @@ class GPUTracker:
     """lh.classify's tracker on the GPU (the same call as lh.NumpyTracker)."""
     device = "gpu"
 
-    def fits(self, shape) -> bool:
-        return max(shape) <= MAX_3D_TEXELS
+    def fits(self, field_shape, core_shape) -> bool:
+        """Whether the slab's field fits a 3D texture and its result the 2D texture limit."""
+        import gpu
+        _, j_rows = _result_layout(core_shape)
+        return (max(field_shape) <= grid_limits.MAX_3D_TEXELS
+                and core_shape[0] * j_rows <= gpu.capabilities.max_texture_size_get())
 
     def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None):
-        if not self.fits(field.shape[:3]):   # a slab beyond the texture limit: the reference
+        if not self.fits(field.shape[:3], boundary.shape):   # beyond the texture limits: the reference
             from .core.lh import NumpyTracker
             return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress)
         if not boundary.any():
