@@ -17,6 +17,7 @@ import numpy as np
 from . import bundled, commands, study
 from .core import animation
 from .core.errors import InputError
+from .core.modality import KEYS
 
 
 
@@ -35,8 +36,8 @@ def check_request(kind, frames, engine, modality, axis, fps):
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(commands.ENGINES)}")
     if frames < 1 or fps < 1:
         raise InputError("--frames and --fps must be >= 1")
-    if modality not in ("ct", "pet") or axis not in animation.CLIP_AXES:
-        raise InputError("--modality is ct or pet, --axis x, y or z")
+    if modality not in KEYS or axis not in animation.CLIP_AXES:
+        raise InputError(f"--modality is {', '.join(KEYS)}; --axis x, y or z")
 
 
 def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, samples=None, start=None,
@@ -64,6 +65,8 @@ def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, sa
     check_request(kind, frames, engine, modality, axis, fps)
     obj = study.find_study(scene)
     size = tuple(size or (scene.render.resolution_x, scene.render.resolution_y))
+    if modality == "mr" and not obj.petct.has_mr():
+        raise InputError("the study has no MR grid to sweep (import one with --mr)")
     style = getattr(obj.petct, modality)
     if kind == "tf-sweep":   # default sweep: the modality's window
         start = style.window_lo if start is None else start

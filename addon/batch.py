@@ -1,6 +1,6 @@
 """Cohorts on Dask: `batch MANIFEST --out DIR [--scheduler ADDRESS] [--workers N] [--retries K]`.
 
-Each manifest row (CSV or JSON: id, ct, pet, optional preset and outputs) becomes Dask tasks
+Each manifest row (CSV or JSON: id, ct, pet, optional mr, preset and outputs) becomes Dask tasks
 that run in worker processes with the project's environment (a Python with the bpy
 module): import the study (or reuse it), render its stills, and render an animation whose
 frames are split into chunks across the workers (the per-frame resume of `animate` is the
@@ -31,6 +31,7 @@ import time
 from .core import safe_write
 from .core.errors import InputError
 from .core.limits import printable
+from .core.modality import KEYS
 
 DEFAULT_OUTPUTS = "still:preview"
 # The measurements the summary carries per segment (stats.csv has them all).
@@ -72,7 +73,7 @@ def read_manifest(path: str) -> list[dict]:
         seen.add(sid)
         if not row.get("ct"):
             raise InputError(f"manifest row {n} ({sid}): no ct path")
-        for key in ("ct", "pet"):
+        for key in KEYS:
             if row.get(key) and not os.path.isabs(row[key]):
                 row[key] = os.path.normpath(os.path.join(folder, row[key]))
         row["segmentation"] = ";".join(p if os.path.isabs(p) else os.path.normpath(os.path.join(folder, p))
@@ -113,6 +114,8 @@ def parse_outputs(spec: str, sid: str = "") -> list[tuple[str, str, int]]:
 def row_key(row: dict) -> str:
     """What the study's import depends on (a changed row reruns its study only)."""
     wanted = {k: row.get(k, "") for k in ("id", "ct", "pet", "preset", "size", "segmentation")}
+    if row.get("mr"):   # only when there is one: rows without an MR keep the keys they had
+        wanted["mr"] = row["mr"]
     return hashlib.sha256(json.dumps(wanted, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -200,7 +203,8 @@ def task_import(row: dict, study_dir: str) -> dict:
     _blender()
     from . import commands, study
     _opened.clear()   # the import replaces this worker's scene
-    commands.import_study(row["ct"], row.get("pet") or None, blend, log=lambda m: None, seg_paths=seg_paths(row))
+    commands.import_study(row["ct"], row.get("pet") or None, blend, log=lambda m: None, seg_paths=seg_paths(row),
+                          mr_path=row.get("mr") or None)
     if row.get("preset"):
         from .core import presets
         try:

@@ -43,14 +43,18 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("import", help="import a CT (and PET) study into a .blend with its VDB cache")
     i.add_argument("--ct", required=True, help="CT: DICOM folder or file, NIfTI (.nii/.nii.gz) or NRRD (.nrrd/.nhdr)")
     i.add_argument("--pet", help="PET: DICOM folder or file, NIfTI or NRRD")
+    i.add_argument("--mr", help="MR, a third image in the CT's frame of reference: DICOM folder or file, NIfTI or NRRD")
     i.add_argument("--out", help="the .blend to write (the .vdb goes beside it)")
-    i.add_argument("--list", action="store_true", help="list the series found at --ct (and --pet) and stop")
+    i.add_argument("--list", action="store_true", help="list the series found at --ct (and --pet, --mr) and stop")
     i.add_argument("--ct-series", help="id (or its start) of the CT series to take, as --list shows")
     i.add_argument("--pet-series", help="id (or its start) of the PET series to take")
+    i.add_argument("--mr-series", help="id (or its start) of the MR series to take")
     i.add_argument("--ct-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
                    help="voxel spacing in mm of a CT TIFF stack (TIFF carries none)")
     i.add_argument("--pet-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
                    help="voxel spacing in mm of a PET TIFF stack")
+    i.add_argument("--mr-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="voxel spacing in mm of an MR TIFF stack")
     i.add_argument("--allow-outside-data", action="store_true",
                    help="read a detached NRRD's data from outside its header's folder (refused by default)")
     i.add_argument("--seg", action="append", default=[], metavar="PATH",
@@ -118,7 +122,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--fps", type=int, default=24)
     a.add_argument("--no-mp4", action="store_true", help="PNG frames only")
     b = sub.add_parser("batch", help="a cohort on Dask: import, stills, animations per manifest row (resumable)")
-    b.add_argument("manifest", help="CSV or JSON: id, ct, pet[, preset, outputs, size] per study")
+    b.add_argument("manifest", help="CSV or JSON: id, ct, pet[, mr, preset, outputs, size] per study")
     b.add_argument("--out", required=True, help="folder for <id>/... outputs and summary.csv/json")
     b.add_argument("--scheduler", help="address of a running Dask scheduler (default: a local cluster)")
     b.add_argument("--workers", type=int, default=2, help="local cluster workers (default 2)")
@@ -129,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
 # Bounds of the flags: checked before any work (a size of 10^6 or a NaN centre is a typo).
 FLAG_BOUNDS = {"size": (1, 16384), "samples": (1, 65536), "frames": (1, 100000), "fps": (1, 240),
                "depth_groups": (1, 64), "ct_spacing": (1e-3, 1000.0), "pet_spacing": (1e-3, 1000.0),
+               "mr_spacing": (1e-3, 1000.0),
                "noise_sd": (1e-9, 1e9), "start": (-1e9, 1e9), "end": (-1e9, 1e9),
                "workers": (1, 256), "retries": (0, 100), "mtv_suv": (0.0, 1e6), "mtv_percent": (0.0, 100.0),
                "sphere": (-1e5, 1e5), "box": (-1e5, 1e5)}
@@ -159,14 +164,16 @@ def run(args) -> dict:
     if args.command == "import":
         if args.list:
             from .core import loaders
-            return {name: loaders.list_series(path) for name, path in (("ct", args.ct), ("pet", args.pet))
+            return {name: loaders.list_series(path) for name, path in (("ct", args.ct), ("pet", args.pet),
+                                                                        ("mr", args.mr))
                     if path and not path.lower().endswith((".nii", ".nii.gz", ".nrrd", ".nhdr"))}
         if not args.out:
             raise _UsageError(f"{PROG} import: --out is required (or --list)")
         return commands.import_study(args.ct, args.pet, args.out, log=_stderr_line,
                                      ct_series=args.ct_series, pet_series=args.pet_series,
                                      ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing,
-                                     allow_outside_data=args.allow_outside_data, seg_paths=args.seg)
+                                     allow_outside_data=args.allow_outside_data, seg_paths=args.seg,
+                                     mr_path=args.mr, mr_series=args.mr_series, mr_spacing_mm=args.mr_spacing)
     if args.command == "segment":
         if not (args.add or args.sphere or args.box):
             raise _UsageError(f"{PROG} segment: give --add PATH, --sphere X Y Z R or --box X0 Y0 Z0 X1 Y1 Z1")

@@ -17,6 +17,7 @@ from .core import dicom_write, imageio, loaders, phantom, volume_files
 from .core.segments import grid_name as segments_grid_name
 from .cli import PROG
 from .core.errors import InputError
+from .core.modality import BY_KEY
 
 ENGINES = ("cycles", "eevee", "reference", "preview")
 PREVIEW_QUALITIES = ("interactive", "full")
@@ -37,28 +38,28 @@ def clear_scene():
 
 def import_steps(ct_path: str, pet_path: str | None = None, ct_series: str | None = None,
                  pet_series: str | None = None, ct_spacing_mm=None, pet_spacing_mm=None,
-                 allow_outside_data: bool = False):
-    """The one import path (CLI and operator): read CT (and PET) as a generator that yields
-    the fraction done and returns (grids, notes); nothing is written, so stopping it (the
-    operator's Esc) leaves everything as it was. The spacings are for TIFF stacks;
-    allow_outside_data lets a detached NRRD read data outside its header's folder."""
+                 allow_outside_data: bool = False, mr_path: str | None = None, mr_series: str | None = None,
+                 mr_spacing_mm=None):
+    """The one import path (CLI and operator): read CT (and PET, and MR) as a generator
+    that yields the fraction done and returns (grids, notes); nothing is written, so
+    stopping it (the operator's Esc) leaves everything as it was. The spacings are for TIFF
+    stacks; allow_outside_data lets a detached NRRD read data outside its header's folder."""
     bundled.ensure_bundled_modules("openvdb")
-    if any(volume_files.is_tiff_source(p) for p in (ct_path, pet_path) if p):
+    sources = [(key, path, series, spacing) for key, path, series, spacing in
+               (("ct", ct_path, ct_series, ct_spacing_mm), ("pet", pet_path, pet_series, pet_spacing_mm),
+                ("mr", mr_path, mr_series, mr_spacing_mm)) if path]
+    if any(volume_files.is_tiff_source(path) for _key, path, _s, _sp in sources):
         bundled.ensure_bundled_modules("OpenImageIO")
-    ct_share = 0.5 if pet_path else 1.0
-    ct, notes = yield from _scaled(loaders.load_volume_steps(ct_path, "ct", ct_series, ct_spacing_mm,
-                                                                             allow_outside_data),
-                                   0.0, ct_share)
-    grids = [ct]
-    if pet_path:
-        pet, more = yield from _scaled(loaders.load_volume_steps(pet_path, "pet", pet_series, pet_spacing_mm,
-                                                                                allow_outside_data),
-                                       ct_share, 1.0 - ct_share)
-        grids.append(pet)
+    grids, notes = [], []
+    for n, (key, path, series, spacing) in enumerate(sources):
+        grid, more = yield from _scaled(loaders.load_volume_steps(path, key, series, spacing, allow_outside_data),
+                                        n / len(sources), 1.0 / len(sources))
         notes += more
-        if pet.metadata.get("frame_of_reference_hash") != ct.metadata.get("frame_of_reference_hash"):
-            notes.append("warning: CT and PET have different FrameOfReferenceUIDs; "
+        if grids and grid.metadata.get("frame_of_reference_hash") != grids[0].metadata.get("frame_of_reference_hash"):
+            label = BY_KEY[key].label
+            notes.append(f"warning: CT and {label} have different FrameOfReferenceUIDs; "
                          "they are placed by their own headers - align by the object transform if needed")
+        grids.append(grid)
     return grids, notes
 
 
@@ -75,16 +76,17 @@ def _scaled(steps, offset: float, scale: float):
 def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
                  ct_series: str | None = None, pet_series: str | None = None,
                  ct_spacing_mm=None, pet_spacing_mm=None, allow_outside_data: bool = False,
-                 seg_paths=()) -> dict:
-    """Read CT (and PET) through import_steps and the segmentations (placed on the CT),
+                 seg_paths=(), mr_path: str | None = None, mr_series: str | None = None,
+                 mr_spacing_mm=None) -> dict:
+    """Read CT (and PET, and MR) through import_steps and the segmentations (placed on the CT),
     write the VDB beside out_blend, build the study's own scene and save it. A bad file
     of any of them writes nothing."""
     bundled.ensure_bundled_modules("openvdb")
-    out_blend, _ = check_study_outputs(out_blend, [p for p in (ct_path, pet_path, *seg_paths) if p])
+    out_blend, _ = check_study_outputs(out_blend, [p for p in (ct_path, pet_path, mr_path, *seg_paths) if p])
     from .core import segments
     from .core.dicom_read import drive
     grids, notes = drive(import_steps(ct_path, pet_path, ct_series, pet_series, ct_spacing_mm, pet_spacing_mm,
-                                      allow_outside_data))
+                                      allow_outside_data, mr_path, mr_series, mr_spacing_mm))
     segs = []
     for path in seg_paths:
         found, more = segments.load_segmentation(path, grids[0], allow_outside_data)
@@ -154,8 +156,9 @@ def render_image(scene, engine: str, size=None, samples=None,
     if quality not in PREVIEW_QUALITIES:
         raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
     obj = study.find_study(scene)
-    for label, mod in (("CT", obj.petct.ct), ("PET", obj.petct.pet)):
-        for warning in mod.to_style().spike.warnings():
+    for key, style in obj.petct.to_params().styles().items():
+        label = BY_KEY[key].label
+        for warning in style.spike.warnings():
             print(f"{PROG}: warning: {label} {warning}", file=sys.stderr)
     t = time.perf_counter()
     full_size = size or (scene.render.resolution_x, scene.render.resolution_y)

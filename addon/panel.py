@@ -5,6 +5,8 @@ of truth that drivers carry to the node inputs and the preview reads), so edits 
 undoable and keyframes work."""
 import bpy
 
+from .core.modality import IMAGES
+
 CATEGORY = "PET/CT"
 
 
@@ -38,9 +40,10 @@ class PETCT_PT_study(bpy.types.Panel):
             return
         props = obj.petct
         col = layout.column(align=True)
-        for key, mod in (("CT", props.ct), ("PET", props.pet)):
+        for m in IMAGES:
+            mod = getattr(props, m.key)
             if mod.units:
-                col.label(text=f"{key}: {mod.units}", icon="INFO")
+                col.label(text=f"{m.label}: {mod.units}", icon="INFO")
 
 
 def _wrap(text: str, width: int) -> list:
@@ -114,6 +117,20 @@ class PETCT_PT_pet(_StudySubPanel, bpy.types.Panel):
         _draw_modality(self.layout, _study(context), "pet")
 
 
+class PETCT_PT_mr(_StudySubPanel, bpy.types.Panel):
+    """Shown for a study with an MR grid (imported with --mr or the MR field)."""
+    bl_label = "MR"
+    bl_idname = "PETCT_PT_mr"
+
+    @classmethod
+    def poll(cls, context):
+        obj = _study(context)
+        return obj is not None and obj.petct.has_mr()
+
+    def draw(self, context):
+        _draw_modality(self.layout, _study(context), "mr")
+
+
 class PETCT_PT_fusion(_StudySubPanel, bpy.types.Panel):
     bl_label = "Fusion"
     bl_idname = "PETCT_PT_fusion"
@@ -122,6 +139,8 @@ class PETCT_PT_fusion(_StudySubPanel, bpy.types.Panel):
         props = _study(context).petct
         col = self.layout.column(align=True)
         col.prop(props, "fusion_ratio", slider=True)
+        if props.has_mr():
+            col.prop(props, "mr_weight", slider=True)
         col.prop(props, "unit_distance_mm")
 
 
@@ -293,6 +312,6 @@ class PETCT_UL_lh_regions(bpy.types.UIList):
         row.prop(item, "opacity", text="", slider=True)
 
 
-PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_UL_segments, PETCT_PT_study, PETCT_PT_ct, PETCT_PT_pet,
+PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_UL_segments, PETCT_PT_study, PETCT_PT_ct, PETCT_PT_pet, PETCT_PT_mr,
                  PETCT_PT_fusion, PETCT_PT_preview, PETCT_PT_classification, PETCT_PT_segments,
                  PETCT_PT_render)

@@ -98,8 +98,8 @@ def _active_preset_file(menu_name: str, subdir: str):
     return None
 
 
-PRESET_CLASSES = (PETCT_OT_apply_preset, _menu("ct", presets.CT_PRESETS), _menu("pet", presets.PET_PRESETS),
-                  _add_operator("ct"), _add_operator("pet"))
+PRESET_CLASSES = (PETCT_OT_apply_preset, *(_menu(key, shipped) for key, shipped in presets.SHIPPED.items()),
+                  *(_add_operator(key) for key in presets.SHIPPED))
 
 
 def draw_preset_row(layout, modality: str):

@@ -23,6 +23,7 @@ from .core import bricks, preintegration, slicing
 from .core.camera import CameraModel
 from .core.errors import InputError
 from .core.grid import block_mean, texture_factors
+from .core.modality import KEYS
 from .core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS, lut_colour
 
 LUT_TEXELS = 1024          # piecewise-linear tables resampled finely enough (error < 1e-3)
@@ -142,27 +143,14 @@ void main()
    * view axis (1 in orthographic views). */
   float step_m = P.viewDir.w / (ortho ? 1.0 : max(dot(ray, P.viewDir.xyz), 1e-3));
   vec3 back_pos = worldPos + ray * step_m;
-  vec3 c_ct, c_pet;
-#if defined(LH_REGIONS) && LH_REGIONS == 1
-  float a_ct = (P.ctSize.w == 0.0) ? 0.0 : lh_regions(P.ctIndexFromWorld, P.ctSize, c_ct);
-#else
-  float a_ct = modality(ctVolume, ctLut, PRE_TABLE(ctPreTable) P.ctIndexFromWorld, P.ctSize,
-                        P.ctSpike, P.ctAmpWindow, P.ctDecode, P.ctPre, back_pos, c_ct);
-#endif
-#if defined(LH_REGIONS) && LH_REGIONS == 2
-  float a_pet = (P.petSize.w == 0.0) ? 0.0 : lh_regions(P.petIndexFromWorld, P.petSize, c_pet);
-#else
-  float a_pet = modality(petVolume, petLut, PRE_TABLE(petPreTable) P.petIndexFromWorld, P.petSize,
-                         P.petSpike, P.petAmpWindow, P.petDecode, P.petPre, back_pos, c_pet);
-#endif
-  /* SPEC 5 P.fusion. */
-  float w_pet = P.fusion.x * a_pet;
-  float w_ct = (1.0 - P.fusion.x) * a_ct;
-  float alpha_f = w_pet + w_ct;
+  /* SPEC 5 over the study's images (transfer.fuse_shares): share x alpha each. */
+  float alpha_f = 0.0;
+  vec3 premult = vec3(0.0);
+FUSE_MODALITIES
   if (alpha_f <= 0.0) {
     discard;
   }
-  vec3 colour = (w_pet * c_pet + w_ct * c_ct) / alpha_f;
+  vec3 colour = premult / alpha_f;
   /* SPEC 4: extinction per metre, then the opacity of the fragment's step. */
   float sigma = -log(1.0 - min(alpha_f, ALPHA_CLAMP)) / P.fusion.y;
   float alpha_d = 1.0 - exp(-sigma * step_m);
@@ -170,10 +158,27 @@ void main()
 }
 """
 
+_MODALITY_SAMPLE = """
+  vec3 c_{k};
+#if defined(LH_REGIONS) && LH_REGIONS == {slot}
+  float a_{k} = (P.{k}Size.w == 0.0) ? 0.0 : lh_regions(P.{k}IndexFromWorld, P.{k}Size, c_{k});
+#else
+  float a_{k} = modality({k}Volume, {k}Lut, PRE_TABLE({k}PreTable) P.{k}IndexFromWorld, P.{k}Size,
+                         P.{k}Spike, P.{k}AmpWindow, P.{k}Decode, P.{k}Pre, back_pos, c_{k});
+#endif
+  float w_{k} = P.shares.{channel} * a_{k};
+  alpha_f += w_{k};
+  premult += w_{k} * c_{k};"""
+# One block per image modality, in modality.KEYS order: its LH slot is its place from 1,
+# its share the same channel of P.shares.
+_FRAGMENT = _FRAGMENT.replace("FUSE_MODALITIES", "".join(
+    _MODALITY_SAMPLE.format(k=k, slot=n + 1, channel="xyzw"[n]) for n, k in enumerate(KEYS)))
+LH_SLOTS = {k: n + 1 for n, k in enumerate(KEYS)}
+
 # The uniform block: only vec4 and mat4 members, so std140 packs them with no padding.
-UBO_MATRICES = ("ctIndexFromWorld", "petIndexFromWorld", "objectFromWorld")
-UBO_VECTORS = ("ctSize", "petSize", "ctSpike", "petSpike", "ctAmpWindow", "petAmpWindow",
-               "ctDecode", "petDecode", "camPos", "viewDir", "fusion", "clipLo", "clipHi", "clipPlane", "ctPre", "petPre")
+UBO_MATRICES = (*(f"{k}IndexFromWorld" for k in KEYS), "objectFromWorld")
+UBO_VECTORS = (*(f"{k}{name}" for name in ("Size", "Spike", "AmpWindow", "Decode", "Pre") for k in KEYS),
+               "camPos", "viewDir", "fusion", "shares", "clipLo", "clipHi", "clipPlane")
 # Then the LH regions: (FL low, FL high, FH low, FH high) and (colour, opacity) per slot.
 UBO_ARRAYS = ("lhBox", "lhColour")
 _UBO_SOURCE = "struct PetctSliceParams {\n%s};\n" % "".join(
@@ -186,7 +191,8 @@ _shader_cache = {}
 def _shader(preintegrate: bool = False, lh_slot: int = 0):
     """The slice shader, built once per session and variant (create_from_info works on
     every backend). The pre-integrated and LH variants are separate programs, so the plain
-    one pays nothing for them. lh_slot: 0 none, 1 CT, 2 PET classified by LH regions."""
+    one pays nothing for them. lh_slot: 0 none, else LH_SLOTS of the modality classified
+    by LH regions."""
     key = ("preintegrated" if preintegrate else "plain", lh_slot)
     if key in _shader_cache:
         return _shader_cache[key]
@@ -198,13 +204,12 @@ def _shader(preintegrate: bool = False, lh_slot: int = 0):
     info.push_constant("MAT4", "ViewProjectionMatrix")
     info.typedef_source(_UBO_SOURCE)
     info.uniform_buf(0, "PetctSliceParams", "P")
-    info.sampler(0, "FLOAT_3D", "ctVolume")
-    info.sampler(1, "FLOAT_3D", "petVolume")
-    info.sampler(2, "FLOAT_2D", "ctLut")
-    info.sampler(3, "FLOAT_2D", "petLut")
+    for n, k in enumerate(KEYS):   # three slots per modality: volume, LUT, pre-integration table
+        info.sampler(3 * n, "FLOAT_3D", f"{k}Volume")
+        info.sampler(3 * n + 1, "FLOAT_2D", f"{k}Lut")
+        if preintegrate:
+            info.sampler(3 * n + 2, "FLOAT_2D", f"{k}PreTable")
     if preintegrate:
-        info.sampler(4, "FLOAT_2D", "ctPreTable")
-        info.sampler(5, "FLOAT_2D", "petPreTable")
         info.define("PREINTEGRATE", "1")
         info.define("PRE_TABLE_ARG", "sampler2D pre_table,")
         info.define("PRE_TABLE(name)", "name,")
@@ -212,8 +217,8 @@ def _shader(preintegrate: bool = False, lh_slot: int = 0):
         info.define("PRE_TABLE_ARG", "")
         info.define("PRE_TABLE(name)", "")
     if lh_slot:
-        info.sampler(6, "FLOAT_3D", "flVolume")
-        info.sampler(7, "FLOAT_3D", "fhVolume")
+        info.sampler(3 * len(KEYS), "FLOAT_3D", "flVolume")
+        info.sampler(3 * len(KEYS) + 1, "FLOAT_3D", "fhVolume")
         info.define("LH_REGIONS", str(int(lh_slot)))
         info.define("MAX_LH_REGIONS", str(MAX_LH_REGIONS))
     info.define("WIDTH_EPS", f"{WIDTH_EPS:.9e}")
@@ -371,11 +376,9 @@ class StudyTextures:
     def visible_box(self, params):
         """World box where some modality with a nonzero fusion weight can show (the union
         of bricks.visible_box), or None: the planes need not go anywhere else."""
-        ratio = float(np.clip(params.ratio, 0.0, 1.0))
-        weights = {"ct": 1.0 - ratio, "pet": ratio}
-        styles = {"ct": params.ct, "pet": params.pet}
+        shares, styles = params.shares(), params.styles()
         boxes = [bricks.visible_box(self.grids[key], mod.brick_ranges, styles[key])
-                 for key, mod in self.modalities.items() if weights[key] > 0]
+                 for key, mod in self.modalities.items() if key in styles and shares[key] > 0]
         boxes = [b for b in boxes if b is not None]
         if not boxes:
             return None
@@ -452,9 +455,8 @@ def _ubo_buffer(u: dict):
 
 
 def lh_key_of(textures: "StudyTextures", params):
-    """The modality drawn by its LH regions ("ct" or "pet"), or None."""
-    styles = {"ct": params.ct, "pet": params.pet}
-    return next((k for k in ("ct", "pet") if styles[k].regions and textures.lh(k)), None)
+    """The modality drawn by its LH regions (a modality key), or None."""
+    return next((k for k, style in params.styles().items() if style.regions and textures.lh(k)), None)
 
 
 def frame_quality(textures: "StudyTextures", params, q) -> slicing.Quality:
@@ -471,7 +473,7 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip=None
     (plane count and spacing) for reports."""
     grids = list(textures.grids.values())
     q = slicing.quality(q)
-    styles = {"ct": params.ct, "pet": params.pet}
+    styles = params.styles()
     lh_key = lh_key_of(textures, params)
     visible = textures.visible_box(params)
     if visible is None:            # no transfer function can show anything
@@ -490,7 +492,7 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip=None
     view_projection = view.projection @ view.view_matrix
     if occluders:
         _draw_occluder_depth(occluders, view_projection)
-    lh_slot = {"ct": 1, "pet": 2}.get(lh_key, 0)
+    lh_slot = LH_SLOTS.get(lh_key, 0)
     preintegrate = preintegrate and not lh_slot   # LH regions are not pre-integrated
     shader = _shader(preintegrate, lh_slot)
     batch = batch_for_shader(shader, "TRIS", {"pos": plan.triangles})
@@ -499,9 +501,9 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip=None
     u = {}
     if lh_slot:
         _set_lh_regions(shader, u, textures.lh(lh_key), styles[lh_key].regions)
-    for slot, key in enumerate(("ct", "pet")):
-        tex = textures.modalities.get(key)
-        style = styles[key]
+    for key in KEYS:
+        tex = textures.modalities.get(key) if key in styles else None
+        style = styles.get(key, params.ct)   # an image the study lacks: its slot draws nothing
         prefix = key
         if tex is None:
             _set(u, f"{prefix}Size", (1.0, 1.0, 1.0, 0.0))
@@ -531,8 +533,9 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip=None
             _set(u, f"{prefix}Pre", (0.0, 1.0, 0.0, 0.0))
     _set(u, "camPos", (*map(float, view.cam_pos), 1.0 if view.is_ortho else 0.0))
     _set(u, "viewDir", (*map(float, view.view_dir), plan.spacing_m))
-    ratio = float(np.clip(params.ratio, 0.0, 1.0))
-    _set(u, "fusion", (ratio, params.unit_distance_mm * 1e-3, 0.0, 0.0))
+    shares = params.shares()
+    _set(u, "fusion", (0.0, params.unit_distance_mm * 1e-3, 0.0, 0.0))
+    _set(u, "shares", (*(shares[k] for k in KEYS), 0.0))
     _set_clip(u, clip)
     ubo = gpu.types.GPUUniformBuf(_ubo_buffer(u))
     shader.uniform_block("P", ubo)
@@ -741,7 +744,7 @@ def study_textures(obj, bits: str = "16") -> StudyTextures:
     ensure_gpu()
     from .study import lh_grids
     all_grids = study_grids(obj)
-    grids = {k: g for k, g in all_grids.items() if k in ("ct", "pet")}
+    grids = {k: g for k, g in all_grids.items() if k in KEYS}
     textures = StudyTextures(grids, bits, lh_grids(all_grids))
     _study_cache[obj.name] = (key, textures)
     return textures
@@ -787,6 +790,9 @@ def _set_clip(u, clip):
 # ---------------------------------------------------------------- viewport handler
 
 INTERACTION_SETTLE_S = 0.25   # a view unchanged this long is "still": draw at full quality
+# The viewport's frame is blended in full float: hundreds of planes blended in half float
+# lost about 1% of a bright study's radiance (measured on the IBSI CT+PET+MR, 263 planes).
+VIEWPORT_TARGET_FORMAT = "RGBA32F"
 _handle = None
 # Per viewport region and study: the last view key and when it changed (two viewports of
 # one study each refine on their own); the viewport targets; the measured fragment rate.
@@ -948,7 +954,7 @@ def _viewport_target(slot, w: int, h: int) -> Target:
     if target is None or (target.width, target.height) != (w, h):
         if target is not None:
             target.free()
-        target = _state["targets"][slot] = Target(w, h)
+        target = _state["targets"][slot] = Target(w, h, VIEWPORT_TARGET_FORMAT)
     return target
 
 

@@ -19,7 +19,7 @@ def _driven_changed(self, context):
     obj = self.id_data
     if obj is not None:
         obj.update_tag()
-        if isinstance(self, PETCT_ModalityProps):   # its path is "petct.ct" or "petct.pet"
+        if isinstance(self, PETCT_ModalityProps):   # its path is "petct.ct", "petct.pet" or "petct.mr"
             from .histogram_ui import redraw_if_shown
             redraw_if_shown(obj, self.path_from_id().rsplit(".", 1)[-1])
 
@@ -38,7 +38,7 @@ def _preview_toggled(self, context):
 
 
 class PETCT_ModalityProps(bpy.types.PropertyGroup):
-    centre: FloatProperty(update=_driven_changed, name="Centre", description="Spike centre (HU for CT, SUVbw for PET)")
+    centre: FloatProperty(update=_driven_changed, name="Centre", description="Spike centre (HU for CT, SUVbw for PET, signal for MR)")
     left_width: FloatProperty(update=_driven_changed, name="Left Width", min=0.0, default=100.0,
                               description="Width of the spike below its centre")
     right_width: FloatProperty(update=_driven_changed, name="Right Width", min=0.0, default=100.0,
@@ -108,8 +108,11 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     is_study: BoolProperty(name="Is Study", default=False)
     ct: PointerProperty(type=PETCT_ModalityProps)
     pet: PointerProperty(type=PETCT_ModalityProps)
+    mr: PointerProperty(type=PETCT_ModalityProps)
     fusion_ratio: FloatProperty(update=_driven_changed, name="Fusion Ratio", min=0.0, max=1.0, default=0.5,
                                 description="PET weight: 0 shows CT alone, 1 PET alone")
+    mr_weight: FloatProperty(update=_driven_changed, name="MR Weight", min=0.0, max=1.0, default=0.0,
+                             description="MR share of the fusion: CT and PET share the rest by the fusion ratio")
     unit_distance_mm: FloatProperty(update=_driven_changed, name="Unit Distance (mm)", min=1e-4, default=1.0,
                                     description="Thickness whose opacity the spike gives")
     min_spacing_mm: FloatProperty(name="Smallest Voxel (mm)", default=1.0, min=1e-6,
@@ -184,15 +187,25 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     def lh_tfs(self) -> tuple:
         return tuple(r.to_tf() for r in self.lh_regions[:MAX_LH_REGIONS])
 
+    def has_mr(self) -> bool:
+        """Whether the study holds an MR grid (a third image, issue 15)."""
+        return "mr" in self.index_maps()
+
     def to_params(self) -> FusionParams:
-        ct, pet = self.ct.to_style(), self.pet.to_style()
-        if self.lh_active():
-            (ct if self.lh_modality == "ct" else pet).regions = self.lh_tfs()
-        return FusionParams(ct, pet, self.fusion_ratio, self.unit_distance_mm)
+        mr = self.mr.to_style() if self.has_mr() else None
+        params = FusionParams(self.ct.to_style(), self.pet.to_style(), self.fusion_ratio, self.unit_distance_mm,
+                              mr, self.mr_weight)
+        classified = params.styles().get(self.lh_modality)
+        if self.lh_active() and classified is not None:
+            classified.regions = self.lh_tfs()
+        return params
 
     def set_params(self, p: FusionParams):
         self.ct.set_style(p.ct)
         self.pet.set_style(p.pet)
+        if p.mr is not None:   # parameters without an MR leave the study's MR as it is
+            self.mr.set_style(p.mr)
+            self.mr_weight = p.mr_weight
         self.fusion_ratio, self.unit_distance_mm = p.ratio, p.unit_distance_mm
 
 

@@ -19,7 +19,8 @@ from .core import reference, vdb
 from .core.camera import CameraModel
 from .core.errors import InputError
 from .core.grid import Grid
-from .core.presets import default_params
+from .core.modality import KEYS, of_code
+from .core.presets import study_params
 
 STUDY_NAME = "PET/CT Study"
 
@@ -137,9 +138,10 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     one by default) with the fused material."""
     from ..nodes.material import build_study_material
     bundled.ensure_bundled_modules("openvdb")
-    params = default_params()
+    params = study_params(grids)
+    styles = params.styles()
     for g in grids:  # the grid's display window travels in its metadata (scanner's, else ours)
-        style = params.ct if g.modality == "CT" else params.pet
+        style = styles[of_code(g.modality).key]
         g.metadata.setdefault("window_lo", style.window_lo)
         g.metadata.setdefault("window_hi", style.window_hi)
     extra = extra or {}
@@ -158,7 +160,7 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     props.index_maps_json = json.dumps({vdb.GRID_NAMES[g.modality]: index_map(g) for g in grids})
     props.set_params(params)
     for g in grids:
-        mod = props.ct if g.modality == "CT" else props.pet
+        mod = getattr(props, of_code(g.modality).key)
         mod.empty_below = float(max(g.empty_below, -1e30))
         mod.units = g.units
     props.min_spacing_mm = float(min(g.spacing_mm.min() for g in grids))
@@ -498,7 +500,7 @@ def clip_of(obj):
 
 def lh_grids(grids: dict) -> dict:
     """Modality key -> (FL, FH) grids, for each modality the study has classified."""
-    return {k: (grids[f"{k}_fl"], grids[f"{k}_fh"]) for k in ("ct", "pet")
+    return {k: (grids[f"{k}_fl"], grids[f"{k}_fh"]) for k in KEYS
             if f"{k}_fl" in grids and f"{k}_fh" in grids}
 
 
@@ -509,10 +511,10 @@ def render_reference(scene, obj, size=None, step_m=None, coarse=False) -> np.nda
     grids = study_grids(obj)
     cam = camera_model(scene, size=size)
     if coarse:
-        step_m = 4.0 * reference.default_step_m([g for k, g in grids.items() if k in ("ct", "pet")])
+        step_m = 4.0 * reference.default_step_m([g for k, g in grids.items() if k in KEYS])
     lh = {grids[k].modality: pair for k, pair in lh_grids(grids).items() if k in grids}
     return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m, lh=lh,
-                            clip=clip_of(obj))
+                            clip=clip_of(obj), mr=grids.get("mr"))
 
 
 def save_blend(path: str):

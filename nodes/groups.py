@@ -6,10 +6,12 @@ one copy and materials that use it keep working.
 """
 import bpy
 
+from ..addon.core.modality import IMAGES
 from ..addon.core.reference import EXTENT_PAD_VOXELS
 from ..addon.core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS
 
 PREFIX = "PETCT "
+FUSED = tuple(m.label for m in IMAGES)   # the Fusion group's inputs: "CT", "PET", "MR"
 
 
 def _socket(ng, name, in_out, kind="NodeSocketFloat", default=None):
@@ -185,21 +187,27 @@ def _build_extinction(ng):
 
 
 def _build_fusion(ng):
-    """SPEC 5 and 4: fused extinction (per metre) and emission sigma_f * C_f."""
-    _socket(ng, "CT Alpha", "INPUT", default=0.0)
-    _socket(ng, "CT Colour", "INPUT", kind="NodeSocketColor")
-    _socket(ng, "PET Alpha", "INPUT", default=0.0)
-    _socket(ng, "PET Colour", "INPUT", kind="NodeSocketColor")
+    """SPEC 5 and 4 over CT, PET and MR (transfer.fuse_shares with fusion_shares): fused
+    extinction (per metre) and emission sigma_f * C_f. MR Weight 0 is SPEC 5 exactly."""
+    for label in FUSED:
+        _socket(ng, f"{label} Alpha", "INPUT", default=0.0)
+        _socket(ng, f"{label} Colour", "INPUT", kind="NodeSocketColor")
     _socket(ng, "Ratio", "INPUT", default=0.5)
+    _socket(ng, "MR Weight", "INPUT", default=0.0)
     _socket(ng, "Unit Distance mm", "INPUT", default=1.0)
     _socket(ng, "Extinction", "OUTPUT")
     _socket(ng, "Emission", "OUTPUT", kind="NodeSocketColor")
     i, o = _io(ng)
-    w_pet = _math(ng, "MULTIPLY", i["Ratio"], i["PET Alpha"])
-    w_ct = _math(ng, "MULTIPLY", _math(ng, "SUBTRACT", 1.0, i["Ratio"]), i["CT Alpha"])
-    alpha_f = _math(ng, "ADD", w_pet, w_ct)
-    premult = _vmath(ng, "ADD", _vmath(ng, "SCALE", i["PET Colour"], scale=w_pet),
-                     _vmath(ng, "SCALE", i["CT Colour"], scale=w_ct))
+    rest = _math(ng, "SUBTRACT", 1.0, i["MR Weight"])        # CT and PET share 1 - m
+    shares = {"PET": _math(ng, "MULTIPLY", rest, i["Ratio"]),
+              "CT": _math(ng, "MULTIPLY", rest, _math(ng, "SUBTRACT", 1.0, i["Ratio"])),
+              "MR": i["MR Weight"]}
+    alpha_f = premult = None
+    for label in FUSED:
+        w = _math(ng, "MULTIPLY", shares[label], i[f"{label} Alpha"])
+        c = _vmath(ng, "SCALE", i[f"{label} Colour"], scale=w)
+        alpha_f = w if alpha_f is None else _math(ng, "ADD", alpha_f, w)
+        premult = c if premult is None else _vmath(ng, "ADD", premult, c)
     extinction = ng.nodes.new("ShaderNodeGroup")
     extinction.node_tree = ensure_group("Opacity to Extinction")
     ng.links.new(alpha_f, extinction.inputs["Alpha"])
@@ -258,13 +266,14 @@ def _build_lh_region(ng):
 # kind -> (version, builder). A group's version goes up when its builder changes, and only
 # that group is rebuilt in files made before. History up to 6 (one version for all then):
 # 2 Opacity to Extinction; 3 In Grid mask; 4 LH Region; 5 Clip; 6 every group laid out.
+# Fusion 7: the MR input and its weight.
 GROUPS = {
     "LH Region": (6, _build_lh_region),
     "Spike TF": (6, _build_spike),
     "Opacity to Extinction": (6, _build_extinction),
     "In Grid": (6, _build_in_grid),
     "Clip": (6, _build_clip),
-    "Fusion": (6, _build_fusion),
+    "Fusion": (7, _build_fusion),
     **{f"LUT {name}": (6, lambda ng, n=name: _build_lut(ng, n)) for name in LUTS},
 }
 

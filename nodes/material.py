@@ -1,4 +1,4 @@
-"""The study material: ct and pet grids -> spike TF, LUT -> fusion -> absorption + emission.
+"""The study material: ct, pet (and mr) grids -> spike TF, LUT -> fusion -> absorption + emission.
 
 SPEC 6 in Cycles and EEVEE terms: a volume with absorption density sigma_f and emission
 sigma_f * C_f (per metre). Every parameter socket is driven by the study object's
@@ -7,9 +7,11 @@ property group, so the panel, scripts and keyframes all reach the render.
 import bpy
 
 from . import groups
+from ..addon.core.modality import BY_KEY
 
-MATERIAL_VERSION = 4  # 2: each modality masked to its own grid; 3: LH regions; 4: clipping
-MODALITIES = (("ct", "ct"), ("pet", "pet"))   # (property group name, grid name)
+MATERIAL_VERSION = 5  # 2: each modality masked to its own grid; 3: LH regions; 4: clipping; 5: MR
+MODALITIES = (("ct", "ct"), ("pet", "pet"), ("mr", "mr"))   # (property group name, grid name)
+OPTIONAL = ("mr",)   # a branch only in studies that hold the grid (the Fusion input stays 0)
 CLIP_VECTORS = (("Clip Min", "clip_min"), ("Clip Max", "clip_max"), ("Plane Normal", "clip_plane_normal"))
 CLIP_DRIVERS = 3 * len(CLIP_VECTORS) + 2          # three channels each, plus use and offset
 SPIKE_INPUTS = (("Centre", "centre"), ("Left Width", "left_width"), ("Right Width", "right_width"),
@@ -62,6 +64,8 @@ def build_study_material(obj) -> bpy.types.Material:
     index_maps = props.index_maps()
     clip = _clip_node(nt, obj, coords, index_maps)
     for row, (prop, grid) in enumerate(MODALITIES):
+        if prop in OPTIONAL and grid not in index_maps:
+            continue
         y = 300 - row * 600
         style = getattr(props, prop)
         attr = nt.nodes.new("ShaderNodeAttribute")
@@ -76,7 +80,7 @@ def build_study_material(obj) -> bpy.types.Material:
             _drive(spike.inputs[sock], obj, f"petct.{prop}.{path}")
         _drive(lut.inputs["Low"], obj, f"petct.{prop}.window_lo")
         _drive(lut.inputs["High"], obj, f"petct.{prop}.window_hi")
-        label = "CT" if prop == "ct" else "PET"
+        label = BY_KEY[prop].label
         alpha, colour = spike.outputs["Alpha"], lut.outputs["Colour"]
         if prop == props.lh_modality and props.classified():  # FL/FH grids exist
             alpha, colour = _lh_branch(nt, obj, prop, alpha, colour, y)
@@ -87,6 +91,7 @@ def build_study_material(obj) -> bpy.types.Material:
         nt.links.new(alpha, fusion.inputs[f"{label} Alpha"])
         nt.links.new(colour, fusion.inputs[f"{label} Colour"])
     _drive(fusion.inputs["Ratio"], obj, "petct.fusion_ratio")
+    _drive(fusion.inputs["MR Weight"], obj, "petct.mr_weight")
     _drive(fusion.inputs["Unit Distance mm"], obj, "petct.unit_distance_mm")
     emission = nt.nodes.new("ShaderNodeEmission")
     emission.inputs["Strength"].default_value = 1.0
@@ -116,13 +121,14 @@ def material_is_intact(obj) -> bool:
     if mat is None or mat.get("petct_version") != MATERIAL_VERSION or mat.node_tree is None:
         return False
     nodes = mat.node_tree.nodes
-    for name in ("Fusion", "CT Spike", "PET Spike", "CT LUT", "PET LUT"):
+    branches = [prop for prop, grid in MODALITIES if prop not in OPTIONAL or grid in obj.petct.index_maps()]
+    for name in ("Fusion", *(f"{p.upper()} {part}" for p in branches for part in ("Spike", "LUT"))):
         node = nodes.get(name)
         if node is None or not groups.is_current(node.node_tree):
             return False
     anim = mat.node_tree.animation_data
     drivers = list(anim.drivers) if anim else []
-    expected = 2 * (len(SPIKE_INPUTS) + 2) + 2 + CLIP_DRIVERS  # spike, window, fusion, clip
+    expected = len(branches) * (len(SPIKE_INPUTS) + 2) + 3 + CLIP_DRIVERS  # spike, window, fusion, clip
     return len(drivers) >= expected and all(fc.driver.is_valid for fc in drivers)
 
 

@@ -31,8 +31,8 @@ def _series_items(self, context):
 
 
 class PETCT_OT_import_study(bpy.types.Operator):
-    """Import a CT (and optional PET) study as one fused Volume object.
-    CT and PET may each be a DICOM folder or file, a NIfTI, NRRD or TIFF file. Esc cancels"""
+    """Import a CT (and optional PET and MR) study as one fused Volume object.
+    Each may be a DICOM folder or file, a NIfTI, NRRD or TIFF file. Esc cancels"""
     bl_idname = "petct.import_study"
     bl_label = "Import PET/CT Study"
     bl_options = {"REGISTER", "UNDO"}
@@ -43,14 +43,19 @@ class PETCT_OT_import_study(bpy.types.Operator):
     files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={"HIDDEN", "SKIP_SAVE"})
     pet_directory: StringProperty(subtype="FILE_PATH", name="PET Folder or File",
                                   description="Empty: the PET series in the CT folder, if there is one")
+    mr_directory: StringProperty(subtype="FILE_PATH", name="MR Folder or File",
+                                 description="An MR in the CT's frame of reference, fused as a third image. "
+                                             "Empty: the MR series in the CT folder, if one is chosen below")
     ct_series: EnumProperty(name="CT Series", items=_series_items)
     pet_series: EnumProperty(name="PET Series", items=_series_items)
+    mr_series: EnumProperty(name="MR Series", items=_series_items)
 
     def draw(self, context):
         layout = self.layout
         layout.prop(self, "ct_series")
-        layout.prop(self, "pet_directory")
-        layout.prop(self, "pet_series")
+        for key in ("pet", "mr"):
+            layout.prop(self, f"{key}_directory")
+            layout.prop(self, f"{key}_series")
 
     def invoke(self, context, event):
         if self._ct_path():          # a file dropped on the viewport (the FileHandler)
@@ -71,11 +76,19 @@ class PETCT_OT_import_study(bpy.types.Operator):
     def _steps(self):
         from ..addon import commands
         ct_id = None if self.ct_series in ("", "AUTO") else self.ct_series
-        pet_id = None if self.pet_series in ("", "AUTO") else self.pet_series
-        pet_path = bpy.path.abspath(self.pet_directory) if self.pet_directory else None
-        if pet_path is None and pet_id is not None:
-            pet_path = self._ct_path()
-        return commands.import_steps(self._ct_path(), pet_path, ct_id, pet_id)
+        (pet_path, pet_id), (mr_path, mr_id) = self._source("pet"), self._source("mr")
+        return commands.import_steps(self._ct_path(), pet_path, ct_id, pet_id, mr_path=mr_path, mr_series=mr_id)
+
+    def _source(self, key: str):
+        """(path, series id) of the PET or MR: its own folder or file, else the CT folder
+        when a series of it there is chosen; (None, None) when there is none."""
+        series = getattr(self, f"{key}_series")
+        series_id = None if series in ("", "AUTO") else series
+        folder = getattr(self, f"{key}_directory")
+        path = bpy.path.abspath(folder) if folder else None
+        if path is None and series_id is not None:
+            path = self._ct_path()
+        return path, series_id
 
     def _finish(self, context, grids, notes):
         from ..addon import commands, study

@@ -140,7 +140,8 @@ def test_panel_draws_for_a_study(study_blend):
 
     for panel in PANEL_CLASSES:
         if issubclass(panel, bpy.types.Panel):
-            assert getattr(panel, "poll", lambda c: True)(Context())
+            shown = getattr(panel, "poll", lambda c: True)(Context())
+            assert shown == (panel.bl_idname != "PETCT_PT_mr")   # the MR panel only for a study with an MR
             panel.draw(type("Panel", (), {"layout": Layout()})(), Context())
     operators = {a[0] for name, a, kw in calls if name == "operator"}
     for op in ("petct.import_study", "petct.show_histogram", "petct.classify_lh", "petct.denoise",

@@ -15,6 +15,7 @@ import numpy as np
 from . import limits
 from .errors import InputError
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
+from .modality import of_code
 from .suv import header_from_dataset, suv_factor
 
 NON_IMAGE_MODALITIES = {"RTSTRUCT", "SEG", "SR", "RTPLAN", "RTDOSE", "PR", "KO", "REG", "DOC"}
@@ -448,4 +449,7 @@ def load_series_steps(info: SeriesInfo):
             return Grid(values, affine, "PT", "SUVbw", 0.0, DEFAULT_EMPTY_BELOW["PT"], meta), notes
         notes.append(f"warning: PET kept in {res.units}, not SUVbw: {res.rule}")
         return Grid(values, affine, "PT", res.units, 0.0, 0.0, meta), notes
+    if info.modality in DEFAULT_BACKGROUND:   # MR: the rescaled signal, in its own units
+        m = of_code(info.modality)
+        return Grid(values, affine, m.code, m.units, m.background, m.empty_below, meta), notes
     return Grid(values, affine, info.modality, "", float(np.nanmin(values)), -np.inf, meta), notes

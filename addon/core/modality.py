@@ -22,16 +22,19 @@ class Modality:
 
 # CT: air is -1000 HU with noise of a few tens of HU; -975 lies below every tissue, lung
 # parenchyma included (emphysema starts at -950). PET: SUVbw below 0.05 is far below blood
-# pool (~1.5) and any clinical threshold. SEG: a segmentation's labels or fractions
+# pool (~1.5) and any clinical threshold. MR: signal in arbitrary units that differ by
+# scanner and sequence; only no signal at all (0, the padding of a cropped or masked image)
+# is empty. SEG: a segmentation's labels or fractions
 # (core/segments.py), 0 outside; not an image the transfer functions shade.
 CT = Modality("ct", "CT", "CT", "HU", -975.0, -1000.0)
 PET = Modality("pet", "PT", "PET", "SUVbw", 0.05, 0.0)
+MR = Modality("mr", "MR", "MR", "a.u.", 1e-6, 0.0)
 SEG = Modality("seg", "SEG", "Segmentation", "label", 1e-6, 0.0)
 
-IMAGES = (CT, PET)                       # what the study shades and the commands take
-BY_KEY = {m.key: m for m in (CT, PET, SEG)}
-BY_CODE = {m.code: m for m in (CT, PET, SEG)}
-KEYS = tuple(m.key for m in IMAGES)      # CLI choices: ("ct", "pet")
+IMAGES = (CT, PET, MR)                   # what the study shades and the commands take
+BY_KEY = {m.key: m for m in (*IMAGES, SEG)}
+BY_CODE = {m.code: m for m in (*IMAGES, SEG)}
+KEYS = tuple(m.key for m in IMAGES)      # CLI choices: ("ct", "pet", "mr")
 
 
 def of_code(code: str) -> Modality:

@@ -18,6 +18,35 @@ def default_params() -> FusionParams:
     return FusionParams(ct, pet, ratio=0.7, unit_distance_mm=1.0)
 
 
+MR_WEIGHT = 0.3   # an imported MR's share of the fusion (transfer.fusion_shares)
+MR_SAMPLE_STRIDE = 7   # every 7th voxel is plenty for percentiles, and 7x cheaper
+
+
+def mr_style(grid) -> ModalityStyle:
+    """MR signal has no absolute scale (it differs by scanner, sequence and any
+    normalisation): the window spans the 1st to 99.5th percentile of the signal and the
+    spike rises over the brightest tenth (fat in T1, fluid in T2), faintly."""
+    import numpy as np
+    values = grid.values.ravel()[::MR_SAMPLE_STRIDE]
+    values = values[np.isfinite(values) & (values >= grid.empty_below)]
+    if not values.size:
+        return ModalityStyle(SpikeTF(1.0, 1.0, 1.0, 0.0, 0.08), "grayscale", 0.0, 1.0)
+    lo, mid, high, top = (float(v) for v in np.percentile(values, [1.0, 50.0, 90.0, 99.5]))
+    spread = max(top - lo, 1e-6)
+    return ModalityStyle(SpikeTF(high, max(high - mid, 0.05 * spread), max(top - high, 0.05 * spread), 0.0, 0.08),
+                         "grayscale", lo, top)
+
+
+def study_params(grids) -> FusionParams:
+    """The defaults for a new study of these grids: default_params, with an MR's style
+    from its own signal and MR_WEIGHT when there is one."""
+    params = default_params()
+    mr = next((g for g in grids if g.modality == "MR"), None)
+    if mr is not None:
+        params.mr, params.mr_weight = mr_style(mr), MR_WEIGHT
+    return params
+
+
 # Spikes a radiologist recognises, placed after 3D Slicer's volume-rendering presets
 # (presets.xml): the HU ranges where Slicer's opacity rises and falls; opacity is per
 # millimetre here (SPEC 4), chosen so that a few centimetres stay translucent.
@@ -43,11 +72,15 @@ PET_PRESETS: dict[str, ModalityStyle] = {
 }
 
 
+# MR: none shipped (its signal has no absolute scale); users save their own per protocol.
+MR_PRESETS: dict[str, ModalityStyle] = {}
+SHIPPED = {"ct": CT_PRESETS, "pet": PET_PRESETS, "mr": MR_PRESETS}   # modality key -> presets
+
+
 def preset(name: str) -> tuple[str, ModalityStyle]:
-    """('ct' or 'pet', a copy of the preset's style)."""
+    """(modality key, a copy of the preset's style)."""
     import copy
-    if name in CT_PRESETS:
-        return "ct", copy.deepcopy(CT_PRESETS[name])
-    if name in PET_PRESETS:
-        return "pet", copy.deepcopy(PET_PRESETS[name])
-    raise KeyError(f"no preset named {name!r}; known: {', '.join([*CT_PRESETS, *PET_PRESETS])}")
+    for key, shipped in SHIPPED.items():
+        if name in shipped:
+            return key, copy.deepcopy(shipped[name])
+    raise KeyError(f"no preset named {name!r}; known: {', '.join(n for s in SHIPPED.values() for n in s)}")

@@ -12,7 +12,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .grid import Grid
-from .transfer import (FusionParams, ModalityStyle, extinction_per_m, fuse, lut_colour, region_alpha_colour,
+from .transfer import (FusionParams, ModalityStyle, extinction_per_m, fuse_shares, lut_colour, region_alpha_colour,
                        spike_alpha)
 
 TRANSMITTANCE_CUTOFF = 1e-6  # rays this opaque are finished (error <= 1e-6 of the background)
@@ -90,14 +90,18 @@ def default_step_m(grids: list[Grid]) -> float:
 
 def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: CameraModel,
            step_m: float | None = None, background=(0.0, 0.0, 0.0), lh: dict | None = None,
-           clip=None) -> np.ndarray:
+           clip=None, mr: Grid | None = None) -> np.ndarray:
     """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top.
-    `lh` maps a modality ("CT" or "PT") to its (FL, FH) grids: where that modality's style
-    has LH regions, they give its opacity and colour (region_alpha_colour). `clip`
-    (core/clipping.Clip) cuts each ray's interval to what the cutaway keeps, exactly."""
-    grids = [(g, s) for g, s in ((ct, params.ct), (pet, params.pet)) if g is not None]
-    if not grids:
-        raise ValueError("nothing to render: no CT and no PET grid")
+    `lh` maps a modality ("CT", "PT" or "MR") to its (FL, FH) grids: where that modality's
+    style has LH regions, they give its opacity and colour (region_alpha_colour). `clip`
+    (core/clipping.Clip) cuts each ray's interval to what the cutaway keeps, exactly. An
+    `mr` grid is fused with params.mr at share params.mr_weight (transfer.fusion_shares)."""
+    styles = params.styles()
+    keyed = [(key, g, styles[key]) for key, g in (("ct", ct), ("pet", pet), ("mr", mr))
+             if g is not None and key in styles]
+    if not keyed:
+        raise ValueError("nothing to render: no image grid")
+    grids = [(g, style) for _key, g, style in keyed]
     step = step_m or default_step_m([g for g, _ in grids])
     if not step > 0:
         raise ValueError("ray-marching step must be > 0")
@@ -128,17 +132,14 @@ def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: Came
             break
         pts = origins[live] + dirs[live] * t[:, None]
         per_mod = {}
-        for sampler, (g, style) in zip(samplers, grids):
+        for sampler, (key, g, style) in zip(samplers, keyed):
             if g.modality in lh_samplers:
                 fl_s, fh_s = lh_samplers[g.modality]
                 alpha, colour = region_alpha_colour(fl_s.sample(pts), fh_s.sample(pts), style.regions)
             else:
                 alpha, colour = modality_alpha_colour(sampler.sample(pts), g, style)
-            per_mod[g.modality] = (np.where(sampler.inside(pts), alpha, 0.0), colour)
-        zero = (np.zeros(len(live)), np.zeros((len(live), 3)))
-        a_ct, c_ct = per_mod.get("CT", zero)
-        a_pet, c_pet = per_mod.get("PT", zero)
-        alpha_f, colour = fuse(a_ct, c_ct, a_pet, c_pet, params.ratio)
+            per_mod[key] = (np.where(sampler.inside(pts), alpha, 0.0), colour)
+        alpha_f, colour = fuse_shares(per_mod, params.shares())
         sigma = extinction_per_m(alpha_f, params.unit_distance_mm)
         alpha_d = -np.expm1(-sigma * step)
         radiance[live] += (transmittance[live] * alpha_d)[:, None] * colour

@@ -57,11 +57,24 @@ class ModalityStyle:
 
 @dataclass
 class FusionParams:
-    """Everything SPEC 2-6 needs besides the grids themselves."""
+    """Everything SPEC 2-6 needs besides the grids themselves. A third image (MR) joins
+    with its own style and share `mr_weight` (see fusion_shares); at 0 it is SPEC 5 exactly."""
     ct: ModalityStyle
     pet: ModalityStyle
     ratio: float = 0.5              # PET weight r (SPEC 5)
     unit_distance_mm: float = 1.0   # opacity unit distance d0 (SPEC 4)
+    mr: ModalityStyle | None = None
+    mr_weight: float = 0.0          # MR share m of the fusion, in [0, 1]
+
+    def styles(self) -> dict[str, ModalityStyle]:
+        """Modality key -> style, for the modalities these parameters describe."""
+        out = {"ct": self.ct, "pet": self.pet}
+        if self.mr is not None:
+            out["mr"] = self.mr
+        return out
+
+    def shares(self) -> dict[str, float]:
+        return fusion_shares(self.ratio, self.mr_weight if self.mr is not None else 0.0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,7 +84,8 @@ class FusionParams:
         def style(s):
             regions = tuple(LHRegionTF(**r) for r in s.get("regions", ()))
             return ModalityStyle(SpikeTF(**s["spike"]), s["lut"], s["window_lo"], s["window_hi"], regions)
-        return cls(style(d["ct"]), style(d["pet"]), d["ratio"], d["unit_distance_mm"])
+        mr = style(d["mr"]) if d.get("mr") else None
+        return cls(style(d["ct"]), style(d["pet"]), d["ratio"], d["unit_distance_mm"], mr, d.get("mr_weight", 0.0))
 
 
 def _srgb_to_linear(c: float) -> float:
@@ -141,16 +155,32 @@ def extinction_per_m(alpha, unit_distance_mm: float) -> np.ndarray:
     return -np.log1p(-a) / (unit_distance_mm * 1e-3)
 
 
-def fuse(alpha_ct, rgb_ct, alpha_pet, rgb_pet, ratio: float):
-    """SPEC 5 per-sample fusion. Returns (alpha_f, C_f); C_f = 0 where alpha_f = 0."""
+def fusion_shares(ratio: float, mr_weight: float = 0.0) -> dict[str, float]:
+    """Each modality's share of the fusion: SPEC 5's (1 - r, r) for CT and PET, scaled by
+    1 - m when an MR takes share m. The shares sum to 1, so alpha_f <= 1 still holds."""
     r = float(np.clip(ratio, 0.0, 1.0))
-    w_pet = r * np.asarray(alpha_pet)
-    w_ct = (1.0 - r) * np.asarray(alpha_ct)
-    alpha_f = w_pet + w_ct
-    premult = w_pet[..., None] * rgb_pet + w_ct[..., None] * rgb_ct
+    m = float(np.clip(mr_weight, 0.0, 1.0))
+    return {"ct": (1.0 - m) * (1.0 - r), "pet": (1.0 - m) * r, "mr": m}
+
+
+def fuse_shares(samples: dict, shares: dict):
+    """SPEC 5 over any modalities: samples maps a key to (alpha, colour), shares a key to
+    its share; w = share * alpha, alpha_f = sum(w), C_f = sum(w * colour) / alpha_f (0
+    where alpha_f = 0). Returns (alpha_f, C_f)."""
+    alpha_f = premult = None
+    for key, (alpha, rgb) in samples.items():
+        w = shares.get(key, 0.0) * np.asarray(alpha, dtype=np.float64)
+        alpha_f = w if alpha_f is None else alpha_f + w
+        c = w[..., None] * np.asarray(rgb)
+        premult = c if premult is None else premult + c
     safe = np.where(alpha_f > 0, alpha_f, 1.0)
     colour = np.where(alpha_f[..., None] > 0, premult / safe[..., None], 0.0)
     return alpha_f, colour
+
+
+def fuse(alpha_ct, rgb_ct, alpha_pet, rgb_pet, ratio: float):
+    """SPEC 5 per-sample fusion of CT and PET. Returns (alpha_f, C_f); C_f = 0 where alpha_f = 0."""
+    return fuse_shares({"pet": (alpha_pet, rgb_pet), "ct": (alpha_ct, rgb_ct)}, fusion_shares(ratio))
 
 
 def region_alpha_colour(fl, fh, regions):

@@ -313,3 +313,40 @@ def find_bar(image, mask_fn, area, min_run: int = 60):
 def accent_blue(px):
     """Blender's default theme accent (a dialog's default button, a selected item)."""
     return (px[..., 2] > 0.6) & (px[..., 0] < 0.45) & (px[..., 1] > 0.35) & (px[..., 1] < 0.65)
+
+
+def preview_offscreen(name: str):
+    """The preview of the viewport's own view and projection matrices, offscreen, RGBA,
+    saved as an array under `name` in RESULT["offscreen"]."""
+    import numpy as np
+    mod = preview_module()
+    _win, _area, region, space = view3d()
+    rv3d = space.region_3d
+    obj = study()
+    view = mod.View(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix), space.clip_start,
+                    space.clip_end, not rv3d.is_perspective)
+    textures = mod.study_textures(obj, obj.petct.preview_bits)
+    w, h = region.width, region.height
+    target = mod.Target(w, h, "RGBA32F")
+    try:
+        target.draw(textures, obj.petct.to_params(), view, "full", **mod._draw_options(obj))
+        px = mod.buffer_array(target.offscreen.texture_color.read()).reshape(h, w, 4)[::-1]
+    finally:
+        target.free()
+    RESULT.setdefault("offscreen", {})[name] = save_array(name, px)
+
+
+def preview_case(name: str, redraws: int):
+    """Background (all as it is but the preview's composite), study and offscreen of the
+    current view, and the preview's last frame: the test composites the offscreen over the
+    background and compares it with the screenshot."""
+    mod = preview_module()
+    composite = mod.composite
+    mod.composite = lambda *args, **kw: None
+    try:
+        screenshot(f"{name}_background", redraws=redraws)
+    finally:
+        mod.composite = composite
+    screenshot(name, redraws=redraws)
+    preview_offscreen(name)
+    RESULT.setdefault("last_frames", {})[name] = mod.last_frame()

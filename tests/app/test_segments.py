@@ -2,6 +2,7 @@
 petct import --seg` (the IBSI CT's RTSTRUCT and the PET's NIfTI mask), opened in its
 window: see tests/app/scripts/segments.py for the steps."""
 import os
+import warnings
 
 import numpy as np
 import pytest
@@ -46,7 +47,9 @@ def test_the_surface_shows_with_the_preview_and_hides(seg):
     shown, hidden = _viewport(seg, "with_surface"), _viewport(seg, "without_surface")
     assert _green(shown) > 2000, _green(shown)          # the GTV in green among the fused study
     hot = lambda im: int(((im[..., 0] - im[..., 2]) > 0.15).sum())   # noqa: E731 - PET uptake drawn
-    assert hot(shown) > 2000 and hot(hidden) > 2000
+    assert hot(shown) > 2000 and hot(hidden) > 2000, seg["shot_tries"]
+    if any(len(t) > 1 for t in seg["shot_tries"].values()):   # shown in pytest's warnings summary
+        warnings.warn(f"a screenshot without the preview was taken again: {seg['shot_tries']}")
     assert _green(hidden) < 0.05 * _green(shown)
     assert np.abs(shown - hidden).mean() > 0.005
 

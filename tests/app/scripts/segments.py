@@ -39,8 +39,29 @@ def warm_up():
     return 1.5
 
 
+def _hot_pixels(name) -> int:
+    """PET uptake (red over blue) inside the viewport of screenshot `name`."""
+    shot = d.RESULT["screenshots"][name]
+    x, y, w, h = shot["viewport"]
+    image = d.read_screen(shot["path"])[y:y + h, x:x + w]
+    return int(((image[..., 0] - image[..., 2]) > 0.15).sum())
+
+
+def _study_shot(name):
+    """A screenshot with the fused study in it. CI once caught a frame without the preview
+    (not seen here since): shoot again, at most twice, and record each try's hot pixels and
+    the preview's last frame, so that a repeat says what the viewport drew."""
+    tries = d.RESULT.setdefault("shot_tries", {})[name] = []
+    for _attempt in range(3):
+        d.screenshot(name, redraws=3)
+        tries.append({"hot": _hot_pixels(name), "last_frame": d.preview_module().last_frame()})
+        if tries[-1]["hot"] > 2000:
+            break
+        d.redraw(3, "DRAW_WIN_SWAP")
+
+
 def surfaces():
-    d.screenshot("with_surface", redraws=3)
+    _study_shot("with_surface")
     dg = bpy.context.evaluated_depsgraph_get()
     counts = {}
     for item in d.study().petct.segments:
@@ -54,7 +75,7 @@ def surfaces():
 
 
 def hidden():
-    d.screenshot("without_surface", redraws=3)
+    _study_shot("without_surface")
     for item in d.study().petct.segments:
         item.show = True
     return 0.3

@@ -8,7 +8,6 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import bpy  # noqa: E402
-import numpy as np  # noqa: E402
 from mathutils import Vector  # noqa: E402
 
 import driver as d  # noqa: E402
@@ -17,36 +16,8 @@ mod = d.preview_module()
 REDRAWS = 20     # Material Preview accumulates its samples over redraws
 
 
-def offscreen(name):
-    """The preview of the viewport's own view and projection matrices, offscreen, RGBA."""
-    _win, _area, region, space = d.view3d()
-    rv3d = space.region_3d
-    obj = d.study()
-    view = mod.View(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix), space.clip_start,
-                    space.clip_end, not rv3d.is_perspective)
-    textures = mod.study_textures(obj, obj.petct.preview_bits)
-    w, h = region.width, region.height
-    target = mod.Target(w, h, "RGBA32F")
-    try:
-        target.draw(textures, obj.petct.to_params(), view, "full", **mod._draw_options(obj))
-        px = mod.buffer_array(target.offscreen.texture_color.read()).reshape(h, w, 4)[::-1]
-    finally:
-        target.free()
-    d.RESULT.setdefault("offscreen", {})[name] = d.save_array(name, px)
-
-
 def case(name):
-    """Background (all as it is but the preview's composite), study and offscreen of the
-    current view."""
-    composite = mod.composite
-    mod.composite = lambda *args, **kw: None
-    try:
-        d.screenshot(f"{name}_background", redraws=REDRAWS)
-    finally:
-        mod.composite = composite
-    d.screenshot(name, redraws=REDRAWS)
-    offscreen(name)
-    d.RESULT.setdefault("last_frames", {})[name] = mod.last_frame()
+    d.preview_case(name, REDRAWS)
 
 
 def setup():
