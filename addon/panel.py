@@ -101,34 +101,21 @@ def _draw_image(layout, image):
         layout.template_icon(icon_value=preview.icon_id, scale=6.0)
 
 
-class PETCT_PT_ct(_StudySubPanel, bpy.types.Panel):
-    bl_label = "CT"
-    bl_idname = "PETCT_PT_ct"
-
-    def draw(self, context):
-        _draw_modality(self.layout, _study(context), "ct")
-
-
-class PETCT_PT_pet(_StudySubPanel, bpy.types.Panel):
-    bl_label = "PET"
-    bl_idname = "PETCT_PT_pet"
-
-    def draw(self, context):
-        _draw_modality(self.layout, _study(context), "pet")
-
-
-class PETCT_PT_mr(_StudySubPanel, bpy.types.Panel):
-    """Shown for a study with an MR grid (imported with --mr or the MR field)."""
-    bl_label = "MR"
-    bl_idname = "PETCT_PT_mr"
-
-    @classmethod
+def _modality_panel(m):
+    """The sub-panel of one image modality (core/modality.py): its TF, LUT and window. The
+    MR's shows only for a study that has an MR grid."""
     def poll(cls, context):
         obj = _study(context)
-        return obj is not None and obj.petct.has_mr()
+        return obj is not None and (m.key != "mr" or obj.petct.has_mr())
 
     def draw(self, context):
-        _draw_modality(self.layout, _study(context), "mr")
+        _draw_modality(self.layout, _study(context), m.key)
+    name = f"PETCT_PT_{m.key}"
+    return type(name, (_StudySubPanel, bpy.types.Panel), {
+        "bl_label": m.label, "bl_idname": name, "poll": classmethod(poll), "draw": draw})
+
+
+MODALITY_PANELS = tuple(_modality_panel(m) for m in IMAGES)
 
 
 class PETCT_PT_fusion(_StudySubPanel, bpy.types.Panel):
@@ -185,30 +172,45 @@ class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
     def draw(self, context):
         props = _study(context).petct
         layout = self.layout
-        row = layout.row(align=True)
-        row.operator("petct.denoise", icon="MOD_SMOOTH")
-        row.operator("petct.classify_lh", icon="MOD_EDGESPLIT")
+        _operator_row(layout, (("petct.denoise", "MOD_SMOOTH"), ("petct.classify_lh", "MOD_EDGESPLIT")))
         if not len(props.lh_regions):
             return
         layout.prop(props, "lh_enabled")
-        row = layout.row()
-        row.template_list("PETCT_UL_lh_regions", "", props, "lh_regions", props, "lh_active_region", rows=3)
-        col = row.column(align=True)
-        col.operator("petct.lh_region_add", icon="ADD", text="")
-        col.operator("petct.lh_region_remove", icon="REMOVE", text="")
-        if 0 <= props.lh_active_region < len(props.lh_regions):
-            r = props.lh_regions[props.lh_active_region]
+        r = _list_with_buttons(layout, props, "lh_regions", "PETCT_UL_lh_regions", "lh_active_region",
+                               (("petct.lh_region_add", "ADD"), ("petct.lh_region_remove", "REMOVE")))
+        if r is not None:
             col = layout.column(align=True)
-            row = col.row(align=True)
-            row.prop(r, "fl_lo")
-            row.prop(r, "fl_hi")
-            row = col.row(align=True)
-            row.prop(r, "fh_lo")
-            row.prop(r, "fh_hi")
-            row = layout.row(align=True)
-            row.prop(r, "colour", text="")
-            row.prop(r, "opacity", slider=True)
+            for lo, hi in (("fl_lo", "fl_hi"), ("fh_lo", "fh_hi")):
+                row = col.row(align=True)
+                row.prop(r, lo)
+                row.prop(r, hi)
+            _colour_and_opacity(layout, r)
         _draw_image(layout, props.lh_image)
+
+
+def _operator_row(layout, buttons):
+    """Operator buttons side by side: (operator, icon) pairs."""
+    row = layout.row(align=True)
+    for idname, icon in buttons:
+        row.operator(idname, icon=icon)
+
+
+def _list_with_buttons(layout, props, collection: str, ui_list: str, active: str, buttons):
+    """A UI list of props.<collection> with its icon buttons ((operator, icon) pairs)
+    beside it; returns the active item, or None."""
+    row = layout.row()
+    row.template_list(ui_list, "", props, collection, props, active, rows=3)
+    col = row.column(align=True)
+    for idname, icon in buttons:
+        col.operator(idname, icon=icon, text="")
+    items, index = getattr(props, collection), getattr(props, active)
+    return items[index] if 0 <= index < len(items) else None
+
+
+def _colour_and_opacity(layout, item):
+    row = layout.row(align=True)
+    row.prop(item, "colour", text="")
+    row.prop(item, "opacity", slider=True)
 
 
 def _measure_lines(r: dict) -> list:
@@ -238,23 +240,16 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
         from .segmentation import stored_record
         props = _study(context).petct
         layout = self.layout
-        row = layout.row(align=True)
-        row.operator("petct.add_segmentation", icon="ADD")
-        row.operator("petct.probe", icon="EYEDROPPER")
+        _operator_row(layout, (("petct.add_segmentation", "ADD"), ("petct.probe", "EYEDROPPER")))
         layout.operator("petct.add_sphere_voi", icon="SPHERE")
         if not len(props.segments):
             layout.label(text="No segments: add an RTSTRUCT, SEG or label map")
             return
-        row = layout.row()
-        row.template_list("PETCT_UL_segments", "", props, "segments", props, "active_segment", rows=3)
-        col = row.column(align=True)
-        col.operator("petct.remove_segment", icon="REMOVE", text="")
-        if not 0 <= props.active_segment < len(props.segments):
+        item = _list_with_buttons(layout, props, "segments", "PETCT_UL_segments", "active_segment",
+                                  (("petct.remove_segment", "REMOVE"),))
+        if item is None:
             return
-        item = props.segments[props.active_segment]
-        row = layout.row(align=True)
-        row.prop(item, "colour", text="")
-        row.prop(item, "opacity", slider=True)
+        _colour_and_opacity(layout, item)
         layout.label(text=f"{item.source}, {item.volume_ml:.2f} ml")
         col = layout.column(align=True)
         col.use_property_split = True
@@ -312,6 +307,6 @@ class PETCT_UL_lh_regions(bpy.types.UIList):
         row.prop(item, "opacity", text="", slider=True)
 
 
-PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_UL_segments, PETCT_PT_study, PETCT_PT_ct, PETCT_PT_pet, PETCT_PT_mr,
+PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_UL_segments, PETCT_PT_study, *MODALITY_PANELS,
                  PETCT_PT_fusion, PETCT_PT_preview, PETCT_PT_classification, PETCT_PT_segments,
                  PETCT_PT_render)

@@ -10,6 +10,8 @@ from bpy.props import EnumProperty, IntProperty
 
 from ..addon.core.lh import METHODS as LH_METHODS
 from ..addon.core.modality import enum_items as _modality_items
+from ..addon.core.transfer import MAX_LH_REGIONS
+from ..nodes.material import drive_lh_regions
 
 from .common import JobOperator, StudyOperator
 
@@ -18,7 +20,6 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
     """Find boundaries by LH histogram (FL/FH along the gradient) and propose a 2D transfer function (Esc cancels)"""
     bl_idname = "petct.classify_lh"
     bl_label = "Classify (LH)"
-    bl_options = {"REGISTER", "UNDO"}
     what = "LH classification"
 
     method: EnumProperty(name="Method", default="region",
@@ -61,11 +62,8 @@ class PETCT_OT_lh_region_add(StudyOperator, bpy.types.Operator):
     """Add a region to the LH transfer function (a rectangle in FL, FH)"""
     bl_idname = "petct.lh_region_add"
     bl_label = "Add LH Region"
-    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from ..addon.core.transfer import MAX_LH_REGIONS
-        from ..nodes.material import drive_lh_regions
         props = context.active_object.petct
         if len(props.lh_regions) >= MAX_LH_REGIONS:
             self.report({"ERROR"}, f"at most {MAX_LH_REGIONS} LH regions render")
@@ -83,10 +81,8 @@ class PETCT_OT_lh_region_remove(StudyOperator, bpy.types.Operator):
     """Remove the active LH region"""
     bl_idname = "petct.lh_region_remove"
     bl_label = "Remove LH Region"
-    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from ..nodes.material import drive_lh_regions
         props = context.active_object.petct
         if not 0 <= props.lh_active_region < len(props.lh_regions):
             return {"CANCELLED"}

@@ -18,7 +18,9 @@ def reported(op, work) -> set:
 
 
 class StudyOperator:
-    """Poll for operators that act on the active PET/CT study object."""
+    """Poll for operators that act on the active PET/CT study object; each is an edit of
+    the study, so it registers for the redo panel and undo."""
+    bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):

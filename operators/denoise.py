@@ -21,7 +21,6 @@ class PETCT_OT_denoise(JobOperator, bpy.types.Operator):
     """Add a denoised copy of a modality as grid <modality>_denoised; LH classification then reads it (Esc cancels)"""
     bl_idname = "petct.denoise"
     bl_label = "Denoise"
-    bl_options = {"REGISTER", "UNDO"}
     what = "Denoising"
 
     method: EnumProperty(name="Method", default="mlp", items=METHOD_ITEMS)

@@ -14,7 +14,6 @@ class PETCT_OT_orthogonal_view(StudyOperator, bpy.types.Operator):
     """Clip the study to a thin slab and look at it along the slab's axis"""
     bl_idname = "petct.orthogonal_view"
     bl_label = "Orthogonal View"
-    bl_options = {"REGISTER", "UNDO"}
 
     view: EnumProperty(name="View", items=VIEW_ITEMS, default="axial")
     centre: FloatProperty(name="Position", min=0.0, max=1.0, default=0.5,
@@ -44,7 +43,6 @@ class PETCT_OT_clear_clip(StudyOperator, bpy.types.Operator):
     """Show the whole study again (no box clip, no clip plane)"""
     bl_idname = "petct.clear_clip"
     bl_label = "Clear Clipping"
-    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
         p = context.active_object.petct

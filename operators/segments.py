@@ -15,7 +15,6 @@ class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
     mask grids in its VDB, a surface each, measured"""
     bl_idname = "petct.add_segmentation"
     bl_label = "Add Segmentation"
-    bl_options = {"REGISTER", "UNDO"}
 
     filepath: StringProperty(subtype="FILE_PATH", options={"SKIP_SAVE"})
     filter_glob: StringProperty(default="*.dcm;*.nii;*.nii.gz;*.nrrd;*.nhdr;*", options={"HIDDEN"})
@@ -44,7 +43,6 @@ class PETCT_OT_add_sphere_voi(StudyOperator, bpy.types.Operator):
     """Add a spherical VOI at the 3D cursor (on the PET lattice), measured like a segment"""
     bl_idname = "petct.add_sphere_voi"
     bl_label = "Sphere VOI at Cursor"
-    bl_options = {"REGISTER", "UNDO"}
 
     radius_mm: bpy.props.FloatProperty(name="Radius (mm)", default=10.0, min=0.5, max=500.0)
 
@@ -68,14 +66,11 @@ class PETCT_OT_remove_segment(StudyOperator, bpy.types.Operator):
     """Remove the active segment: its mask grid, its surface and its measurements"""
     bl_idname = "petct.remove_segment"
     bl_label = "Remove Segment"
-    bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):
-        if not super().poll(context):
-            return False
-        props = context.active_object.petct
-        return 0 <= props.active_segment < len(props.segments)
+        props = context.active_object.petct if super().poll(context) else None
+        return props is not None and 0 <= props.active_segment < len(props.segments)
 
     def execute(self, context):
         from ..addon import segmentation
@@ -88,7 +83,6 @@ class PETCT_OT_measure_segments(StudyOperator, bpy.types.Operator):
     """Measure every segment: SUVmax, SUVmean, SUVpeak, MTV, TLG, HU and volume"""
     bl_idname = "petct.measure_segments"
     bl_label = "Measure"
-    bl_options = {"REGISTER", "UNDO"}
 
     @classmethod
     def poll(cls, context):

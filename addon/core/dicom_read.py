@@ -14,7 +14,7 @@ import numpy as np
 
 from . import limits
 from .errors import InputError
-from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
+from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid, empty_volume
 from .modality import of_code
 from .suv import header_from_dataset, suv_factor
 
@@ -288,16 +288,67 @@ def _expand_multiframe(path: str, ds) -> list:
     return out
 
 
-class _FrameReader:
-    """Pixel data of single-frame files and of frames of multi-frame files (decoded once)."""
+# Uncompressed little-endian syntaxes -> bytes of the PixelData element's header before its
+# value (tag and length; explicit VR adds "OW"/"OB" and two reserved bytes).
+RAW_SYNTAXES = {"1.2.840.10008.1.2": 8, "1.2.840.10008.1.2.1": 12}
+PIXEL_DATA_TAG = b"\xe0\x7f\x10\x00"
 
-    def __init__(self, rows, columns):
+
+def _raw_layout(h):
+    """(syntax, numpy dtype, unused high bits) of a header whose pixels can be read as raw
+    bytes, or None: an uncompressed little-endian single-sample image."""
+    meta = getattr(h, "file_meta", None)
+    syntax = str(getattr(meta, "TransferSyntaxUID", "") or "")
+    try:
+        bits, stored = int(h.BitsAllocated), int(h.BitsStored)
+        signed, samples = int(h.PixelRepresentation), int(getattr(h, "SamplesPerPixel", 1) or 1)
+    except (AttributeError, TypeError, ValueError):
+        return None
+    if syntax not in RAW_SYNTAXES or samples != 1 or bits not in (8, 16, 32) or not 0 < stored <= bits:
+        return None
+    return syntax, np.dtype(f"<{'i' if signed else 'u'}{bits // 8}"), bits - stored
+
+
+def _raw_pixels(path: str, rows: int, columns: int, layout):
+    """The slice's pixels read straight from the end of its file, where an uncompressed
+    PixelData element stands last; None when the file does not end so (trailing elements,
+    odd padding): the caller then reads it with pydicom."""
+    syntax, dtype, unused = layout
+    head = RAW_SYNTAXES[syntax]
+    nbytes = rows * columns * dtype.itemsize
+    with open(path, "rb") as f:
+        size = f.seek(0, os.SEEK_END)
+        if size < nbytes + head:
+            return None
+        f.seek(size - nbytes - head)
+        blob = f.read(nbytes + head)
+    if (len(blob) != nbytes + head or blob[:4] != PIXEL_DATA_TAG
+            or int.from_bytes(blob[head - 4:head], "little") != nbytes
+            or (head == 12 and blob[4:6] not in (b"OW", b"OB"))):
+        return None
+    px = np.frombuffer(blob, dtype, count=rows * columns, offset=head).reshape(rows, columns)
+    if unused:   # as pydicom does: the bits above BitsStored cleared, or the sign extended
+        px = np.right_shift(np.left_shift(px, unused), unused)
+    return px
+
+
+class _FrameReader:
+    """Pixel data of single-frame files and of frames of multi-frame files (decoded once).
+
+    Uncompressed slices are read as raw bytes (_raw_pixels) once the series' first slice
+    read that way equals pydicom's decoding of it; pydicom's per-file parse and pixel
+    handlers took two thirds of a 512x512x300 import. Any other file goes through pydicom."""
+
+    def __init__(self, rows, columns, ref=None):
         self.rows, self.columns = rows, columns
         self.cached_path, self.cached = None, None
+        self.layout = _raw_layout(ref) if ref is not None else None
+        self.checked = False
 
-    def read(self, source, where):
+    def read(self, source, where, header=None):
         if isinstance(source, str):
-            return _pixels(source, self.rows, self.columns, where)[0]
+            px = self._raw(source, where, header)
+            return px if px is not None else _pixels(source, self.rows, self.columns, where)[0]
         path, frame = source
         if self.cached_path != path:
             import pydicom
@@ -311,8 +362,34 @@ class _FrameReader:
             raise InputError(f"{where}: frame {frame + 1} does not match the series size")
         return self.cached[frame]
 
+    def _raw(self, path, where, header):
+        if self.layout is None or (header is not None and _raw_layout(header) != self.layout):
+            return None
+        try:
+            px = _raw_pixels(path, self.rows, self.columns, self.layout)
+        except OSError:
+            return None
+        if px is not None and not self.checked:   # the first slice: pydicom must agree
+            decoded = _pixels(path, self.rows, self.columns, where)[0]
+            if decoded.dtype != px.dtype or not np.array_equal(decoded, px):
+                self.layout = None
+                return decoded
+            self.checked = True
+        return px
+
 
 BLOCK_SLICES = 32
+TILE = 32   # columns and rows per tile of the transposition (the source lines stay in cache)
+
+
+def _transpose_into(dest, block):
+    """dest[i, j, k] = block[k, j, i], tile by tile: the block's slices run fastest in dest,
+    so a whole-plane copy would fetch a cache line of the block per value (measured 0.73 s
+    against 0.42 s tiled for a 512x512x288 CT)."""
+    source = block.transpose(2, 1, 0)
+    for i in range(0, dest.shape[0], TILE):
+        for j in range(0, dest.shape[1], TILE):
+            dest[i:i + TILE, j:j + TILE] = source[i:i + TILE, j:j + TILE]
 
 
 def drive(steps, progress=None):
@@ -397,8 +474,8 @@ def load_series_steps(info: SeriesInfo):
     from .grid import affine_from_axes
     affine = affine_from_axes(positions[0], row_dir, col_dir, step, spacing)
     limits.check_allocation((columns, rows, len(headers)), label, copies=1 if uneven is None else 2)
-    values = np.empty((columns, rows, len(headers)), np.float32)
-    reader = _FrameReader(rows, columns)
+    values = empty_volume((columns, rows, len(headers)))
+    reader = _FrameReader(rows, columns, ref)
     padding = getattr(ref, "PixelPaddingValue", None)
     background = DEFAULT_BACKGROUND.get(info.modality, 0.0)
     n_padded = 0
@@ -409,20 +486,24 @@ def load_series_steps(info: SeriesInfo):
     plane = np.empty((rows, columns), np.float64)
     for k, (h, p) in enumerate(zip(headers, paths)):
         where = f"{label} file {os.path.basename(p if isinstance(p, str) else p[0])}"
-        px = reader.read(p, where)
+        px = reader.read(p, where, h)
         slope, intercept = _rescale(h, where)
         _check_rescaled_range(px, slope, intercept, where)
-        np.multiply(px, slope, out=plane, dtype=np.float64)
-        plane += intercept
+        b = k % len(block)
+        if slope == 1.0 and intercept == int(intercept) and abs(intercept) < 2 ** 23 and px.dtype.itemsize <= 2:
+            # Integers below 2^24 plus an integer: float32 holds them exactly, as float64 would.
+            np.add(px, np.float32(intercept), out=block[b], dtype=np.float32)
+        else:
+            np.multiply(px, slope, out=plane, dtype=np.float64)
+            plane += intercept
+            block[b] = plane
         if padding is not None:
             # Padding marks pixels outside the scanned field: empty space, not a value.
             pad = px == padding
             n_padded += int(pad.sum())
-            plane[pad] = background
-        b = k % len(block)
-        block[b] = plane
+            block[b][pad] = background
         if b == len(block) - 1 or k == len(headers) - 1:
-            values[:, :, k - b:k + 1] = block[:b + 1].transpose(2, 1, 0)
+            _transpose_into(values[:, :, k - b:k + 1], block[:b + 1])
         yield (k + 1) / len(headers)
     if n_padded:
         notes.append(f"{n_padded} padding pixels (PixelPaddingValue {padding}) set to empty space")

@@ -157,3 +157,20 @@ def block_mean(grid: Grid, factors) -> Grid:
     meta = {**grid.metadata, "reduced_by": list(f), "full_shape": list(grid.shape)}
     return Grid(means.astype(np.float32), grid.affine @ scale, grid.modality, grid.units, grid.background,
                 grid.empty_below, meta)
+
+
+def empty_volume(shape, dtype=np.float32) -> np.ndarray:
+    """np.empty for a volume that is written once, slice by slice, without numpy's
+    MADV_HUGEPAGE advice: where the kernel compacts memory for huge pages on the first touch
+    (transparent_hugepage defrag "madvise", common on Linux), filling a fresh 315 MB volume
+    took 3-4x as long here as with plain pages (the whole gap to SimpleITK's reader, whose
+    buffers get no such advice)."""
+    multiarray = getattr(getattr(np, "_core", None), "multiarray", None) or getattr(np.core, "multiarray", None)
+    advise = getattr(multiarray, "_set_madvise_hugepage", None)
+    if advise is None:
+        return np.empty(shape, dtype)
+    before = advise(False)
+    try:
+        return np.empty(shape, dtype)
+    finally:
+        advise(before)
