@@ -94,7 +94,11 @@ def test_the_volume_is_allocated_without_huge_page_advice_and_the_advice_restore
 
 def test_the_tiled_transposition_is_a_transposition():
     rng = np.random.default_rng(1)
-    block = rng.random((7, 45, 70)).astype(np.float32)        # k, j, i: not multiples of the tile
+    block = rng.random((7, 45, 70)).astype(np.float32)        # not multiples of the tile
     dest = np.zeros((70, 45, 7), np.float32)
-    dicom_read._transpose_into(dest, block)
+    grid_mod.transpose_into(dest, block)
     assert np.array_equal(dest, block.transpose(2, 1, 0))
+    strided = rng.random((40, 33, 9)).astype(np.float32)[:, :, 2:7]   # a view, as the import passes
+    dest = np.zeros((5, 33, 40), np.float32)
+    grid_mod.transpose_into(dest, strided)
+    assert np.array_equal(dest, strided.transpose(2, 1, 0))

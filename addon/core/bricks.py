@@ -16,15 +16,27 @@ BRICK_VOXELS = 8
 def brick_ranges(values: np.ndarray, brick: int = BRICK_VOXELS) -> np.ndarray:
     """(bx, by, bz, 2) float32: min and max of each brick and its 26 neighbours."""
     v = np.asarray(values, np.float32)
-    shape = np.array(v.shape)
-    nb = -(-shape // brick)                        # bricks per axis, rounded up
-    pad = nb * brick - shape
-    # Pad by repeating the edge voxel: the padding adds no value the grid lacks.
-    v = np.pad(v, [(0, int(p)) for p in pad], mode="edge")
-    blocks = v.reshape(nb[0], brick, nb[1], brick, nb[2], brick)
-    lo = blocks.min(axis=(1, 3, 5))
-    hi = blocks.max(axis=(1, 3, 5))
+    lo, hi = v, v
+    # One axis at a time, each pass over data `brick` times smaller than the one before (a
+    # reduction over three strided axes at once, with an edge-padded copy first, took 2.4 s
+    # of a 512x512x300 CT's texture upload).
+    for axis in range(3):
+        lo = _block_reduce(lo, axis, brick, np.minimum)
+        hi = _block_reduce(hi, axis, brick, np.maximum)
     return np.stack([_dilate(lo, np.minimum), _dilate(hi, np.maximum)], axis=-1).astype(np.float32)
+
+
+def _block_reduce(a: np.ndarray, axis: int, brick: int, op) -> np.ndarray:
+    """op over blocks of `brick` along one axis; the last block holds what is left (the
+    values an edge-padded block would hold)."""
+    a = np.moveaxis(a, axis, 0)
+    full = a.shape[0] // brick * brick
+    parts = []
+    if full:
+        parts.append(op.reduce(a[:full].reshape(full // brick, brick, *a.shape[1:]), axis=1))
+    if full < a.shape[0]:
+        parts.append(op.reduce(a[full:], axis=0, keepdims=True))
+    return np.moveaxis(np.concatenate(parts, axis=0) if len(parts) > 1 else parts[0], 0, axis)
 
 
 def _dilate(a: np.ndarray, op) -> np.ndarray:

@@ -14,7 +14,7 @@ import numpy as np
 
 from . import limits
 from .errors import InputError
-from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid, empty_volume
+from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid, empty_volume, transpose_into
 from .modality import of_code
 from .suv import header_from_dataset, suv_factor
 
@@ -379,19 +379,6 @@ class _FrameReader:
 
 
 BLOCK_SLICES = 32
-TILE = 32   # columns and rows per tile of the transposition (the source lines stay in cache)
-
-
-def _transpose_into(dest, block):
-    """dest[i, j, k] = block[k, j, i], tile by tile: the block's slices run fastest in dest,
-    so a whole-plane copy would fetch a cache line of the block per value (measured 0.73 s
-    against 0.42 s tiled for a 512x512x288 CT)."""
-    source = block.transpose(2, 1, 0)
-    for i in range(0, dest.shape[0], TILE):
-        for j in range(0, dest.shape[1], TILE):
-            dest[i:i + TILE, j:j + TILE] = source[i:i + TILE, j:j + TILE]
-
-
 def drive(steps, progress=None):
     """Run a generator of progress fractions to its end; return what it returns."""
     while True:
@@ -503,7 +490,7 @@ def load_series_steps(info: SeriesInfo):
             n_padded += int(pad.sum())
             block[b][pad] = background
         if b == len(block) - 1 or k == len(headers) - 1:
-            _transpose_into(values[:, :, k - b:k + 1], block[:b + 1])
+            transpose_into(values[:, :, k - b:k + 1], block[:b + 1])
         yield (k + 1) / len(headers)
     if n_padded:
         notes.append(f"{n_padded} padding pixels (PixelPaddingValue {padding}) set to empty space")

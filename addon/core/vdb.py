@@ -13,7 +13,7 @@ import numpy as np
 
 from . import limits, safe_write
 from .errors import InputError
-from .grid import Grid
+from .grid import Grid, empty_volume
 
 from .modality import BY_CODE
 
@@ -151,7 +151,7 @@ def read_vdb(path: str, names=None) -> dict[str, Grid]:
         if "petct_shape" not in meta:
             continue
         shape = _checked_shape(g, meta, path)
-        arr = np.empty(shape, np.float32)
+        arr = empty_volume(shape)   # written once by openvdb: no huge-page stall (grid.empty_volume)
         g.copyToArray(arr, ijk=(0, 0, 0))
         affine = np.array(json.loads(meta["petct_affine"]))
         extra = {k[6:]: v for k, v in meta.items() if k.startswith("petct_")
