@@ -136,8 +136,7 @@ class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):
     bl_idname = "PETCT_PT_preview"
 
     def draw(self, context):
-        props = _study(context).petct
-        layout = self.layout
+        layout, props = self.layout, _study(context).petct
         layout.prop(props, "preview_enabled")
         row = layout.row(align=True)
         row.prop(props, "preview_quality", text="")
@@ -170,8 +169,7 @@ class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
     bl_idname = "PETCT_PT_classification"
 
     def draw(self, context):
-        props = _study(context).petct
-        layout = self.layout
+        layout, props = self.layout, _study(context).petct
         _operator_row(layout, (("petct.denoise", "MOD_SMOOTH"), ("petct.classify_lh", "MOD_EDGESPLIT")))
         if not len(props.lh_regions):
             return
@@ -238,8 +236,7 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
 
     def draw(self, context):
         from .segmentation import stored_record
-        props = _study(context).petct
-        layout = self.layout
+        layout, props = self.layout, _study(context).petct
         _operator_row(layout, (("petct.add_segmentation", "ADD"), ("petct.probe", "EYEDROPPER")))
         layout.operator("petct.add_sphere_voi", icon="SPHERE")
         if not len(props.segments):

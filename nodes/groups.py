@@ -288,17 +288,25 @@ def is_current(ng) -> bool:
     return kind in GROUPS and ng.get("petct_version", 0) >= group_version(kind)
 
 
-def ensure_group(kind: str):
-    """The node group for `kind`, built or upgraded to its version; one copy only."""
-    name = PREFIX + kind
+def versioned_group(name: str, tree_type: str, version: int):
+    """(node group, ready): the group `name` when it is at `version` already (ready), else
+    a new or emptied one of tree_type for the caller to build and stamp with the version."""
     ng = bpy.data.node_groups.get(name)
-    if ng is not None and ng.get("petct_version", 0) >= group_version(kind):
-        return ng
+    if ng is not None and ng.get("petct_version", 0) >= version:
+        return ng, True
     if ng is None:
-        ng = bpy.data.node_groups.new(name, "ShaderNodeTree")
+        ng = bpy.data.node_groups.new(name, tree_type)
     else:
         ng.nodes.clear()
         ng.interface.clear()
+    return ng, False
+
+
+def ensure_group(kind: str):
+    """The node group for `kind`, built or upgraded to its version; one copy only."""
+    ng, ready = versioned_group(PREFIX + kind, "ShaderNodeTree", group_version(kind))
+    if ready:
+        return ng
     GROUPS[kind][1](ng)
     layout(ng)
     ng["petct_version"] = group_version(kind)

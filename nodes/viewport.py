@@ -9,7 +9,7 @@ ignores a volume's display type) draws over or under the fused image. Final rend
 """
 import bpy
 
-from .groups import PREFIX
+from .groups import PREFIX, versioned_group
 
 PROXY_GROUP = PREFIX + "Viewport Proxy"
 PROXY_MODIFIER = "PET/CT Preview"
@@ -17,14 +17,9 @@ PROXY_VERSION = 1
 
 
 def ensure_proxy_group():
-    ng = bpy.data.node_groups.get(PROXY_GROUP)
-    if ng is not None and ng.get("petct_version", 0) >= PROXY_VERSION:
+    ng, ready = versioned_group(PROXY_GROUP, "GeometryNodeTree", PROXY_VERSION)
+    if ready:
         return ng
-    if ng is None:
-        ng = bpy.data.node_groups.new(PROXY_GROUP, "GeometryNodeTree")
-    else:
-        ng.nodes.clear()
-        ng.interface.clear()
     ng.interface.new_socket(name="Geometry", in_out="INPUT", socket_type="NodeSocketGeometry")
     ng.interface.new_socket(name="Geometry", in_out="OUTPUT", socket_type="NodeSocketGeometry")
     gi = ng.nodes.new("NodeGroupInput")

@@ -58,13 +58,23 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
         return {"FINISHED"}
 
 
-class PETCT_OT_lh_region_add(StudyOperator, bpy.types.Operator):
+class _LHRegionEdit(StudyOperator):
+    """An edit of the study's LH regions (edit(props) -> an operator result); the material's
+    region slots follow it."""
+
+    def execute(self, context):
+        result = self.edit(context.active_object.petct)
+        if result == {"FINISHED"}:
+            drive_lh_regions(context.active_object)
+        return result
+
+
+class PETCT_OT_lh_region_add(_LHRegionEdit, bpy.types.Operator):
     """Add a region to the LH transfer function (a rectangle in FL, FH)"""
     bl_idname = "petct.lh_region_add"
     bl_label = "Add LH Region"
 
-    def execute(self, context):
-        props = context.active_object.petct
+    def edit(self, props):
         if len(props.lh_regions) >= MAX_LH_REGIONS:
             self.report({"ERROR"}, f"at most {MAX_LH_REGIONS} LH regions render")
             return {"CANCELLED"}
@@ -73,20 +83,17 @@ class PETCT_OT_lh_region_add(StudyOperator, bpy.types.Operator):
         item.fl_lo, item.fl_hi = mod.window_lo, mod.window_hi
         item.fh_lo, item.fh_hi = mod.window_lo, mod.window_hi
         props.lh_active_region = len(props.lh_regions) - 1
-        drive_lh_regions(context.active_object)
         return {"FINISHED"}
 
 
-class PETCT_OT_lh_region_remove(StudyOperator, bpy.types.Operator):
+class PETCT_OT_lh_region_remove(_LHRegionEdit, bpy.types.Operator):
     """Remove the active LH region"""
     bl_idname = "petct.lh_region_remove"
     bl_label = "Remove LH Region"
 
-    def execute(self, context):
-        props = context.active_object.petct
+    def edit(self, props):
         if not 0 <= props.lh_active_region < len(props.lh_regions):
             return {"CANCELLED"}
         props.lh_regions.remove(props.lh_active_region)
         props.lh_active_region = max(0, min(props.lh_active_region, len(props.lh_regions) - 1))
-        drive_lh_regions(context.active_object)
         return {"FINISHED"}
