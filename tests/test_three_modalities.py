@@ -188,3 +188,21 @@ def test_an_mr_sweep_needs_an_mr(blender, tmp_path):
     with pytest.raises(InputError, match="no MR grid"):
         animate.plan_animation(scene, "tf-sweep", 2, str(tmp_path / "frames"), modality="mr")
     assert not os.path.exists(tmp_path / "frames")
+
+
+def test_lh_classifies_the_mr_and_every_renderer_draws_its_regions(blender, three, tmp_path):
+    """The MR classified by the LH histogram like a CT: its FL/FH grids join the study, and
+    its regions (the third LH slot of the preview, the MR branch of the material) draw alike."""
+    from petct_fusion.addon import commands, study
+    out = str(tmp_path / "lh.blend")
+    record = commands.classify_study(three[0], out, modality="mr", device="cpu")
+    assert record["modality"] == "mr" and any(r["kind"] == "boundary" for r in record["regions"])
+    scene = commands.open_blend(out)
+    props = study.find_study(scene).petct
+    assert props.lh_modality == "mr" and len(props.lh_regions) > 0
+    props.lh_enabled = True
+    images = {e: commands.render_image(scene, e, (64, 64), 1)[0] for e in ("reference", "preview", "eevee")}
+    ref = images["reference"]
+    # The bounds of the CT's LH renders (test_classify: FL/FH jump within a voxel).
+    assert compare(images["preview"], ref)["rmse"] <= 0.035     # measured 0.0058
+    assert compare(images["eevee"], ref)["rmse"] <= 0.05        # measured 0.021
