@@ -45,9 +45,8 @@ def import_steps(ct_path: str, pet_path: str | None = None, ct_series: str | Non
     stopping it (the operator's Esc) leaves everything as it was. The spacings are for TIFF
     stacks; allow_outside_data lets a detached NRRD read data outside its header's folder."""
     bundled.ensure_bundled_modules("openvdb")
-    sources = [(key, path, series, spacing) for key, path, series, spacing in
-               (("ct", ct_path, ct_series, ct_spacing_mm), ("pet", pet_path, pet_series, pet_spacing_mm),
-                ("mr", mr_path, mr_series, mr_spacing_mm)) if path]
+    sources = [s for s in (("ct", ct_path, ct_series, ct_spacing_mm), ("pet", pet_path, pet_series, pet_spacing_mm),
+                           ("mr", mr_path, mr_series, mr_spacing_mm)) if s[1]]
     if any(volume_files.is_tiff_source(path) for _key, path, _s, _sp in sources):
         bundled.ensure_bundled_modules("OpenImageIO")
     grids, notes = [], []

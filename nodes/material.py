@@ -7,10 +7,10 @@ property group, so the panel, scripts and keyframes all reach the render.
 import bpy
 
 from . import groups
-from ..addon.core.modality import BY_KEY
+from ..addon.core.modality import BY_KEY, KEYS
 
 MATERIAL_VERSION = 5  # 2: each modality masked to its own grid; 3: LH regions; 4: clipping; 5: MR
-MODALITIES = (("ct", "ct"), ("pet", "pet"), ("mr", "mr"))   # (property group name, grid name)
+MODALITIES = tuple((k, k) for k in KEYS)   # (property group name, grid name): the same word
 OPTIONAL = ("mr",)   # a branch only in studies that hold the grid (the Fusion input stays 0)
 CLIP_VECTORS = (("Clip Min", "clip_min"), ("Clip Max", "clip_max"), ("Plane Normal", "clip_plane_normal"))
 CLIP_DRIVERS = 3 * len(CLIP_VECTORS) + 2          # three channels each, plus use and offset

@@ -379,6 +379,8 @@ class _FrameReader:
 
 
 BLOCK_SLICES = 32
+
+
 def drive(steps, progress=None):
     """Run a generator of progress fractions to its end; return what it returns."""
     while True:

@@ -163,7 +163,7 @@ def empty_volume(shape, dtype=np.float32) -> np.ndarray:
     """np.empty for a volume that is written once, slice by slice, without numpy's
     MADV_HUGEPAGE advice: where the kernel compacts memory for huge pages on the first touch
     (transparent_hugepage defrag "madvise", common on Linux), filling a fresh 315 MB volume
-    took 3-4x as long here as with plain pages (the whole gap to SimpleITK's reader, whose
+    took 3-4x as long here as with plain pages (most of the gap to SimpleITK's reader, whose
     buffers get no such advice)."""
     multiarray = getattr(getattr(np, "_core", None), "multiarray", None) or getattr(np.core, "multiarray", None)
     advise = getattr(multiarray, "_set_madvise_hugepage", None)
