@@ -18,7 +18,7 @@ def brick_ranges(values: np.ndarray, brick: int = BRICK_VOXELS) -> np.ndarray:
     v = np.asarray(values, np.float32)
     lo, hi = v, v
     # One axis at a time, each pass over data `brick` times smaller than the one before (a
-    # reduction over three strided axes at once, with an edge-padded copy first, took 2.4 s
+    # reduction over three strided axes at once, with an edge-padded copy first, took 1.4-2.4 s
     # of a 512x512x300 CT's texture upload).
     for axis in range(3):
         lo = _block_reduce(lo, axis, brick, np.minimum)
