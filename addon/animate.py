@@ -15,7 +15,7 @@ import bpy
 import numpy as np
 
 from . import bundled, commands, study
-from .core import animation
+from .core import animation, imageio
 from .core.errors import InputError
 from .core.modality import KEYS
 
@@ -83,6 +83,11 @@ def render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
     kind, modality, axis = settings["kind"], settings["modality"], settings["axis"]
     values = animation.schedule(kind, settings["frames"], settings["start"], settings["end"])
     saved = _save_state(scene, obj, modality)
+    persistent = scene.render.use_persistent_data
+    # Cycles keeps its scene, volume images and majorant octree from frame to frame, so a
+    # frame that moves only the camera (a turntable) skips that preparation; a frame that
+    # changes the transfer function or the fusion builds the octree again (its density changed).
+    scene.render.use_persistent_data = settings["engine"] == "cycles" or persistent
     try:
         for n, index in enumerate(indices):
             _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
@@ -91,6 +96,7 @@ def render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
             if progress is not None:
                 progress((n + 1) / len(indices))
     finally:
+        scene.render.use_persistent_data = persistent
         _restore_state(scene, obj, modality, saved)
 
 
@@ -131,8 +137,8 @@ def _apply(scene, obj, kind, value, modality, axis, saved):
 
 
 def _write_frame(image, out_dir, index):
-    """A verified PNG renamed into place (bundled.write_png): a frame on disk is complete."""
-    bundled.write_png(image, os.path.join(out_dir, animation.frame_name(index)))
+    """A verified PNG renamed into place (imageio.write_png): a frame on disk is complete."""
+    imageio.write_png(image, os.path.join(out_dir, animation.frame_name(index)))
 
 
 def encode_mp4(frame_paths, out_path, fps, size):

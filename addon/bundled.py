@@ -83,48 +83,30 @@ def quiet_stdout():
         os.close(devnull)
 
 
+READER_IMAGE = "PETCT Render Reader"
+
+
 def read_image_linear(path):
-    """Float RGB (height, width, 3), row 0 on top, as stored (EXR: scene linear), read by
-    Blender's own image code (no Python module needed)."""
+    """Float RGB (height, width, 3), row 0 on top, as stored (a render's EXR: scene
+    linear), read by Blender's own image code (no Python module needed). One image
+    datablock is kept and reloaded for every read: removing a datablock makes Blender
+    rebuild the scene's relations, and Cycles' persistent data then prepares its volumes
+    again on the next frame (11 s a frame on the IBSI study, measured)."""
     import bpy
     import numpy as np
+    image = bpy.data.images.get(READER_IMAGE)
     try:
-        image = bpy.data.images.load(path, check_existing=False)
+        if image is None:
+            image = bpy.data.images.load(path, check_existing=False)
+            image.name = READER_IMAGE
+        else:
+            image.filepath = path
+            image.reload()
     except RuntimeError as e:
         raise OSError(f"cannot read {path}: {e}") from None
-    try:
-        w, h = image.size
-        px = np.empty(w * h * image.channels, np.float32)
-        image.pixels.foreach_get(px)
-        channels = image.channels
-    finally:
-        bpy.data.images.remove(image)
-    return px.reshape(h, w, channels)[::-1, :, :3].astype(np.float64)
-
-
-def write_png(linear_rgb, path):
-    """Encode linear RGB with the sRGB curve (Standard view) and write an 8-bit PNG through
-    Blender's own image code, verified and renamed into place (core/safe_write.py)."""
-    import bpy
-    import numpy as np
-    from .core import safe_write
-    from .core.imageio import srgb_encode
-    encoded = srgb_encode(np.asarray(linear_rgb, float)[..., :3])
-    h, w = encoded.shape[:2]
-    rgba = np.ones((h, w, 4), np.float32)
-    rgba[..., :3] = encoded[::-1]        # Blender's rows run bottom to top
-    image = bpy.data.images.new("petct_png", w, h, alpha=False, float_buffer=False)
-    try:
-        image.colorspace_settings.name = "sRGB"   # values are display-encoded already
-        image.pixels.foreach_set(rgba.ravel())
-        image.file_format = "PNG"
-        with safe_write.replacing(path, lambda p: safe_write.check_png(p, w, h), "image") as tmp:
-            image.filepath_raw = tmp
-            try:
-                image.save()
-            except RuntimeError as e:
-                raise OSError(str(e)) from None
-            if os.path.isfile(tmp):
-                safe_write.mark_png(tmp)
-    finally:
-        bpy.data.images.remove(image)
+    w, h = image.size
+    if not w or not h:
+        raise OSError(f"cannot read {path}: not an image Blender can load")
+    px = np.empty(w * h * image.channels, np.float32)
+    image.pixels.foreach_get(px)
+    return px.reshape(h, w, image.channels)[::-1, :, :3].astype(np.float64)

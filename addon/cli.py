@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preview quality (engine preview only; default full)")
     _size(r)
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
+    r.add_argument("--pixels", choices=("point", "area"), default="point",
+                   help="point: the ray through each pixel's centre (default); area: the mean over "
+                        "the pixel (anti-aliased edges; Cycles' one-pixel box, the others 4x4 rays)")
     c = sub.add_parser("classify", help="LH-classify a study: FL/FH grids, LH histogram image, proposed 2D TF")
     c.add_argument("blend", help="the study .blend")
     c.add_argument("--method", choices=tuple(LH_METHODS), default="region",
@@ -200,7 +203,7 @@ def run(args) -> dict:
                                progress=_stderr_line)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
-                                    args.quality)
+                                    args.quality, args.pixels)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
 
 

@@ -146,30 +146,42 @@ def open_blend(path: str):
     return bpy.context.scene
 
 
+AREA_SUPERSAMPLE = 4   # sub-pixels per axis of an "area" pixel where an engine takes point samples
+
+
 def render_image(scene, engine: str, size=None, samples=None,
-                 quality: str = "full") -> tuple[np.ndarray, float]:
+                 quality: str = "full", pixels: str = "point") -> tuple[np.ndarray, float]:
     """Render the scene's study with one engine; (linear RGB, seconds). `quality` is the
-    preview's (interactive or full); the other engines ignore it."""
+    preview's (interactive or full); the other engines ignore it. `pixels`: "point" (each
+    pixel the ray through its centre) or "area" (the mean over the pixel's square: Cycles'
+    one-pixel box filter, the others AREA_SUPERSAMPLE^2 centres averaged), which is what
+    a picture of a sharp edge (an opaque spike's iso-surface) needs to compare at all."""
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     if quality not in PREVIEW_QUALITIES:
         raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
+    if pixels not in study.PIXELS:
+        raise InputError(f"unknown pixels {pixels!r}; choose one of {', '.join(study.PIXELS)}")
     obj = study.find_study(scene)
     for key, style in obj.petct.to_params().styles().items():
         label = BY_KEY[key].label
         for warning in style.spike.warnings():
             print(f"{PROG}: warning: {label} {warning}", file=sys.stderr)
     t = time.perf_counter()
-    full_size = size or (scene.render.resolution_x, scene.render.resolution_y)
+    full_size = tuple(size or (scene.render.resolution_x, scene.render.resolution_y))
+    n = AREA_SUPERSAMPLE if pixels == "area" and engine != "cycles" else 1
+    fine = (full_size[0] * n, full_size[1] * n)
     if engine == "reference":
-        image = study.render_reference(scene, obj, size=full_size)
+        image = study.render_reference(scene, obj, size=fine)
     elif engine == "preview":
         from . import preview
-        image, _ = preview.render_object(scene, obj, full_size, quality, obj.petct.preview_bits)
+        image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits)
     else:
         study.ensure_vdb_convention(obj)
-        image = study.render_engine(scene, engine, size, samples)
+        image = study.render_engine(scene, engine, fine, samples, pixels)
         check_not_empty(scene, obj, engine, image)
+    if n > 1:
+        image = image.reshape(full_size[1], n, full_size[0], n, -1).mean(axis=(1, 3))
     return image, time.perf_counter() - t
 
 
@@ -199,7 +211,7 @@ def write_image(image: np.ndarray, path: str):
                 f.flush()
                 os.fsync(f.fileno())
     else:
-        bundled.write_png(image, path)
+        imageio.write_png(image, path)
 
 
 def study_inputs(obj) -> list[str]:
@@ -219,15 +231,15 @@ def check_study_outputs(out_blend: str, inputs=(), in_place: bool = False) -> tu
 
 
 def render_file(blend: str, out: str, engine: str = "cycles", size=None, samples=None,
-                quality: str = "full") -> dict:
+                quality: str = "full", pixels: str = "point") -> dict:
     from .core import safe_write
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
     safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(study.find_study(scene)))
-    image, seconds = render_image(scene, engine, size, samples, quality)
+    image, seconds = render_image(scene, engine, size, samples, quality, pixels)
     write_image(image, out)
     record = {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
-              "size": [image.shape[1], image.shape[0]]}
+              "size": [image.shape[1], image.shape[0]], "pixels": pixels}
     if engine == "preview":
         record["quality"] = quality
     return record
@@ -340,7 +352,8 @@ def classify_grids(grid, method: str, groups: int = 1, progress=None, tracker=No
     from .core import lh
     result = lh.classify(grid, lh.LHSettings(method=method), progress, tracker)
     regions = lh.propose(result)
-    hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grid), groups=max(1, groups))
+    groups = max(1, groups)   # a depth volume (the size of the CT) only where it groups
+    hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grid) if groups > 1 else None, groups=groups)
     return result, regions, hist
 
 
@@ -553,4 +566,4 @@ def imageio_write_histogram(hist, regions, path: str):
         colour = np.array(r.colour)
         img[r0:r1 + 1, [c0, c1]] = colour
         img[[r0, r1], c0:c1 + 1] = colour
-    bundled.write_png(img, path)
+    imageio.write_png(img, path)

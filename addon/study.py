@@ -266,45 +266,67 @@ def setup_camera(scene, lo, hi, elevation_deg=35.0, azimuth_deg=-25.0, lens_mm=5
     return cam
 
 
+def assign(owner, attr: str, value):
+    """Set a property only where it differs from `value` (floats as stored, in float32):
+    any assignment, even of the value already there, tags the scene for an update, and
+    Cycles then evaluates its volume octree again (11 s of a 12 s frame of the IBSI study
+    that persistent data would otherwise keep, measured)."""
+    current = getattr(owner, attr)
+    if isinstance(value, (tuple, list)):
+        same = len(current) == len(value) and all(_close(a, b) for a, b in zip(current, value))
+    elif isinstance(value, float):
+        same = _close(current, value)
+    else:
+        same = current == value
+    if not same:
+        setattr(owner, attr, value)
+
+
+def _close(a, b) -> bool:
+    return abs(float(a) - float(b)) <= 1e-6 * max(1.0, abs(float(b)))
+
+
 def setup_world_and_colour(scene):
     """Black background and the Standard view transform: values compare as SPEC 7 says."""
     world = bpy.data.worlds.get("PETCT World") or bpy.data.worlds.new("PETCT World")
-    world.color = (0.0, 0.0, 0.0)
+    assign(world, "color", (0.0, 0.0, 0.0))
     if world.node_tree is not None:
         bg = world.node_tree.nodes.get("Background")
         if bg is not None:
-            bg.inputs["Color"].default_value = (0, 0, 0, 1)
-            bg.inputs["Strength"].default_value = 0.0
-    scene.world = world
-    scene.view_settings.view_transform = "Standard"
-    scene.view_settings.look = "None"
-    scene.view_settings.exposure = 0.0
-    scene.view_settings.gamma = 1.0
-    scene.display_settings.display_device = "sRGB"
-    scene.render.film_transparent = False
+            assign(bg.inputs["Color"], "default_value", (0.0, 0.0, 0.0, 1.0))
+            assign(bg.inputs["Strength"], "default_value", 0.0)
+    assign(scene, "world", world)
+    view = scene.view_settings
+    for attr, value in (("view_transform", "Standard"), ("look", "None"), ("exposure", 0.0), ("gamma", 1.0)):
+        assign(view, attr, value)
+    assign(scene.display_settings, "display_device", "sRGB")
+    assign(scene.render, "film_transparent", False)
 
 
-def configure_render(scene, engine: str, size=None, samples=None):
+PIXELS = ("point", "area")   # a pixel's value: at its centre, or the mean over its square
+
+
+def configure_render(scene, engine: str, size=None, samples=None, pixels: str = "point"):
     r = scene.render
-    r.engine = engine_id(engine)
+    assign(r, "engine", engine_id(engine))
     if size:
-        r.resolution_x, r.resolution_y = int(size[0]), int(size[1])
-    r.resolution_percentage = 100
-    r.pixel_aspect_x = r.pixel_aspect_y = 1.0
+        assign(r, "resolution_x", int(size[0]))
+        assign(r, "resolution_y", int(size[1]))
+    for attr, value in (("resolution_percentage", 100), ("pixel_aspect_x", 1.0), ("pixel_aspect_y", 1.0)):
+        assign(r, attr, value)
     if engine == "cycles":
         c = scene.cycles
-        c.device = "CPU"
-        c.samples = int(samples or 64)
-        c.use_adaptive_sampling = False
-        c.use_denoising = False
-        # Point samples at pixel centres, as the reference takes them.
-        c.pixel_filter_type = "BOX"
-        c.filter_width = 0.01
-        c.seed = 0
-        for attr, val in (("volume_step_rate", 0.25), ("volume_max_steps", 4096),
-                          ("volume_bounces", 0)):
+        # Point samples at pixel centres, as the reference takes them: a Gaussian of the
+        # smallest width (Blender gives a box filter the width of a pixel whatever its width
+        # setting says), or the pixel's area: the box.
+        area = pixels == "area"
+        settings = {"device": "CPU", "samples": int(samples or 64), "use_adaptive_sampling": False,
+                    "use_denoising": False, "pixel_filter_type": "BOX" if area else "GAUSSIAN",
+                    "filter_width": 1.0 if area else 0.01, "seed": 0,
+                    "volume_step_rate": 0.25, "volume_max_steps": 4096, "volume_bounces": 0}
+        for attr, value in settings.items():
             if hasattr(c, attr):
-                setattr(c, attr, val)
+                assign(c, attr, value)
     elif engine == "eevee":
         configure_eevee(scene, samples)
 
@@ -344,7 +366,7 @@ def camera_depth_range(scene, obj):
 
 def configure_eevee(scene, samples=None):
     e = scene.eevee
-    e.taa_render_samples = int(samples or 1)
+    assign(e, "taa_render_samples", int(samples or 1))
     obj = find_study(scene)
     near, far = camera_depth_range(scene, obj)
     r = scene.render
@@ -353,11 +375,10 @@ def configure_eevee(scene, samples=None):
         from .core.slicing import LH_PLANES_FACTOR  # LH regions need finer depth sampling
         spacing_mm /= LH_PLANES_FACTOR
     settings = eevee_volume_settings(r.resolution_x, r.resolution_y, far - near, spacing_mm)
+    settings.update(use_volume_custom_range=True, volumetric_start=near, volumetric_end=far,
+                    use_volumetric_shadows=False)   # SPEC 6: no lighting
     for key, value in settings.items():
-        setattr(e, key, value)
-    e.use_volume_custom_range = True
-    e.volumetric_start, e.volumetric_end = near, far
-    e.use_volumetric_shadows = False  # SPEC 6: no lighting
+        assign(e, key, value)
 
 
 _volume_support: dict = {}
@@ -442,14 +463,13 @@ def require_volume_engine(engine: str):
                          "preview, or use an official build from blender.org")
 
 
-def render_engine(scene, engine: str, size=None, samples=None) -> np.ndarray:
+def render_engine(scene, engine: str, size=None, samples=None, pixels: str = "point") -> np.ndarray:
     """Render with Blender's engine; linear RGB (h, w, 3), row 0 on top."""
     require_volume_engine(engine)
     setup_world_and_colour(scene)
-    configure_render(scene, engine, size, samples)
-    settings = scene.render.image_settings
-    settings.file_format = "OPEN_EXR"
-    settings.color_depth = "32"
+    configure_render(scene, engine, size, samples, pixels)
+    assign(scene.render.image_settings, "file_format", "OPEN_EXR")
+    assign(scene.render.image_settings, "color_depth", "32")
     with tempfile.TemporaryDirectory(prefix="petct_render_") as tmp:
         scene.render.filepath = os.path.join(tmp, "frame.exr")
         with bundled.quiet_stdout():

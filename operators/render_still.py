@@ -13,10 +13,11 @@ class PETCT_OT_render_reference(StudyOperator, bpy.types.Operator):
     filepath: StringProperty(subtype="FILE_PATH", default="//petct_reference.png")
 
     def execute(self, context):
-        from ..addon import bundled, study
+        from ..addon import study
+        from ..addon.core.imageio import write_png
         try:
             image = study.render_reference(context.scene, context.active_object)
-            bundled.write_png(image, bpy.path.abspath(self.filepath))
+            write_png(image, bpy.path.abspath(self.filepath))
         except (InputError, OSError, ValueError) as e:
             self.report({"ERROR"}, str(e))
             return {"CANCELLED"}

@@ -87,3 +87,47 @@ def test_a_keyframed_centre_renders_as_the_tf_says(study_blend):
     by_hand, _ = commands.render_image(scene, "preview", (32, 32))
     assert compare(images[2], by_hand)["rmse"] < 1e-6
     assert compare(images[1], images[2])["rmse"] > 1e-3 and compare(images[3], images[2])["rmse"] > 1e-3
+
+
+def _volume_preparations(bpy):
+    """The renders (numbered from 1 as they start) in which Cycles prepared the study's
+    volume: its status named the majorant octree or the loading of a grid."""
+    renders, prepared = [0], set()
+
+    def started(*_):
+        renders[0] += 1
+
+    def note(stats):
+        if stats.split("|")[-1].strip().startswith(("Evaluating density", "Loading ct", "Loading pet")):
+            prepared.add(renders[0])
+    handlers = ((bpy.app.handlers.render_pre, started), (bpy.app.handlers.render_stats, note))
+    for chain, fn in handlers:
+        chain.append(fn)
+    return prepared, lambda: [chain.remove(fn) for chain, fn in handlers]
+
+
+def test_a_cycles_turntable_prepares_the_volume_once_and_renders_what_render_renders(blender, study_blend,
+                                                                                   tmp_path):
+    """Frames after the first keep Cycles' prepared scene (persistent data; nothing between
+    frames adds or removes a datablock or re-sets a property); each frame is the still that
+    `render` gives for that camera."""
+    from petct_fusion.addon import animate, commands, study
+    from petct_fusion.addon.bundled import read_image_linear
+    from petct_fusion.addon.core.imageio import compare, srgb_encode
+    scene = commands.open_blend(study_blend)
+    if not study.engine_renders_volumes("cycles"):
+        pytest.skip("this Blender's Cycles renders no volume grids")
+    commands.render_image(scene, "cycles", (16, 16), 1)   # kernels loaded, probe done
+    prepared, stop = _volume_preparations(blender)
+    try:
+        animate.animate_scene(scene, "turntable", 3, str(tmp_path / "turn"), "cycles", (16, 16), 4, mp4=False)
+        assert not scene.render.use_persistent_data   # restored
+        obj = study.find_study(scene)   # the third of three frames: 240 degrees round
+        animate._apply(scene, obj, "turntable", 240.0, "ct", "y", animate._save_state(scene, obj, "ct"))
+        still, _ = commands.render_image(scene, "cycles", (16, 16), 4)   # render 4
+    finally:
+        stop()
+    assert prepared == {1, 4}   # the animation's first frame and the still; frames 2 and 3 reuse
+    frame = read_image_linear(str(tmp_path / "turn" / animation.frame_name(3)))
+    assert compare(frame, srgb_encode(still))["rmse"] < 2.0 / 255
+

@@ -103,11 +103,12 @@ def test_classified_study_renders_its_regions_alike_in_every_renderer(classified
     assert any(r.kind == "boundary" and r.opacity > 0 for r in p.lh_regions)
     ref, _ = commands.render_image(scene, "reference", (48, 48))
     assert ref.max() > 0.2
-    # Measured: 0.025, 0.038, 0.056 (Cycles: the stochastic grid lookups of the README at
-    # hard region edges, as with opaque spikes).
-    for engine, samples, bound in (("preview", None, 0.035), ("eevee", 1, 0.05), ("cycles", 32, 0.07)):
+    # Measured: 0.025, 0.033-0.038, 0.022 (Cycles was 0.056 while it drew pixel areas against
+    # the reference's pixel centres: the regions' edges are sharp).
+    for engine, samples, bound in (("preview", None, 0.035), ("eevee", 1, 0.05), ("cycles", 32, 0.035)):
         image, _ = commands.render_image(scene, engine, (48, 48), samples)
-        assert compare(image, ref)["rmse"] <= bound, engine
+        rmse = compare(image, ref)["rmse"]
+        assert rmse <= bound, f"{engine}: RMSE {rmse:.4f}"
     p.lh_enabled = False
     spike_only, _ = commands.render_image(scene, "reference", (48, 48))
     assert compare(spike_only, ref)["rmse"] > 0.05

@@ -11,10 +11,9 @@ from test_hard_cases import BOUND, SIZE, hard_study  # noqa: F401 - the fixture
 
 # The hard-case study's box of voxel centres in object space (mm): CT -30..30, PET 12..68 in x.
 X_LO, X_HI = -30.0, 68.0
-# Cycles' bias at opacity edges (README, Shading) shows at a cut face too: measured on the box
-# case 0.034 at 24 px (0.024 at 48 px, where the unclipped bound 0.03 holds); the cut lies
-# where the reference has it (moving the reference's cut by 1 mm raises the RMSE to 0.043).
-CYCLES_CUT_BOUND = 0.04
+# Cycles at a cut face: 0.012 on the box case at 24 px (it was 0.034 while Cycles drew pixel
+# areas against the reference's centres); the cut lies where the reference has it (moving the
+# reference's cut by 1 mm raised the RMSE to 0.043).
 
 
 def _x_offset(x_mm):
@@ -102,8 +101,7 @@ def test_clipped_study_in_every_renderer(hard_study, case, camera):  # noqa: F81
         image, _ = commands.render_image(scene, engine, SIZE, samples)
         assert np.isfinite(image).all(), engine
         rmse = compare(image, ref)["rmse"]
-        bound = CYCLES_CUT_BOUND if engine == "cycles" else BOUND[engine]
-        assert rmse <= bound, f"{engine} {case} {camera}: RMSE {rmse:.4f}"
+        assert rmse <= BOUND[engine], f"{engine} {case} {camera}: RMSE {rmse:.4f}"
 
 
 def test_the_cut_follows_the_study_when_it_is_turned(hard_study):  # noqa: F811

@@ -10,10 +10,9 @@ from petct_fusion.addon.core.imageio import compare
 SIZE = (24, 24)
 # RMSE against the reference, as measured here plus a margin (SPEC 7's 0.02 for Cycles is tested
 # at 128 px on the phantom and the IBSI study). Measured: EEVEE <= 0.03 in every case; Cycles
-# <= 0.03 except with an opaque spike (a_max = 1: 0.032; unit distance 0.01 mm: 0.051), a bias
-# that 128 samples do not reduce while the reference is converged (1/8 voxel step: < 2e-4).
+# <= 0.021 (the opaque spikes 0.0095 and 0.0025: they were 0.032 and 0.051 while Cycles drew
+# each pixel's area and the reference its centre; see study.configure_render).
 BOUND = {"cycles": 0.03, "eevee": 0.03, "preview": 0.03}
-OPAQUE_CASES = {"a_max_1": 0.045, "unit_distance_0.01mm": 0.065}
 
 
 def _study_grids(extremes=False, non_finite=False):
@@ -88,5 +87,21 @@ def test_hard_case_in_every_renderer(hard_study, case):
         image, _ = commands.render_image(scene, engine, SIZE, samples)
         assert np.isfinite(image).all(), engine
         rmse = compare(image, ref)["rmse"]
-        bound = OPAQUE_CASES.get(case, BOUND[engine]) if engine == "cycles" else BOUND[engine]
-        assert rmse <= bound, f"{engine} {case}: RMSE {rmse:.4f}"
+        assert rmse <= BOUND[engine], f"{engine} {case}: RMSE {rmse:.4f}"
+
+
+@pytest.mark.parametrize("case", ["a_max_1", "unit_distance_0.01mm"])
+def test_pixel_areas_agree_where_an_opaque_spike_draws_a_sharp_edge(hard_study, case):
+    """`pixels="area"`: each pixel the mean over its square (Cycles' one-pixel box, the
+    reference and the preview 4x4 rays). An opaque spike draws an iso-surface whose edge is
+    sharper than a pixel: there a pixel's centre and its area differ by 0.036-0.063 RMSE
+    (measured), and every renderer's areas agree with the reference's."""
+    from petct_fusion.addon import commands
+    scene, _ = hard_study(case)
+    point = commands.render_image(scene, "reference", SIZE)[0]
+    area = commands.render_image(scene, "reference", SIZE, pixels="area")[0]
+    assert compare(point, area)["rmse"] > 0.03           # the edge is there to be resolved
+    for engine, samples in (("cycles", 16), ("preview", None)):
+        image, _ = commands.render_image(scene, engine, SIZE, samples, pixels="area")
+        rmse = compare(image, area)["rmse"]
+        assert rmse <= BOUND[engine], f"{engine} {case} areas: RMSE {rmse:.4f}"

@@ -22,3 +22,18 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
     """The sRGB transfer curve (Blender's Standard view): linear [0, 1] -> display [0, 1]."""
     x = np.clip(np.asarray(linear, float), 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def write_png(linear_rgb, path: str):
+    """Encode linear RGB with the sRGB curve (Standard view) and write an 8-bit PNG,
+    verified and renamed into place (safe_write)."""
+    import os
+    from . import safe_write
+    encoded = srgb_encode(np.asarray(linear_rgb, float)[..., :3])
+    h, w = encoded.shape[:2]
+    data = safe_write.png_bytes(np.round(encoded * 255.0).astype(np.uint8))
+    with safe_write.replacing(path, lambda p: safe_write.check_png(p, w, h), "image") as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())

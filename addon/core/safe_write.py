@@ -152,21 +152,21 @@ def check_png(path: str, width: int | None = None, height: int | None = None):
 PNG_MARK = b"Software\x00PET/CT Fusion"   # a tEXt chunk: how a command knows its own images
 
 
-def mark_png(path: str):
-    """Add the tEXt chunk PNG_MARK before the end chunk (a file being written, not yet
-    renamed into place), so that the commands later recognise their own images."""
+def png_bytes(rgb8) -> bytes:
+    """An 8-bit RGB PNG (rows top to bottom) carrying PNG_MARK, so that the commands later
+    recognise their own images: zlib and struct only. Written here rather than through
+    Blender's image datablocks, whose creation or removal between two Cycles frames makes
+    Cycles prepare the volume again (animate.render_frames keeps its data between frames)."""
     import zlib
-    with open(path, "rb") as f:
-        data = f.read()
-    end = data.rfind(b"IEND")
-    if end < 4 or not data.startswith(PNG_SIGNATURE):
-        raise OSError(errno.EIO, "the PNG written is incomplete")
-    chunk = struct.pack(">I", len(PNG_MARK)) + b"tEXt" + PNG_MARK
-    chunk += struct.pack(">I", zlib.crc32(b"tEXt" + PNG_MARK) & 0xFFFFFFFF)
-    with open(path, "wb") as f:
-        f.write(data[:end - 4] + chunk + data[end - 4:])
-        f.flush()
-        os.fsync(f.fileno())
+    h, w, _ = rgb8.shape
+    rows = bytearray()
+    for row in rgb8.astype("u1", copy=False).reshape(h, w * 3):
+        rows += b"\x00" + row.tobytes()              # filter type 0 per row
+
+    def chunk(kind: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF)
+    return (PNG_SIGNATURE + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
+            + chunk(b"tEXt", PNG_MARK) + chunk(b"IDAT", zlib.compress(bytes(rows), 6)) + chunk(b"IEND", b""))
 
 
 def is_own_png(path: str) -> bool:
