@@ -16,7 +16,8 @@ stage runs in a fresh process, which reports its seconds and its peak resident m
 
 Per stage, the fitted exponent of time and of memory against voxels (log-log least squares)
 is a record of its own, and docs/scale.png plots them all. Sizes: PETCT_SCALE_SIZES (default
-"128x128x128 256x256x256 512x512x300 512x512x600"; add 512x512x1200 for the full curve).
+"128x128x128 256x256x256 512x512x300 512x512x600"; add 512x512x1200 for the full curve);
+PETCT_SCALE_STAGES names the stages to run (default: all).
 """
 import json
 import os
@@ -229,7 +230,7 @@ def main():
             setup = time.perf_counter() - t
             volume_mb = ct.values.nbytes / 2 ** 20
             del ct
-            for stage in STAGES:
+            for stage in os.environ.get("PETCT_SCALE_STAGES", " ".join(STAGES)).split():
                 if stage == "lh_numpy" and voxels > LH_NUMPY_MAX_VOXELS:
                     continue
                 if stage.startswith("denoise") and voxels > DENOISE_MAX_VOXELS:
@@ -243,12 +244,12 @@ def main():
                        "idle_worker_mb": round(base, 1),
                        "peak_mb_over_idle": round(r.pop("peak_mb") - base, 1), **r}
                 rec["memory_ratio"] = round(rec["peak_mb_over_idle"] / volume_mb, 2)
-                if stage == "import_simpleitk":
+                if stage == "import_simpleitk" and any(x["stage"] == "import" for x in records):
                     ours = next(x for x in records if x["stage"] == "import" and x["shape"] == list(shape))
                     ours["simpleitk_seconds"] = rec["seconds"]
                     ours["time_ratio_vs_simpleitk"] = round(ours["seconds"] / rec["seconds"], 3)
                     rec["time_ratio_vs_simpleitk"] = round(ours["seconds"] / rec["seconds"], 3)
-                if stage == "lh_numpy":
+                if stage == "lh_numpy" and any(x["stage"] == "lh" for x in records):
                     gpu = next(x for x in records if x["stage"] == "lh" and x["shape"] == list(shape))
                     rec["gpu_speedup"] = round(rec["seconds"] / gpu["seconds"], 2)
                 records.append(rec)
@@ -260,9 +261,10 @@ def main():
                   "time_exponent": round(fit_exponent([r["voxels"] for r in rs], [r["seconds"] for r in rs]), 3),
                   "memory_exponent": round(fit_exponent([r["voxels"] for r in rs],
                                                         [max(r["peak_mb_over_idle"], 1.0) for r in rs]), 3)})
-    out = os.path.join(ROOT, "docs", "scale.png")
-    plot(records, out)
-    print(f"bench scale: plot {os.path.relpath(out, ROOT)}", file=sys.stderr)
+    if "PETCT_SCALE_STAGES" not in os.environ:   # the README's plot shows every stage
+        out = os.path.join(ROOT, "docs", "scale.png")
+        plot(records, out)
+        print(f"bench scale: plot {os.path.relpath(out, ROOT)}", file=sys.stderr)
 
 
 if __name__ == "__main__":

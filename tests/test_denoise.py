@@ -111,3 +111,21 @@ def test_the_shipped_weights_are_small():
     assert os.path.getsize(denoise.MODEL_PATH) < 400_000
     m = denoise.load_model()
     assert m["patch"] ** 2 == m["layers"][0][0].shape[0] == m["layers"][-1][0].shape[1]
+
+
+def test_diffusion_slab_by_slab_is_the_whole_volume_diffusion():
+    """perona_malik goes slab by slab into a second float32 volume (two volumes of memory):
+    any slab size gives the same volume, within float32 storage of the float64 diffusion of
+    the whole volume at once."""
+    rng = np.random.default_rng(0)
+    v = (rng.normal(0, 30, (40, 37, 29)) + 100 * (np.arange(29) > 14)).astype(np.float32)
+    h, kappa = np.array([1.0, 1.0, 2.0]), 60.0
+    whole = v.astype(np.float64)
+    dt = 0.9 / (2.0 * np.sum(1.0 / h ** 2))
+    for _ in range(10):
+        whole += dt * denoise._diffusion_change(whole, h, [0, 1, 2], kappa)
+    results = [denoise.perona_malik(v, h, 10, kappa, slab_voxels=n) for n in (1, 40 * 37 * 3, 1 << 30)]
+    for got in results:
+        assert got.dtype == np.float32
+        np.testing.assert_array_equal(got, results[0])
+        assert np.abs(got - whole).max() < 1e-6 * np.abs(whole).max() * 10

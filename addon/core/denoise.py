@@ -44,7 +44,7 @@ def _fill_non_finite(v: np.ndarray):
 
 
 def _as_3d(values):
-    v = np.asarray(values, np.float64)
+    v = np.asarray(values, np.float32)   # float32 input is not copied (a whole-body CT is 1 GB)
     if v.ndim == 2:
         return v[:, :, None], True
     if v.ndim != 3:
@@ -87,11 +87,11 @@ def denoise(values, spacing_mm=(1.0, 1.0, 1.0), settings: DenoiseSettings | None
             (lambda img: skimage_denoise(img, s.method, sd))
         out = np.empty_like(filled)
         for k in range(filled.shape[2]):
-            out[:, :, k] = per_slice(filled[:, :, k])
+            out[:, :, k] = per_slice(filled[:, :, k].astype(np.float64))
             report((k + 1) / filled.shape[2])
     if bad is not None:
         out = np.where(bad, np.nan, out)
-    out = out.astype(np.float32)
+    out = out.astype(np.float32, copy=False)
     return out[:, :, 0] if was_2d else out
 
 
@@ -106,32 +106,55 @@ def gaussian(values: np.ndarray, spacing_mm, sigma_mm: float) -> np.ndarray:
     return out.astype(np.float64)
 
 
-def perona_malik(values: np.ndarray, spacing_mm, iterations: int, kappa: float, progress=None) -> np.ndarray:
+DIFFUSION_SLAB_VOXELS = 1 << 21   # voxels per slab of an iteration (float64 work arrays of ~16 MB)
+
+
+def perona_malik(values: np.ndarray, spacing_mm, iterations: int, kappa: float, progress=None,
+                 slab_voxels: int = DIFFUSION_SLAB_VOXELS) -> np.ndarray:
     """Perona-Malik diffusion, conductance exp(-(|dI/dx| / kappa)^2) per face, where dI/dx is
     the difference over the face divided by the spacing (value/mm; kappa is then in value/mm
-    times 1 mm). Explicit step dt = 0.9 / (2 sum 1/h^2) (stable for conductance <= 1)."""
-    u = np.asarray(values, np.float64).copy()
+    times 1 mm). Explicit step dt = 0.9 / (2 sum 1/h^2) (stable for conductance <= 1).
+    Each iteration goes slab by slab of slices, in float64 within a slab (one slice either
+    side read), into a second float32 volume: two volumes in all, however many slices."""
     h = np.asarray(spacing_mm, float)
+    u = np.array(values, np.float32)
     axes = [a for a in range(3) if u.shape[a] > 1]
     if not axes:
         return u
     dt = 0.9 / (2.0 * sum(1.0 / h[a] ** 2 for a in axes))
+    nz = u.shape[2]
+    step = max(1, slab_voxels // max(u.shape[0] * u.shape[1], 1))
+    nxt = np.empty_like(u)
     for it in range(iterations):
-        change = np.zeros_like(u)
-        for a in axes:
-            grad = np.diff(u, axis=a) / h[a]             # on the faces between voxels
-            flux = np.exp(-(grad / kappa) ** 2) * grad / h[a]
-            pad = [(0, 0)] * 3
-            pad[a] = (1, 1)
-            f = np.pad(flux, pad)                        # no flux through the volume's faces
-            sl_hi = [slice(None)] * 3
-            sl_lo = [slice(None)] * 3
-            sl_hi[a], sl_lo[a] = slice(1, None), slice(None, -1)
-            change += f[tuple(sl_hi)] - f[tuple(sl_lo)]
-        u += dt * change
+        for a in range(0, nz, step):
+            b = min(a + step, nz)
+            lo, hi = max(a - 1, 0), min(b + 1, nz)
+            block = u[:, :, lo:hi].astype(np.float64)
+            change = _diffusion_change(block, h, axes, kappa)[:, :, a - lo:b - lo]
+            nxt[:, :, a:b] = block[:, :, a - lo:b - lo] + dt * change
+        u, nxt = nxt, u
         if progress is not None:
             progress((it + 1) / iterations)
     return u
+
+
+def _diffusion_change(u: np.ndarray, h, axes, kappa: float) -> np.ndarray:
+    """The divergence of the flux in a block, no flux through its faces: exact for every
+    slice but a block's first and last where those are not the volume's own."""
+    change = np.zeros_like(u)
+    for a in axes:
+        if u.shape[a] < 2:
+            continue
+        grad = np.diff(u, axis=a) / h[a]             # on the faces between voxels
+        flux = np.exp(-(grad / kappa) ** 2) * grad / h[a]
+        pad = [(0, 0)] * 3
+        pad[a] = (1, 1)
+        f = np.pad(flux, pad)                        # no flux through the block's faces
+        sl_hi = [slice(None)] * 3
+        sl_lo = [slice(None)] * 3
+        sl_hi[a], sl_lo[a] = slice(1, None), slice(None, -1)
+        change += f[tuple(sl_hi)] - f[tuple(sl_lo)]
+    return change
 
 
 def skimage_denoise(img: np.ndarray, method: str, noise_sd: float) -> np.ndarray:
