@@ -31,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     # Here, not at the top: registration imports this module when Blender starts.
     from .core.lh import METHODS as LH_METHODS
     from .core.modality import KEYS as MODALITY_KEYS
+    from .core.camera import PIXELS
     p = _Parser(prog=PROG, description="PET/CT Fusion: import, render and explore fused PET/CT studies.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     d = sub.add_parser("demo", help="digital NEMA phantom -> DICOM -> VDB -> Cycles and reference renders")
@@ -90,7 +91,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preview quality (engine preview only; default full)")
     _size(r)
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
-    r.add_argument("--pixels", choices=("point", "area"), default="point",
+    r.add_argument("--pixels", choices=PIXELS, default="point",
                    help="point: the ray through each pixel's centre (default); area: the mean over "
                         "the pixel (anti-aliased edges; Cycles' one-pixel box, the others 4x4 rays)")
     c = sub.add_parser("classify", help="LH-classify a study: FL/FH grids, LH histogram image, proposed 2D TF")

@@ -146,22 +146,20 @@ def open_blend(path: str):
     return bpy.context.scene
 
 
-AREA_SUPERSAMPLE = 4   # sub-pixels per axis of an "area" pixel where an engine takes point samples
-
-
 def render_image(scene, engine: str, size=None, samples=None,
                  quality: str = "full", pixels: str = "point") -> tuple[np.ndarray, float]:
     """Render the scene's study with one engine; (linear RGB, seconds). `quality` is the
     preview's (interactive or full); the other engines ignore it. `pixels`: "point" (each
     pixel the ray through its centre) or "area" (the mean over the pixel's square: Cycles'
-    one-pixel box filter, the others AREA_SUPERSAMPLE^2 centres averaged), which is what
-    a picture of a sharp edge (an opaque spike's iso-surface) needs to compare at all."""
+    one-pixel box filter, the others camera.AREA_SUPERSAMPLE^2 centres averaged): what a
+    picture of an edge sharper than a pixel (an opaque spike's iso-surface) needs."""
+    from .core.camera import AREA_SUPERSAMPLE, PIXELS
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     if quality not in PREVIEW_QUALITIES:
         raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
-    if pixels not in study.PIXELS:
-        raise InputError(f"unknown pixels {pixels!r}; choose one of {', '.join(study.PIXELS)}")
+    if pixels not in PIXELS:
+        raise InputError(f"unknown pixels {pixels!r}; choose one of {', '.join(PIXELS)}")
     obj = study.find_study(scene)
     for key, style in obj.petct.to_params().styles().items():
         label = BY_KEY[key].label
@@ -179,6 +177,9 @@ def render_image(scene, engine: str, size=None, samples=None,
     else:
         study.ensure_vdb_convention(obj)
         image = study.render_engine(scene, engine, fine, samples, pixels)
+        if n > 1:   # the scene keeps the size asked for, not its sub-pixels'
+            study.assign(scene.render, "resolution_x", full_size[0])
+            study.assign(scene.render, "resolution_y", full_size[1])
         check_not_empty(scene, obj, engine, image)
     if n > 1:
         image = image.reshape(full_size[1], n, full_size[0], n, -1).mean(axis=(1, 3))

@@ -303,9 +303,6 @@ def setup_world_and_colour(scene):
     assign(scene.render, "film_transparent", False)
 
 
-PIXELS = ("point", "area")   # a pixel's value: at its centre, or the mean over its square
-
-
 def configure_render(scene, engine: str, size=None, samples=None, pixels: str = "point"):
     r = scene.render
     assign(r, "engine", engine_id(engine))

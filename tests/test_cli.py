@@ -82,3 +82,13 @@ def test_import_list_and_choose_a_series(tmp_path):
     proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "mixed"), "--ct-series", "zzzz",
                        "--out", blend])
     assert proc.returncode == 1 and "matches 0 series" in proc.stderr
+    # --pixels area: each pixel the mean of 4x4 centres (the reference), written as .npy
+    point, area = str(tmp_path / "point.npy"), str(tmp_path / "area.npy")
+    for out, size, pixels in ((point, ("128", "96"), "point"), (area, ("32", "24"), "area")):
+        proc = run_python(["-m", "petct_fusion", "render", blend, "--out", out, "--engine", "reference",
+                           "--size", *size, "--pixels", pixels])
+        assert proc.returncode == 0, proc.stderr
+        assert json.loads(proc.stdout.strip().splitlines()[-1])["pixels"] == pixels
+    import numpy as np
+    fine = np.load(point)
+    np.testing.assert_allclose(np.load(area), fine.reshape(24, 4, 32, 4, 3).mean(axis=(1, 3)), atol=1e-5)

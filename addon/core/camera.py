@@ -9,6 +9,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+# A pixel's value: the ray through its centre, or the mean over its square (an engine that
+# takes point samples averages AREA_SUPERSAMPLE x AREA_SUPERSAMPLE centres of sub-pixels).
+PIXELS = ("point", "area")
+AREA_SUPERSAMPLE = 4
+
 
 @dataclass
 class CameraModel:
