@@ -103,7 +103,7 @@ def gaussian(values: np.ndarray, spacing_mm, sigma_mm: float) -> np.ndarray:
         if out.shape[axis] > 1:
             g, _ = gaussian_kernels(sigma_mm / float(spacing_mm[axis]))
             out = shift_sum(out, g, axis)
-    return out.astype(np.float64)
+    return out.copy() if np.shares_memory(out, values) else out   # never the caller's array
 
 
 DIFFUSION_SLAB_VOXELS = 1 << 21   # voxels per slab of an iteration (float64 work arrays of ~16 MB)

@@ -27,13 +27,8 @@ def srgb_encode(linear: np.ndarray) -> np.ndarray:
 def write_png(linear_rgb, path: str):
     """Encode linear RGB with the sRGB curve (Standard view) and write an 8-bit PNG,
     verified and renamed into place (safe_write)."""
-    import os
     from . import safe_write
     encoded = srgb_encode(np.asarray(linear_rgb, float)[..., :3])
     h, w = encoded.shape[:2]
     data = safe_write.png_bytes(np.round(encoded * 255.0).astype(np.uint8))
-    with safe_write.replacing(path, lambda p: safe_write.check_png(p, w, h), "image") as tmp:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+    safe_write.write_bytes(path, data, "image", lambda p: safe_write.check_png(p, w, h))

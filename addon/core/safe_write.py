@@ -158,15 +158,15 @@ def png_bytes(rgb8) -> bytes:
     Blender's image datablocks, whose creation or removal between two Cycles frames makes
     Cycles prepare the volume again (animate.render_frames keeps its data between frames)."""
     import zlib
+    import numpy as np
     h, w, _ = rgb8.shape
-    rows = bytearray()
-    for row in rgb8.astype("u1", copy=False).reshape(h, w * 3):
-        rows += b"\x00" + row.tobytes()              # filter type 0 per row
+    rows = np.zeros((h, 1 + 3 * w), np.uint8)        # each row: filter type 0, then its pixels
+    rows[:, 1:] = rgb8.reshape(h, 3 * w)
 
     def chunk(kind: bytes, body: bytes) -> bytes:
         return struct.pack(">I", len(body)) + kind + body + struct.pack(">I", zlib.crc32(kind + body) & 0xFFFFFFFF)
     return (PNG_SIGNATURE + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0))
-            + chunk(b"tEXt", PNG_MARK) + chunk(b"IDAT", zlib.compress(bytes(rows), 6)) + chunk(b"IEND", b""))
+            + chunk(b"tEXt", PNG_MARK) + chunk(b"IDAT", zlib.compress(rows.tobytes(), 6)) + chunk(b"IEND", b""))
 
 
 def is_own_png(path: str) -> bool:
