@@ -1,6 +1,6 @@
 """LH tracking on the GPU: core/lh.py's Heun tracks as a compute shader, one invocation
-per voxel of a slab, through Blender's `gpu` module (a real GPU, or llvmpipe's JIT-compiled
-threads where there is none).
+per boundary voxel of a slab (the seeds, compacted: inner voxels cost nothing), through
+Blender's `gpu` module (a real GPU, or llvmpipe's JIT-compiled threads where there is none).
 
 The shader is the numpy reference (lh.track) line for line in float32: the same packed
 field (gradient and value, trilinear by texelFetch so that no GPU's fixed-point filter
@@ -15,7 +15,8 @@ import numpy as np
 from .core import grid as grid_limits
 from .core.jobs import on_main_thread
 
-LOCAL_SIZE = (8, 8, 4)
+LOCAL_INVOCATIONS = 64      # a 1D work group over the seeds
+MAX_GROUPS_X = 65535        # the work group count OpenGL guarantees per dimension
 
 _TRACK_SOURCE = """
 /* Textures hold the numpy [i][j][k] arrays as they lie in memory (k fastest): texel (k, j, i). */
@@ -66,20 +67,17 @@ float track(vec3 seed, float dir) {
 }
 
 void main() {
-  ivec3 c = ivec3(gl_GlobalInvocationID.zyx);   /* invocations run along k, as the texels lie */
-  if (any(greaterThanEqual(c, coreShape))) return;
-  ivec3 src = c + ivec3(0, 0, coreOffset);
-  float v = fetch(src).w;
-  vec2 result = vec2(v);
-  if (texelFetch(boundary, c.zyx, 0).r > 0.5) {
-    float low = track(vec3(src), -1.0);
-    float high = track(vec3(src), 1.0);
-    result = vec2(min(low, high), max(low, high));
-  }
-  /* A 2D result (Blender 4.5 reads back one layer of a 3D texture): j in blocks of jBlock
-     columns of k, then rows by i. */
-  ivec2 texel = ivec2((c.y % jBlock) * coreShape.z + c.z, c.x * jRows + c.y / jBlock);
-  imageStore(flfh, texel, vec4(result, 0.0, 0.0));
+  /* One invocation per boundary voxel (the slab's seeds, compacted): no work for the inner
+     voxels, which keep their value. Invocations run in rows of rowInvocations. */
+  int n = int(gl_GlobalInvocationID.y) * rowInvocations + int(gl_GlobalInvocationID.x);
+  if (n >= seedCount) return;
+  ivec2 texel = ivec2(n % texelRow, n / texelRow);
+  vec2 seed = texelFetch(seeds, texel, 0).rg;   /* (i * ny + j, k): exact integers in float */
+  int row = int(seed.x);
+  ivec3 src = ivec3(row / shape.y, row % shape.y, int(seed.y) + coreOffset);
+  float low = track(vec3(src), -1.0);
+  float high = track(vec3(src), 1.0);
+  imageStore(flfh, texel, vec4(min(low, high), max(low, high), 0.0, 0.0));
 }
 """
 
@@ -91,19 +89,19 @@ def _track_shader():
     if _shader is None:
         import gpu
         info = gpu.types.GPUShaderCreateInfo()
-        info.local_group_size(*LOCAL_SIZE)
+        info.local_group_size(LOCAL_INVOCATIONS, 1, 1)
         info.sampler(0, "FLOAT_3D", "field")
-        info.sampler(1, "FLOAT_3D", "boundary")
+        info.sampler(1, "FLOAT_2D", "seeds")
         info.image(0, "RG32F", "FLOAT_2D", "flfh", qualifiers={"WRITE"})
         info.push_constant("VEC3", "spacing")
         info.push_constant("FLOAT", "epsilon")
         info.push_constant("FLOAT", "stepMm")
         info.push_constant("INT", "maxSteps")
         info.push_constant("IVEC3", "shape")
-        info.push_constant("IVEC3", "coreShape")
         info.push_constant("INT", "coreOffset")
-        info.push_constant("INT", "jBlock")
-        info.push_constant("INT", "jRows")
+        info.push_constant("INT", "seedCount")
+        info.push_constant("INT", "texelRow")
+        info.push_constant("INT", "rowInvocations")
         info.compute_source(_TRACK_SOURCE)
         _shader = gpu.shader.create_from_info(info)
     return _shader
@@ -119,77 +117,110 @@ def available() -> str | None:
     return None
 
 
-def _upload(array: np.ndarray, fmt: str):
+def _upload(array: np.ndarray, fmt: str, buffers=None):
     """A 3D texture of an [i, j, k(, c)] array as it lies in memory: texel (k, j, i), so
-    no transposed copy (the shader swaps the coordinates)."""
+    no transposed copy (the shader swaps the coordinates). An array that lies at the start
+    of one of `buffers` (FieldBuffers) is handed over as it is; any other is copied once."""
     import gpu
     nx, ny, nz = array.shape[:3]
-    flat = np.ascontiguousarray(array, dtype=np.float32).reshape(-1)
-    return gpu.types.GPUTexture((nz, ny, nx), format=fmt, data=gpu.types.Buffer("FLOAT", flat.size, flat))
+    buffer = buffers.owner(array) if buffers is not None else None
+    if buffer is None:
+        flat = np.ascontiguousarray(array, dtype=np.float32).reshape(-1)
+        buffer = gpu.types.Buffer("FLOAT", flat.size, flat)
+    return gpu.types.GPUTexture((nz, ny, nx), format=fmt, data=buffer)
 
 
-def _result_layout(shape) -> tuple[int, int]:
-    """(jBlock, jRows) of the 2D result texture for a core slab of `shape`: width
-    jBlock * nz, height nx * jRows, within the 2D texture limit."""
+def _texel_rows(count: int) -> tuple[int, int]:
+    """(texels per row, rows) of a 2D texture holding `count` texels within the limit."""
     import gpu
-    nx, ny, nz = shape
-    j_block = max(1, min(ny, gpu.capabilities.max_texture_size_get() // max(nz, 1)))
-    return j_block, -(-ny // j_block)
+    width = max(1, min(count, gpu.capabilities.max_texture_size_get()))
+    return width, -(-count // width)
 
 
-def _read_result(texture, shape, j_block, j_rows) -> np.ndarray:
-    """The 2D result texture as an (nx, ny, nz, 2) array."""
-    from .preview import buffer_array
-    nx, ny, nz = shape
-    texels = buffer_array(texture.read()).reshape(nx, j_rows * j_block, nz, 2)
-    return texels[:, :ny]
+class FieldBuffers:
+    """The LH field windows' memory as gpu.types.Buffer objects (numpy views of them), so a
+    window goes to its texture without a copy of a few hundred MB per slab. The views keep
+    their Buffer alive (numpy's base), and nothing else does."""
+
+    @staticmethod
+    def allocate(n: int) -> np.ndarray:
+        import gpu
+        from .preview import buffer_array
+        return buffer_array(gpu.types.Buffer("FLOAT", n)).reshape(-1)
+
+    @staticmethod
+    def owner(array: np.ndarray):
+        """The Buffer whose memory `array` (C-contiguous float32) begins, else None."""
+        import gpu
+        if array.dtype != np.float32 or not array.flags.c_contiguous:
+            return None
+        base, start = array, array.ctypes.data
+        while isinstance(base, np.ndarray) and base.base is not None:
+            base = base.base
+            exporter = base.obj if isinstance(base, memoryview) else base   # numpy's view of a Buffer
+            if isinstance(exporter, gpu.types.Buffer):
+                root = np.asarray(exporter)
+                fits = root.ctypes.data == start and array.size <= root.size
+                return exporter if fits else None
+        return None
 
 
 class GPUTracker:
     """lh.classify's tracker on the GPU (the same call as lh.NumpyTracker)."""
     device = "gpu"
 
-    def fits(self, field_shape, core_shape) -> bool:
-        """Whether the slab's field fits a 3D texture and its result the 2D texture limit."""
+    allocate_field = staticmethod(FieldBuffers.allocate)   # lh._FieldWindow's memory
+
+    def fits(self, field_shape, seed_count: int) -> bool:
+        """Whether the slab's field fits a 3D texture and its seeds the 2D texture limit."""
         import gpu
-        _, j_rows = _result_layout(core_shape)
-        return (max(field_shape) <= grid_limits.MAX_3D_TEXELS
-                and core_shape[0] * j_rows <= gpu.capabilities.max_texture_size_get())
+        _, rows = _texel_rows(max(seed_count, 1))
+        return max(field_shape) <= grid_limits.MAX_3D_TEXELS and rows <= gpu.capabilities.max_texture_size_get()
 
-    def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None):
-        if not self.fits(field.shape[:3], boundary.shape):   # beyond the texture limits: the reference
-            from .core.lh import NumpyTracker
-            return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress)
-        if not boundary.any():
-            values = field[:, :, z0:z0 + boundary.shape[2], 3]
-            return values.copy(), values.copy()
-        return on_main_thread(lambda: self._track(field, boundary, z0, spacing_mm, epsilon, settings))
+    def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None, out=None):
+        from .core.lh import NumpyTracker, slab_results
+        seeds = np.flatnonzero(boundary)
+        if not self.fits(field.shape[:3], len(seeds)):   # beyond the texture limits: the reference
+            return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress, out)
+        fl, fh = slab_results(field, boundary.shape, z0, out)
+        if len(seeds):
+            low, high = on_main_thread(lambda: self._track(field, boundary.shape, seeds, z0, spacing_mm,
+                                                           epsilon, settings))
+            fl.reshape(-1)[seeds], fh.reshape(-1)[seeds] = low, high
+        return fl, fh
 
-    def _track(self, field, boundary, z0, spacing_mm, epsilon, settings):
+    def _track(self, field, core_shape, seeds, z0, spacing_mm, epsilon, settings):
+        """FL and FH of the seeds (flat indices into the core slab), tracked on the GPU."""
         import gpu
         shader = _track_shader()
-        field_tex = _upload(field, "RGBA32F")
-        boundary_tex = _upload(boundary.astype(np.float32), "R8")
-        j_block, j_rows = _result_layout(boundary.shape)
-        nx, _, nz = boundary.shape
-        out = gpu.types.GPUTexture((j_block * nz, nx * j_rows), format="RG32F")
+        field_tex = _upload(field, "RGBA32F", FieldBuffers)
+        width, rows = _texel_rows(len(seeds))
+        ny, nz = core_shape[1], core_shape[2]
+        seed_texels = np.zeros((rows * width, 2), np.float32)
+        seed_texels[:len(seeds), 0] = seeds // nz          # i * ny + j
+        seed_texels[:len(seeds), 1] = seeds % nz
+        seed_tex = gpu.types.GPUTexture((width, rows), format="RG32F",
+                                        data=gpu.types.Buffer("FLOAT", seed_texels.size, seed_texels.reshape(-1)))
+        out = gpu.types.GPUTexture((width, rows), format="RG32F")
         shader.bind()
         shader.uniform_sampler("field", field_tex)
-        shader.uniform_sampler("boundary", boundary_tex)
+        shader.uniform_sampler("seeds", seed_tex)
         shader.image("flfh", out)
         shader.uniform_float("spacing", [float(s) for s in spacing_mm])
         shader.uniform_float("epsilon", float(epsilon))
         shader.uniform_float("stepMm", float(settings.step_mm))
         shader.uniform_int("maxSteps", int(settings.max_steps))
         shader.uniform_int("shape", [int(n) for n in field.shape[:3]])
-        shader.uniform_int("coreShape", [int(n) for n in boundary.shape])
         shader.uniform_int("coreOffset", int(z0))
-        shader.uniform_int("jBlock", j_block)
-        shader.uniform_int("jRows", j_rows)
-        groups = [-(-int(n) // g) for n, g in zip(boundary.shape[::-1], LOCAL_SIZE)]
-        gpu.compute.dispatch(shader, *groups)
-        result = _read_result(out, boundary.shape, j_block, j_rows)
-        return np.ascontiguousarray(result[..., 0]), np.ascontiguousarray(result[..., 1])
+        shader.uniform_int("seedCount", len(seeds))
+        shader.uniform_int("texelRow", width)
+        groups = -(-len(seeds) // LOCAL_INVOCATIONS)
+        groups_x = min(groups, MAX_GROUPS_X)
+        shader.uniform_int("rowInvocations", groups_x * LOCAL_INVOCATIONS)
+        gpu.compute.dispatch(shader, groups_x, -(-groups // groups_x), 1)
+        from .preview import buffer_array
+        result = buffer_array(out.read()).reshape(-1, 2)[:len(seeds)]
+        return result[:, 0], result[:, 1]
 
 
 def tracker(device: str = "auto"):

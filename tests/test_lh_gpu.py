@@ -89,3 +89,35 @@ def test_cli_classifies_on_either_device_alike(blender, tmp_path_factory, tmp_pa
         assert (d > 1.0).mean() < 1e-3 and np.quantile(d, 0.999) < 0.05
     proc = run_python(["-m", "petct_fusion", "classify", blend, "--device", "tpu"])
     assert proc.returncode != 0 and "--device" in proc.stderr
+
+
+def test_gpu_seed_layout_and_dispatch_rows_do_not_change_the_result(gpu_tracker, monkeypatch):
+    """The seeds are compacted into rows of a 2D texture and dispatched in rows of work
+    groups; narrow rows and few groups per row (as a large slab meets the limits) give the
+    same FL/FH to the bit."""
+    from petct_fusion.addon import lh_gpu
+    grid, _, _ = phantom.nested_spheres(n=32, noise=5.0, seed=3)
+    wide = lh.classify(grid, tracker=gpu_tracker)
+    monkeypatch.setattr(lh_gpu, "MAX_GROUPS_X", 3)
+    monkeypatch.setattr(lh_gpu, "_texel_rows", lambda count: (7, -(-count // 7)))
+    narrow = lh.classify(grid, tracker=gpu_tracker)
+    assert wide.boundary.sum() > 3 * 64   # more seeds than three groups hold: several rows
+    np.testing.assert_array_equal(narrow.fl, wide.fl)
+    np.testing.assert_array_equal(narrow.fh, wide.fh)
+
+
+def test_gpu_field_windows_go_to_the_texture_without_a_copy(gpu_tracker, monkeypatch):
+    """The field windows live in gpu.types.Buffer memory (lh_gpu.FieldBuffers): each slab's
+    texture is made from the window itself, not from a copy of it."""
+    from petct_fusion.addon import lh_gpu
+    handed_over = []
+    upload = lh_gpu._upload
+
+    def recording_upload(array, fmt, buffers=None):
+        handed_over.append(buffers is not None and buffers.owner(array) is not None)
+        return upload(array, fmt, buffers)
+    monkeypatch.setattr(lh_gpu, "_upload", recording_upload)
+    grid = phantom.torso_phantom((48, 40, 60), spacing_mm=(8.0, 8.0, 1.0), noise_hu=10.0)
+    lh.classify(grid, tracker=gpu_tracker, slab_voxels=48 * 40 * 8)
+    assert len(handed_over) >= 2 and all(handed_over)   # both alternating windows
+    assert lh_gpu.FieldBuffers.owner(np.zeros((4, 4), np.float32)) is None

@@ -15,14 +15,21 @@ class Workspace:
     def __init__(self):
         self._flat = {}
 
-    def array(self, name: str, shape) -> np.ndarray:
+    def array(self, name: str, shape, allocate=None) -> np.ndarray:
         """A contiguous float32 array of `shape` (contents undefined) backed by the buffer
-        `name`, which grows when needed and is reused otherwise."""
+        `name`, which grows when needed and is reused otherwise. `allocate(n)` gives the
+        buffer's flat float32 memory where it must come from elsewhere (the GPU tracker's
+        upload buffers)."""
         n = int(np.prod(shape))
         flat = self._flat.get(name)
         if flat is None or flat.size < n:
-            flat = self._flat[name] = np.empty(n, np.float32)
+            self._flat.pop(name, None)   # the old buffer goes before the new one is made
+            flat = self._flat[name] = (allocate or _plain_float32)(n)
         return flat[:n].reshape(shape)
+
+
+def _plain_float32(n: int) -> np.ndarray:
+    return np.empty(n, np.float32)
 
 
 def _scratch(ws, name, shape):
@@ -84,23 +91,32 @@ def gradient_mm(values: np.ndarray, spacing_mm, sigma_mm: float = 1.0, ws: Works
     separable passes per component through two work volumes (from `ws` when given; the
     result is then one of its volumes too, valid until the next call)."""
     v = np.asarray(values, dtype=np.float32)
-    spacing = np.asarray(spacing_mm, float)
-    kernels = [gaussian_kernels(sigma_mm / spacing[axis] if v.shape[axis] > 1 else 0.0) for axis in range(3)]
     grads = _scratch(ws, "gradient", (3,) + v.shape)
+    for axis in range(3):
+        gradient_component_mm(v, spacing_mm, sigma_mm, axis, grads[axis], ws)
+    return grads
+
+
+def gradient_component_mm(values: np.ndarray, spacing_mm, sigma_mm: float, axis: int, out: np.ndarray,
+                          ws: Workspace | None = None) -> np.ndarray:
+    """One component of gradient_mm, into `out` (the components are independent: threads
+    with a Workspace each may compute them side by side)."""
+    v = np.asarray(values, dtype=np.float32)
+    if v.shape[axis] == 1:
+        out.fill(0.0)
+        return out  # no extent along this axis: no derivative
+    spacing = np.asarray(spacing_mm, float)
+    kernels = [gaussian_kernels(sigma_mm / spacing[a] if v.shape[a] > 1 else 0.0) for a in range(3)]
     work = [_scratch(ws, f"work{n}", v.shape) for n in range(2)]
     scratch = _scratch(ws, "scratch", v.shape)
-    for axis in range(3):
-        if v.shape[axis] == 1:
-            grads[axis].fill(0.0)
-            continue  # no extent along this axis: no derivative
-        passes = [(other, kernels[other][1] if other == axis else kernels[other][0])
-                  for other in range(3) if v.shape[other] > 1 or other == axis]
-        src = v
-        for n, (other, kernel) in enumerate(passes):
-            dst = grads[axis] if n == len(passes) - 1 else work[n % 2]
-            src = shift_sum(src, kernel, other, out=dst, scratch=scratch)
-        grads[axis] /= np.float32(spacing[axis])
-    return grads
+    passes = [(other, kernels[other][1] if other == axis else kernels[other][0])
+              for other in range(3) if v.shape[other] > 1 or other == axis]
+    src = v
+    for n, (other, kernel) in enumerate(passes):
+        dst = out if n == len(passes) - 1 else work[n % 2]
+        src = shift_sum(src, kernel, other, out=dst, scratch=scratch)
+    out /= np.float32(spacing[axis])
+    return out
 
 
 def box_mean(values: np.ndarray, radius: int, ws: Workspace | None = None) -> np.ndarray:

@@ -21,12 +21,13 @@ alone (the extension bundles no scipy):
 """
 from __future__ import annotations
 
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .filters import Workspace, estimate_noise_sd, gaussian_kernels, gradient_mm, region_deviation
+from .filters import Workspace, estimate_noise_sd, gaussian_kernels, gradient_component_mm, region_deviation
 from .grid import Grid
 from .transfer import LHRegionTF
 
@@ -174,7 +175,7 @@ def region_noise_threshold(noise: float, radius: int) -> float:
     return float(mean + 4 * np.sqrt(1 - 2 / np.pi) / np.sqrt(n) * noise)
 
 
-SLAB_VOXELS = 1 << 24   # voxels per slab: a 512x512 CT goes 64 slices at a time
+SLAB_VOXELS = 1 << 23   # voxels per slab: a 512x512 CT goes 32 slices at a time
 
 
 def classify(grid: Grid, settings: LHSettings | None = None, progress=None, tracker=None,
@@ -195,23 +196,29 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
     plan = SlabPlan.make(values.shape, spacing, s, slab_voxels)
     fh = np.empty_like(values)
     boundary = np.zeros(values.shape, bool)
-    window = _FieldWindow(values, spacing, s.sigma_mm)
+    window = _FieldWindow(values, spacing, s.sigma_mm, getattr(tracker, "allocate_field", None))
     eps = s.track.epsilon if s.track.epsilon is not None else thresholds["gradient"]
     pending = None                                 # the previous slab's FL, written once no slab reads it
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        prepared = pool.submit(_prepare, window, plan, 0, s, cut, floor)
-        for n in range(plan.count):
-            field, core_boundary, (a, b), (lo, hi) = prepared.result()
-            if pending is not None:
-                values[:, :, pending[0]:pending[1]] = pending[2]
-            if n + 1 < plan.count:            # the next slab's filters run while this one tracks
-                prepared = pool.submit(_prepare, window, plan, n + 1, s, cut, floor)
-            boundary[:, :, a:b] = core_boundary
-            fl_core, fh_core = tracker(field, core_boundary, a - lo, spacing, eps, s.track,
-                                       lambda f, n=n: report((n + f) / plan.count))
-            fh[:, :, a:b] = fh_core
-            pending = (a, b, fl_core)
-            report((n + 1) / plan.count)
+    results = Workspace()                          # one slab's FL and FH, reused (written out before the next)
+    try:
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            prepared = pool.submit(_prepare, window, plan, 0, s, cut, floor)
+            for n in range(plan.count):
+                field, core_boundary, (a, b), (lo, hi) = prepared.result()
+                if pending is not None:
+                    values[:, :, pending[0]:pending[1]] = pending[2]
+                if n + 1 < plan.count:            # the next slab's filters run while this one tracks
+                    prepared = pool.submit(_prepare, window, plan, n + 1, s, cut, floor)
+                boundary[:, :, a:b] = core_boundary
+                core_shape = core_boundary.shape
+                fl_core, fh_core = tracker(field, core_boundary, a - lo, spacing, eps, s.track,
+                                           lambda f, n=n: report((n + f) / plan.count),
+                                           out=(results.array("fl", core_shape), results.array("fh", core_shape)))
+                fh[:, :, a:b] = fh_core
+                pending = (a, b, fl_core)
+                report((n + 1) / plan.count)
+    finally:
+        window.close()
     values[:, :, pending[0]:pending[1]] = pending[2]
     return LHResult(values, fh, boundary, s, thresholds, tracker.device)
 
@@ -238,39 +245,68 @@ class SlabPlan:
         return max(a - self.reach, 0), min(b + self.reach, nz)
 
 
+FILTER_THREADS = 2   # numpy releases the GIL in its loops: a slab's filters run side by side
+
+
 class _FieldWindow:
     """The packed field (gradient and value) of a moving range of slices. Each slice's
     gradient is computed once, from its values and the kernel's reach beyond them (the
     result is the same as over the whole volume: edges are replicated at the volume's ends
     only). Windows alternate between two reused buffers, so the one a tracker still reads
-    is never overwritten by the next."""
+    is never overwritten by the next. The filters of a slab (the three gradient components,
+    the inner/boundary criterion) run on FILTER_THREADS threads, each with its own
+    work volumes."""
 
-    def __init__(self, values, spacing_mm, sigma_mm):
+    def __init__(self, values, spacing_mm, sigma_mm, allocate=None):
         self.values, self.spacing, self.sigma = values, spacing_mm, sigma_mm
+        self.allocate = allocate       # where the windows' memory comes from (the tracker's choice)
         nz = values.shape[2]
         self.kernel_reach = max(1, int(np.ceil(3 * sigma_mm / spacing_mm[2]))) if nz > 1 else 0
         self.lo = self.hi = 0
         self.ws = Workspace()
         self.turn = 0
         self.field = None
+        self.pool = ThreadPoolExecutor(max_workers=FILTER_THREADS)
+        self._local = threading.local()
 
-    def get(self, lo: int, hi: int) -> np.ndarray:
-        """The field of slices [lo, hi); windows only move up (lo and hi never decrease)."""
+    def close(self):
+        self.pool.shutdown()
+
+    def thread_workspace(self) -> Workspace:
+        """The calling thread's own work volumes."""
+        ws = getattr(self._local, "ws", None)
+        if ws is None:
+            ws = self._local.ws = Workspace()
+        return ws
+
+    def get(self, lo: int, hi: int, also=()) -> np.ndarray:
+        """The field of slices [lo, hi); windows only move up (lo and hi never decrease).
+        `also`: more work (callables) for the filter threads while they fill the window."""
         nx, ny, nz = self.values.shape
         self.turn ^= 1
-        field = self.ws.array(f"field{self.turn}", (nx, ny, hi - lo, 4))
+        field = self.ws.array(f"field{self.turn}", (nx, ny, hi - lo, 4), self.allocate)
         start = max(lo, self.hi)
+        tasks = list(also)
         if self.field is not None and lo < self.hi:   # the slices both windows hold
-            field[:, :, :start - lo] = self.field[:, :, lo - self.lo:start - self.lo]
+            previous, offset = self.field, lo - self.lo
+
+            def copy_overlap():
+                field[:, :, :start - lo] = previous[:, :, offset:offset + start - lo]
+            tasks.append(copy_overlap)
         if start < hi:
             a, b = max(start - self.kernel_reach, 0), min(hi + self.kernel_reach, nz)
             chunk = self.ws.array("chunk", (nx, ny, b - a))
             chunk[...] = self.values[:, :, a:b]
-            grad = gradient_mm(chunk, self.spacing, self.sigma, self.ws)
             new = field[:, :, start - lo:]
-            for axis in range(3):
-                new[..., axis] = grad[axis][:, :, start - a:hi - a]
             new[..., 3] = chunk[:, :, start - a:hi - a]
+
+            def component(axis):
+                ws = self.thread_workspace()
+                g = gradient_component_mm(chunk, self.spacing, self.sigma, axis, ws.array("component", chunk.shape), ws)
+                new[..., axis] = g[:, :, start - a:hi - a]
+            tasks[:0] = [lambda axis=axis: component(axis) for axis in range(3)]
+        for done in [self.pool.submit(task) for task in tasks]:
+            done.result()
         self.field, self.lo, self.hi = field, lo, hi
         return field
 
@@ -280,17 +316,33 @@ def _prepare(window: _FieldWindow, plan: SlabPlan, n: int, s: LHSettings, cut: f
     nz = window.values.shape[2]
     a, b = plan.bounds[n]
     lo, hi = plan.window(n, nz)
-    field = window.get(lo, hi)
-    core = field[:, :, a - lo:b - lo]
-    mag = np.sqrt((core[..., :3] ** 2).sum(axis=-1))
-    if s.method == "gradient":
-        boundary = mag > cut
-    else:
+    region = {}
+    if s.method == "region":
         r0, r1 = max(a - s.radius, 0), min(b + s.radius, nz)
-        _, dev = region_deviation(window.values[:, :, r0:r1], s.radius, window.ws)
-        boundary = dev[:, :, a - r0:b - r0] > cut
+
+        def criterion():
+            ws = window.thread_workspace()
+            _, dev = region_deviation(window.values[:, :, r0:r1], s.radius, ws)
+            region["boundary"] = dev[:, :, a - r0:b - r0] > cut
+        field = window.get(lo, hi, also=[criterion])
+    else:
+        field = window.get(lo, hi)
+    mag = _magnitude(field[:, :, a - lo:b - lo], window.ws)
+    boundary = region["boundary"] if s.method == "region" else mag > cut
     boundary &= mag > floor   # a plateau has no direction to track along
     return field, boundary, (a, b), (lo, hi)
+
+
+def _magnitude(field: np.ndarray, ws: Workspace) -> np.ndarray:
+    """|gradient| of a packed field, in a work volume: the sum x^2 + y^2 + z^2 in that
+    order, as numpy's sum over the channel axis gives it, without its 3-channel temporary."""
+    mag = ws.array("magnitude", field.shape[:3])
+    tmp = ws.array("magnitude_term", field.shape[:3])
+    np.multiply(field[..., 0], field[..., 0], out=mag)
+    for axis in (1, 2):
+        np.multiply(field[..., axis], field[..., axis], out=tmp)
+        mag += tmp
+    return np.sqrt(mag, out=mag)
 
 
 def _thresholds(values: np.ndarray, spacing, s: LHSettings):
@@ -305,7 +357,8 @@ def _thresholds(values: np.ndarray, spacing, s: LHSettings):
                     0.002 * value_range / max(s.sigma_mm, 1e-6))
     thresholds = {"gradient": float(g_thr), "noise": noise}
     # Float round-off on a plateau is not a boundary: thresholds never go below this.
-    floor = 1e-5 * max(float(np.abs(values).max()) if values.size else 0.0, 1.0)
+    largest = max(float(values.max()), -float(values.min())) if values.size else 0.0   # no |values| copy
+    floor = 1e-5 * max(largest, 1.0)
     if s.method == "gradient":
         return thresholds, max(g_thr, floor), floor
     r = s.r if s.r is not None else max(region_noise_threshold(noise, s.radius), 0.01 * value_range)
@@ -313,16 +366,27 @@ def _thresholds(values: np.ndarray, spacing, s: LHSettings):
     return thresholds, max(r, floor), floor
 
 
+def slab_results(field, core_shape, z0: int, out=None):
+    """FL and FH arrays for one slab, holding the voxels' own values (what inner voxels
+    keep): `out` when given (reused memory), else new arrays."""
+    values = field[:, :, z0:z0 + core_shape[2], 3]
+    if out is None:
+        return values.copy(), values.copy()
+    for array in out:
+        np.copyto(array, values)
+    return out
+
+
 class NumpyTracker:
     """The reference tracker: track() over one slab's boundary voxels, in numpy."""
     device = "cpu"
 
     def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings: TrackSettings,
-                 progress=None):
+                 progress=None, out=None):
         """FL and FH of the slab's voxels (`boundary`: the slab's own slices, which begin at
-        slice z0 of `field`); inner voxels keep their value."""
-        values = field[:, :, z0:z0 + boundary.shape[2], 3]
-        fl, fh = values.copy(), values.copy()
+        slice z0 of `field`); inner voxels keep their value. `out`: two float32 arrays of
+        the slab's shape to write them into (else new ones)."""
+        fl, fh = slab_results(field, boundary.shape, z0, out)
         seeds = np.argwhere(boundary).astype(np.float64)
         if len(seeds):
             seeds_in_field = seeds + np.array([0.0, 0.0, z0])
@@ -361,7 +425,10 @@ class LHHistogram:
     depth_edges_mm: np.ndarray       # groups + 1
 
 
-CHUNK = 1 << 22        # voxels binned at a time: histograms of any volume in bounded memory
+# Voxels binned or counted at a time: histograms of any volume in bounded memory. Their
+# float64 work arrays (16 MiB) stay below glibc's largest mmap threshold (32 MiB), so they
+# are reused from the heap instead of mapped afresh, a page fault per 4 KiB, every chunk.
+CHUNK = 1 << 21
 QUANTILE_SAMPLES = 1 << 22
 
 
@@ -530,9 +597,9 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         nxt = d_peaks[n + 1] if n + 1 < len(d_peaks) else None
         a = centres[i] - (centres[i] - centres[prev]) / 2 if prev is not None else lo
         b = centres[i] + (centres[nxt] - centres[i]) / 2 if nxt is not None else hi
-        sel = (fl == fh) & (fl >= a) & (fl <= b)
+        voxels = _count(lambda c: (fl[c] == fh[c]) & (fl[c] >= a) & (fl[c] <= b), fl.size)
         opacity = 0.0 if n == 0 else MATERIAL_OPACITY   # the lowest (air, background) always clear
-        regions.append(Region.span("material", (a, b), (a, b), _PALETTE[len(regions) % 8], opacity, int(sel.sum())))
+        regions.append(Region.span("material", (a, b), (a, b), _PALETTE[len(regions) % 8], opacity, voxels))
     # Boundaries: off-diagonal peaks (FH > FL).
     off = np.where(diag_band | (np.subtract.outer(np.arange(bins), np.arange(bins)) > 0), 0.0, smooth)
     peaks = _peaks(off, min_fraction)
@@ -549,10 +616,18 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         w = 3
         a0, a1 = edges[max(i - w, 0)], edges[min(i + w + 1, bins)]
         b0, b1 = edges[max(j - w, 0)], edges[min(j + w + 1, bins)]
-        sel = result.boundary.ravel() & (fl >= a0) & (fl <= a1) & (fh >= b0) & (fh <= b1)
+        boundary = result.boundary.ravel()
+        voxels = _count(lambda c: boundary[c] & (fl[c] >= a0) & (fl[c] <= a1) & (fh[c] >= b0) & (fh[c] <= b1),
+                        fl.size)
         regions.append(Region.span("boundary", (float(a0), float(a1)), (float(b0), float(b1)),
-                              _PALETTE[len(regions) % 8], BOUNDARY_OPACITY, int(sel.sum())))
+                              _PALETTE[len(regions) % 8], BOUNDARY_OPACITY, voxels))
     return [_pad_ends(r, lo, hi, (hi - lo) / bins) for r in regions]
+
+
+def _count(selected, size: int) -> int:
+    """How many voxels `selected(chunk slice)` marks, CHUNK voxels at a time (no boolean
+    volumes the size of the study)."""
+    return sum(int(np.count_nonzero(selected(slice(start, start + CHUNK)))) for start in range(0, size, CHUNK))
 
 
 def _pad_ends(region: Region, lo: float, hi: float, pad: float) -> Region:
