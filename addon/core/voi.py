@@ -105,9 +105,10 @@ def suv_peak(suv: np.ndarray, voi: np.ndarray, pet: Grid) -> tuple[float, np.nda
     inside[dst] = 1.0
     kernel = np.zeros(shape)
     kernel[tuple((-offsets % shape).T)] = weights     # correlation: the kernel mirrored
-    k_hat = np.fft.rfftn(kernel, shape)
-    total = np.fft.irfftn(np.fft.rfftn(values, shape) * k_hat, shape)
-    weight_in = np.fft.irfftn(np.fft.rfftn(inside, shape) * k_hat, shape)
+    axes = tuple(range(len(shape)))   # numpy 2 asks for the axes where the shape is given
+    k_hat = np.fft.rfftn(kernel, shape, axes)
+    total = np.fft.irfftn(np.fft.rfftn(values, shape, axes) * k_hat, shape, axes)
+    weight_in = np.fft.irfftn(np.fft.rfftn(inside, shape, axes) * k_hat, shape, axes)
     local = centres - lo
     means = total[tuple(local.T)] / weight_in[tuple(local.T)]
     best = int(np.argmax(means))
