@@ -117,13 +117,13 @@ def available() -> str | None:
     return None
 
 
-def _upload(array: np.ndarray, fmt: str, buffers=None):
+def _upload(array: np.ndarray, fmt: str):
     """A 3D texture of an [i, j, k(, c)] array as it lies in memory: texel (k, j, i), so
-    no transposed copy (the shader swaps the coordinates). An array that lies at the start
-    of one of `buffers` (FieldBuffers) is handed over as it is; any other is copied once."""
+    no transposed copy (the shader swaps the coordinates). An array that begins a Buffer of
+    FieldBuffers is handed over as it is; any other is copied once."""
     import gpu
     nx, ny, nz = array.shape[:3]
-    buffer = buffers.owner(array) if buffers is not None else None
+    buffer = FieldBuffers.owner(array)
     if buffer is None:
         flat = np.ascontiguousarray(array, dtype=np.float32).reshape(-1)
         buffer = gpu.types.Buffer("FLOAT", flat.size, flat)
@@ -193,7 +193,7 @@ class GPUTracker:
         """FL and FH of the seeds (flat indices into the core slab), tracked on the GPU."""
         import gpu
         shader = _track_shader()
-        field_tex = _upload(field, "RGBA32F", FieldBuffers)
+        field_tex = _upload(field, "RGBA32F")
         width, rows = _texel_rows(len(seeds))
         ny, nz = core_shape[1], core_shape[2]
         seed_texels = np.zeros((rows * width, 2), np.float32)

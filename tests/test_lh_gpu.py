@@ -113,9 +113,9 @@ def test_gpu_field_windows_go_to_the_texture_without_a_copy(gpu_tracker, monkeyp
     handed_over = []
     upload = lh_gpu._upload
 
-    def recording_upload(array, fmt, buffers=None):
-        handed_over.append(buffers is not None and buffers.owner(array) is not None)
-        return upload(array, fmt, buffers)
+    def recording_upload(array, fmt):
+        handed_over.append(lh_gpu.FieldBuffers.owner(array) is not None)
+        return upload(array, fmt)
     monkeypatch.setattr(lh_gpu, "_upload", recording_upload)
     grid = phantom.torso_phantom((48, 40, 60), spacing_mm=(8.0, 8.0, 1.0), noise_hu=10.0)
     lh.classify(grid, tracker=gpu_tracker, slab_voxels=48 * 40 * 8)

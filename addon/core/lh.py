@@ -349,7 +349,8 @@ def _thresholds(values: np.ndarray, spacing, s: LHSettings):
     """The criterion's threshold (`cut`), the round-off floor and the record of both.
     Defaults: just above what noise alone gives, and a small fraction of the value range so
     that a noise-free volume still has inner voxels."""
-    value_range = float(values.max() - values.min()) if values.size else 0.0
+    lo, hi = (values.min(), values.max()) if values.size else (np.float32(0), np.float32(0))
+    value_range = float(hi - lo)
     noise = estimate_noise_sd(values)
     g_thr = s.gradient_threshold
     if g_thr is None:
@@ -357,8 +358,7 @@ def _thresholds(values: np.ndarray, spacing, s: LHSettings):
                     0.002 * value_range / max(s.sigma_mm, 1e-6))
     thresholds = {"gradient": float(g_thr), "noise": noise}
     # Float round-off on a plateau is not a boundary: thresholds never go below this.
-    largest = max(float(values.max()), -float(values.min())) if values.size else 0.0   # no |values| copy
-    floor = 1e-5 * max(largest, 1.0)
+    floor = 1e-5 * max(float(hi), -float(lo), 1.0)   # the largest |value|, without a |values| copy
     if s.method == "gradient":
         return thresholds, max(g_thr, floor), floor
     r = s.r if s.r is not None else max(region_noise_threshold(noise, s.radius), 0.01 * value_range)
