@@ -49,6 +49,34 @@ def test_raw_reads_equal_pydicom_and_take_the_fast_path(series, monkeypatch):
     assert len(calls) == 1          # only the first slice, to check the raw read against pydicom
 
 
+@pytest.mark.parametrize("block_slices, threads", [(1, 1), (3, 2), (4, 3), (1000, 2)])
+def test_blocks_transposed_on_worker_threads_fill_every_slice(series, monkeypatch, block_slices, threads):
+    # Blocks of one slice, a block count that leaves a short last block, more workers than
+    # a small block has rows to share, and one block larger than the series.
+    monkeypatch.setattr(dicom_read, "BLOCK_SLICES", block_slices)
+    monkeypatch.setattr(dicom_read, "TRANSPOSE_THREADS", threads)
+    assert np.array_equal(_load(series).values, _pydicom_volume(series).astype(np.float32))
+
+
+def test_a_cancelled_import_waits_for_its_workers_and_keeps_nothing(series, monkeypatch):
+    monkeypatch.setattr(dicom_read, "BLOCK_SLICES", 2)
+    found, _ = dicom_read.scan_folder(series)
+    steps = dicom_read.load_series_steps(found[0])
+    for _ in range(5):
+        next(steps)
+    steps.close()                      # the caller stops iterating: cancelled
+    import threading
+    assert not [t for t in threading.enumerate() if t.name.startswith("petct-slices")]
+
+
+def test_a_failed_transposition_fails_the_import(series, monkeypatch):
+    def broken(dest, source):
+        raise MemoryError("no room")
+    monkeypatch.setattr(dicom_read, "transpose_into", broken)
+    with pytest.raises(MemoryError):
+        _load(series)
+
+
 @pytest.mark.parametrize("case", ["bits_stored_12", "trailing_padding", "implicit_vr", "rle_compressed"])
 def test_other_encodings_read_as_pydicom_reads_them(series, tmp_path, case, monkeypatch):
     import shutil
@@ -92,9 +120,9 @@ def test_the_volume_is_allocated_without_huge_page_advice_and_the_advice_restore
         multiarray._set_madvise_hugepage(before)
 
 
-def test_the_tiled_transposition_is_a_transposition():
+def test_the_plane_by_plane_transposition_is_a_transposition():
     rng = np.random.default_rng(1)
-    block = rng.random((7, 45, 70)).astype(np.float32)        # not multiples of the tile
+    block = rng.random((7, 45, 70)).astype(np.float32)
     dest = np.zeros((70, 45, 7), np.float32)
     grid_mod.transpose_into(dest, block)
     assert np.array_equal(dest, block.transpose(2, 1, 0))

@@ -378,7 +378,61 @@ class _FrameReader:
         return px
 
 
-BLOCK_SLICES = 32
+BLOCK_SLICES = 64
+TRANSPOSE_THREADS = 2
+
+
+class _SliceBlocks:
+    """Where decoded slices wait to go into the volume: blocks of BLOCK_SLICES planes, each
+    transposed into the volume at once (its slice index runs fastest, so one plane alone
+    would scatter single floats over all of it: three times the cost of the whole read of a
+    512x512x300 CT). A full block is transposed by TRANSPOSE_THREADS workers, half of its
+    rows each, while the next is read (numpy's copies release the GIL). Measured here for
+    512x512x300: 0.46-0.56 s for blocks of 32 on the reading thread, 0.26-0.28 s for blocks
+    of 64 on two workers. Leaving the `with` waits for the workers, so the volume is
+    complete or the import failed."""
+
+    def __init__(self, values: np.ndarray, rows: int, columns: int):
+        from concurrent.futures import ThreadPoolExecutor
+        self.values = values
+        n = min(BLOCK_SLICES, values.shape[2])
+        self.blocks = [np.empty((n, rows, columns), np.float32) for _ in range(2)]
+        self.pending = [[], []]
+        self.current = 0
+        self.pool = ThreadPoolExecutor(TRANSPOSE_THREADS, thread_name_prefix="petct-slices")
+
+    def plane(self, k: int) -> np.ndarray:
+        """The plane slice k is decoded into (waits until its block is free again)."""
+        b = k % len(self.blocks[0])
+        if b == 0:
+            self._wait(self.current)
+        return self.blocks[self.current][b]
+
+    def done(self, k: int):
+        """Slice k is in its plane; a full block (or the last slice's) goes into the volume."""
+        b = k % len(self.blocks[0])
+        if b == len(self.blocks[0]) - 1 or k == self.values.shape[2] - 1:
+            block, dest = self.blocks[self.current][:b + 1], self.values[:, :, k - b:k + 1]
+            rows = np.array_split(np.arange(block.shape[1]), TRANSPOSE_THREADS)
+            self.pending[self.current] = [
+                self.pool.submit(transpose_into, dest[:, r[0]:r[-1] + 1], block[:, r[0]:r[-1] + 1])
+                for r in rows if len(r)]
+            self.current ^= 1
+
+    def _wait(self, which: int):
+        jobs, self.pending[which] = self.pending[which], []
+        for job in jobs:
+            job.result()   # a failed transposition fails the import
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.pool.shutdown(wait=True)
+        if exc[0] is None:
+            self._wait(0)
+            self._wait(1)
+        return False
 
 
 def drive(steps, progress=None):
@@ -396,7 +450,7 @@ def load_series_steps(info: SeriesInfo):
     """Generator: yields the fraction of slices read, returns (Grid, notes).
 
     Headers first (geometry, units), then pixel data one slice at a time straight into the
-    volume, so the peak is one volume plus one slice (plus a second volume only when
+    volume, so the peak is one volume plus two blocks of slices (plus a second volume only when
     uneven spacing is resampled). A caller that stops iterating cancels with nothing kept.
     CT ends in HU, PET in SUVbw or Bq/mL.
     """
@@ -468,32 +522,29 @@ def load_series_steps(info: SeriesInfo):
     padding = getattr(ref, "PixelPaddingValue", None)
     background = DEFAULT_BACKGROUND.get(info.modality, 0.0)
     n_padded = 0
-    # Slices go through a block of BLOCK_SLICES planes, then into the volume together: the
-    # volume's slice index runs fastest, so one plane alone would scatter single floats
-    # over all of it (three times the cost of the whole read on a 512x512x300 CT).
-    block = np.empty((min(BLOCK_SLICES, len(headers)), rows, columns), np.float32)
+    blocks = _SliceBlocks(values, rows, columns)
     plane = np.empty((rows, columns), np.float64)
-    for k, (h, p) in enumerate(zip(headers, paths)):
-        where = f"{label} file {os.path.basename(p if isinstance(p, str) else p[0])}"
-        px = reader.read(p, where, h)
-        slope, intercept = _rescale(h, where)
-        _check_rescaled_range(px, slope, intercept, where)
-        b = k % len(block)
-        if slope == 1.0 and intercept == int(intercept) and abs(intercept) < 2 ** 23 and px.dtype.itemsize <= 2:
-            # Integers below 2^24 plus an integer: float32 holds them exactly, as float64 would.
-            np.add(px, np.float32(intercept), out=block[b], dtype=np.float32)
-        else:
-            np.multiply(px, slope, out=plane, dtype=np.float64)
-            plane += intercept
-            block[b] = plane
-        if padding is not None:
-            # Padding marks pixels outside the scanned field: empty space, not a value.
-            pad = px == padding
-            n_padded += int(pad.sum())
-            block[b][pad] = background
-        if b == len(block) - 1 or k == len(headers) - 1:
-            transpose_into(values[:, :, k - b:k + 1], block[:b + 1])
-        yield (k + 1) / len(headers)
+    with blocks:
+        for k, (h, p) in enumerate(zip(headers, paths)):
+            where = f"{label} file {os.path.basename(p if isinstance(p, str) else p[0])}"
+            px = reader.read(p, where, h)
+            slope, intercept = _rescale(h, where)
+            _check_rescaled_range(px, slope, intercept, where)
+            out = blocks.plane(k)
+            if slope == 1.0 and intercept == int(intercept) and abs(intercept) < 2 ** 23 and px.dtype.itemsize <= 2:
+                # Integers below 2^24 plus an integer: float32 holds them exactly, as float64 would.
+                np.add(px, np.float32(intercept), out=out, dtype=np.float32)
+            else:
+                np.multiply(px, slope, out=plane, dtype=np.float64)
+                plane += intercept
+                out[...] = plane
+            if padding is not None:
+                # Padding marks pixels outside the scanned field: empty space, not a value.
+                pad = px == padding
+                n_padded += int(pad.sum())
+                out[pad] = background
+            blocks.done(k)
+            yield (k + 1) / len(headers)
     if n_padded:
         notes.append(f"{n_padded} padding pixels (PixelPaddingValue {padding}) set to empty space")
     if str(getattr(ref, "PhotometricInterpretation", "")) == "MONOCHROME1":

@@ -176,16 +176,11 @@ def empty_volume(shape, dtype=np.float32) -> np.ndarray:
         advise(before)
 
 
-TRANSPOSE_TILE = 32   # rows and columns of a tile (its source cache lines stay in cache)
-
-
 def transpose_into(dest: np.ndarray, source: np.ndarray):
-    """dest[a, b, c] = source[c, b, a], tile by tile. Reversing the axes makes the fastest
-    axis of one the slowest of the other, so a plain copy fetches a cache line per value:
-    a block of 288 CT slices into the volume took 0.73 s plain and 0.42 s tiled, a
-    512x512x300 texture staging 2.7 s and 1.0 s."""
-    reversed_view = source.transpose(2, 1, 0)
-    t = TRANSPOSE_TILE
-    for a in range(0, dest.shape[0], t):
-        for b in range(0, dest.shape[1], t):
-            dest[a:a + t, b:b + t] = reversed_view[a:a + t, b:b + t]
+    """dest[a, b, c] = source[c, b, a], one plane of the middle axis at a time. Reversing the
+    axes makes the fastest axis of one the slowest of the other, so one copy of the whole
+    fetches a cache line per value; a plane's 2D transposition keeps its source lines in
+    cache. 512x512x300 texture staging: 2.7 s as one copy, 0.50 s in 32x32 tiles, 0.30 s by
+    planes; a block of 32 CT slices into the volume, 0.46 s and 0.34 s per 288 slices."""
+    for b in range(dest.shape[1]):
+        dest[:, b, :] = source[:, b, :].T
