@@ -1,5 +1,5 @@
 """Import speed and peak memory against SimpleITK's ImageSeriesReader on the same files,
-each run in a fresh process (median of 3), plus the VDB the import writes, sparse and dense.
+each run in a fresh process (median of 5, the two readers taking turns), plus the VDB the import writes, sparse and dense.
 
 Cases: the IBSI CT, the gantry-tilt CT, and a 512x512x300 CT series written from the phantom.
 Peak memory is the worker process's peak resident set, VmHWM (Python, numpy and the
@@ -19,7 +19,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
-REPEATS = 3
+REPEATS = 5   # this VM's first touch of fresh memory varies run to run: medians of several
 
 
 def _vm_hwm_mb() -> float:
@@ -53,14 +53,21 @@ def worker(kind: str, path: str):
     print(json.dumps({"seconds": seconds, "peak_rss_mb": peak_mb, "shape": shape}))
 
 
-def measure(kind, path):
-    runs = []
+def _run(kind, path):
+    out = subprocess.run([sys.executable, __file__, "--worker", kind, path], capture_output=True,
+                         text=True, check=True, cwd=ROOT).stdout.strip().splitlines()[-1]
+    return json.loads(out)
+
+
+def measure(path, kinds=("ours", "sitk")):
+    """Per reader: (median seconds, median peak MB, shape), the readers taking turns so that
+    a slow spell of the machine falls on both."""
+    runs = {kind: [] for kind in kinds}
     for _ in range(REPEATS):
-        out = subprocess.run([sys.executable, __file__, "--worker", kind, path], capture_output=True,
-                             text=True, check=True, cwd=ROOT).stdout.strip().splitlines()[-1]
-        runs.append(json.loads(out))
-    return (statistics.median(r["seconds"] for r in runs), statistics.median(r["peak_rss_mb"] for r in runs),
-            runs[0]["shape"])
+        for kind in kinds:
+            runs[kind].append(_run(kind, path))
+    return {kind: (statistics.median(r["seconds"] for r in rs), statistics.median(r["peak_rss_mb"] for r in rs),
+                   rs[0]["shape"]) for kind, rs in runs.items()}
 
 
 def phantom_series(folder):
@@ -80,8 +87,8 @@ def main():
     from _vdb import sparse_and_dense
     from petct_fusion.addon.core import loaders
     from petct_fusion.addon.core.records import emit
-    idle_ours = measure("ours", "-")[1]
-    idle_sitk = measure("sitk", "-")[1]
+    idle = measure("-")
+    idle_ours, idle_sitk = idle["ours"][1], idle["sitk"][1]
     with tempfile.TemporaryDirectory() as tmp:
         cases = [("ibsi_sts001 CT", os.path.join(SHARED, "ibsi_sts001_petct_mr", "dicom", "CT", "image")),
                  ("gantry-tilt CT", os.path.join(SHARED, "ct_gantry_tilt_ge")),
@@ -91,8 +98,8 @@ def main():
                 path = phantom_series(os.path.join(tmp, "phantom"))
             elif not os.path.exists(path):
                 continue
-            t_ours, m_ours, shape = measure("ours", path)
-            t_sitk, m_sitk, shape_sitk = measure("sitk", path)
+            both = measure(path)
+            (t_ours, m_ours, shape), (t_sitk, m_sitk, shape_sitk) = both["ours"], both["sitk"]
             grid, _ = loaders.load_volume(path, "ct")
             with tempfile.TemporaryDirectory() as vtmp:
                 vdb_figures = sparse_and_dense(grid, vtmp)

@@ -56,6 +56,7 @@ def _volume(folder):
 
 
 def _stage_import(folder):
+    import pydicom  # noqa: F401 - imported before the clock, as SimpleITK is for its stage
     from petct_fusion.addon.core import loaders
     t = time.perf_counter()
     grid, _ = loaders.load_volume(os.path.join(folder, "dicom", "ct"), "ct")

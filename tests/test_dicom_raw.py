@@ -130,3 +130,23 @@ def test_the_plane_by_plane_transposition_is_a_transposition():
     dest = np.zeros((5, 33, 40), np.float32)
     grid_mod.transpose_into(dest, strided)
     assert np.array_equal(dest, strided.transpose(2, 1, 0))
+
+
+@pytest.mark.parametrize("run", [1, 5, 32])
+def test_uneven_stack_resampling_is_linear_between_the_neighbouring_slices(monkeypatch, run):
+    # Runs of one new slice, of a few (runs that share old slices) and of all of them: each
+    # new slice is (1 - w) * below + w * above (a matrix product rounds like the formula
+    # within float32's precision), the first and last slices exactly the old ones.
+    monkeypatch.setattr(dicom_read, "RESAMPLE_SLICES", run)
+    rng = np.random.default_rng(3)
+    values = rng.normal(0, 1000, (9, 5, 6)).astype(np.float32)
+    offsets = np.array([0.0, 1.0, 2.5, 3.0, 5.0, 6.0])
+    out, step = dicom_read.resample_uneven(values, offsets)
+    assert step == 0.5 and out.shape == (9, 5, 13)
+    new = np.linspace(0.0, 6.0, 13)
+    for n, x in enumerate(new):
+        k = min(int(np.searchsorted(offsets, x, side="right") - 1), len(offsets) - 2)
+        w = (x - offsets[k]) / (offsets[k + 1] - offsets[k])
+        expected = (1 - w) * values[:, :, k].astype(float) + w * values[:, :, k + 1]
+        np.testing.assert_allclose(out[:, :, n], expected, rtol=0, atol=1e-6 * 4000)
+    assert np.array_equal(out[:, :, 0], values[:, :, 0]) and np.array_equal(out[:, :, -1], values[:, :, -1])

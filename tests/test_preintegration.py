@@ -40,3 +40,5 @@ def test_empty_space_and_degenerate_ranges():
     assert np.isfinite(tab).all()
     assert pi.value_range(np.array([5.0, 5.0])) == (5.0, 6.0)
     assert pi.value_range(np.array([np.nan, np.inf])) == (0.0, 1.0)
+    assert pi.value_range(np.array([3.0, np.nan, -2.0, np.inf, -np.inf])) == (-2.0, 3.0)
+    assert pi.value_range(np.zeros(0)) == (0.0, 1.0)

@@ -104,3 +104,19 @@ def test_nan_and_extreme_voxels_stay_finite():
     p = FusionParams(ModalityStyle(SpikeTF(100, 0, 0, 0.2, 1.0)), ModalityStyle(SpikeTF(1, 1, 1)), ratio=0)
     img = reference.render(ct, None, p, front_ortho_camera(16, 16, 0.05))
     assert np.isfinite(img).all() and img.max() > 0
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, None])
+def test_sanitized_replaces_only_non_finite_values_and_copies_only_then(bad):
+    v = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
+    if bad is not None:
+        v[1, 2, 3] = bad
+    g = Grid(v, scaled_affine((1, 1, 1)), "CT", "HU", -1000, -975)
+    s = g.sanitized()
+    assert np.isfinite(s).all() and (s is v) == (bad is None)
+    expected = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
+    if bad is not None:
+        expected[1, 2, 3] = -1000
+        assert not np.isfinite(v[1, 2, 3])          # the grid's own values untouched
+    assert np.array_equal(s, expected)
+    assert Grid(np.zeros((0, 2, 2), np.float32), scaled_affine((1, 1, 1)), "CT", "HU").sanitized().size == 0

@@ -145,18 +145,34 @@ def slice_stack_geometry(positions_mm: np.ndarray, normal: np.ndarray):
     return direction, offsets, notes
 
 
+RESAMPLE_SLICES = 32   # new slices made at a time (from the few old slices around them)
+
+
 def resample_uneven(values: np.ndarray, offsets_mm: np.ndarray):
     """Slices at uneven offsets -> a uniform stack from the first to the last slice, at a step
     no larger than the smallest original step; each new slice interpolates linearly between
-    the two original slices around it. First and last slices are kept exactly."""
+    the two original slices around it. First and last slices are kept exactly.
+
+    Each voxel column's slices are contiguous, so a run of new slices is one matrix product
+    of the columns' old slices around them with the interpolation weights (two per new
+    slice): 0.1 s for the 512x512x135 tilt CT, where gathering the old slices took 0.4-1.9 s
+    and a slice at a time, gathering single floats across the volume, 2.4 s."""
     steps = np.diff(offsets_mm)
     n_new = int(np.ceil(offsets_mm[-1] / steps.min() - 1e-6)) + 1
     new_offsets = np.linspace(0.0, offsets_mm[-1], n_new)
     k = np.clip(np.searchsorted(offsets_mm, new_offsets, side="right") - 1, 0, len(offsets_mm) - 2)
     w = ((new_offsets - offsets_mm[k]) / steps[k]).astype(np.float32)
     out = np.empty(values.shape[:2] + (n_new,), np.float32)
-    for n in range(n_new):  # one slice at a time: no second full copy in flight
-        out[:, :, n] = (1 - w[n]) * values[:, :, k[n]] + w[n] * values[:, :, k[n] + 1]
+    columns = np.ascontiguousarray(values).reshape(-1, values.shape[2])
+    out_columns = out.reshape(-1, n_new)
+    for n0 in range(0, n_new, RESAMPLE_SLICES):
+        n1 = min(n0 + RESAMPLE_SLICES, n_new)
+        below, first = k[n0:n1], k[n0]
+        weights = np.zeros((k[n1 - 1] + 2 - first, n1 - n0), np.float32)
+        new = np.arange(n1 - n0)
+        weights[below - first, new] = 1 - w[n0:n1]
+        weights[below + 1 - first, new] += w[n0:n1]
+        np.matmul(columns[:, first:k[n1 - 1] + 2], weights, out=out_columns[:, n0:n1])
     return out, float(new_offsets[1] - new_offsets[0]) if n_new > 1 else 0.0
 
 

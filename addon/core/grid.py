@@ -64,6 +64,8 @@ class Grid:
     def sanitized(self) -> np.ndarray:
         """Values with NaN/inf replaced by the background: they count as outside (SPEC 2)."""
         v = self.values
+        if not v.size or (np.isfinite(v.min()) and np.isfinite(v.max())):
+            return v   # two reductions, no boolean volume: the common case costs no memory
         bad = ~np.isfinite(v)
         if bad.any():
             v = v.copy()
