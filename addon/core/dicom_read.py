@@ -203,7 +203,13 @@ FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 def _check_rescaled_range(px, slope: float, intercept: float, where: str):
     """Rescaled values beyond float32 would become infinity, i.e. empty space: refuse, naming
-    the tags, instead of an empty volume without a word."""
+    the tags, instead of an empty volume without a word. For integer pixels the type's own
+    limits settle it without reading the slice (two passes over it per slice otherwise)."""
+    if px.dtype.kind in "iu":
+        limits_of_type = np.iinfo(px.dtype)
+        ends = np.array([float(limits_of_type.min), float(limits_of_type.max)]) * slope + intercept
+        if np.isfinite(ends).all() and np.abs(ends).max() <= FLOAT32_MAX:
+            return
     ends = np.array([float(px.min()), float(px.max())]) * slope + intercept
     if not np.isfinite(ends).all() or np.abs(ends).max() > FLOAT32_MAX:
         raise InputError(f"{where}: RescaleSlope {slope:g} and RescaleIntercept {intercept:g} give values "
