@@ -33,7 +33,7 @@ def spread(result, truth, dist, band=1.5):
     m = result.boundary & (dist <= band)
     if not m.any():
         return float("nan")
-    d = np.hypot(result.fl[m] - truth[m][:, 0], result.fh[m] - truth[m][:, 1])
+    d = np.hypot(result.fl[m] - truth[m][:, 0], result.fh[m] - truth[m][:, 1])   # dense, made once each
     return float(np.median(d))
 
 
@@ -43,16 +43,17 @@ def assignment_accuracy(result, truth, dist, depth, groups, band=1.5):
     their true pair."""
     near = dist <= band
     hits = np.zeros(near.shape, bool)
+    fl, fh = result.fl, result.fh          # the dense volumes, made once
     edges = np.quantile(depth, np.linspace(0, 1, groups + 1))
     edges[-1] += 1e-6
     for g in range(groups):
         sel = (depth >= edges[g]) & (depth < edges[g + 1])
-        sub = lh.LHResult(np.where(sel, result.fl, np.nan), np.where(sel, result.fh, np.nan),
-                          result.boundary & sel, result.settings, result.thresholds)
+        sub = lh.LHResult.from_dense(np.where(sel, fl, np.nan), np.where(sel, fh, np.nan),
+                                     result.boundary & sel, result.settings, result.thresholds)
         regions = [r for r in lh.propose(_finite(sub)) if r.kind == "boundary"]
         for r in regions:
             centre = (np.mean(r.fl), np.mean(r.fh))
-            inside = r.contains(result.fl, result.fh) & sel & result.boundary
+            inside = r.contains(fl, fh) & sel & result.boundary
             right = (np.abs(truth[..., 0] - centre[0]) < 25) & (np.abs(truth[..., 1] - centre[1]) < 25)
             hits |= inside & right
     return float((hits & near).sum() / near.sum())
@@ -61,7 +62,7 @@ def assignment_accuracy(result, truth, dist, depth, groups, band=1.5):
 def _finite(sub):
     """The group's voxels only (propose works on flat arrays)."""
     keep = np.isfinite(sub.fl)
-    return lh.LHResult(sub.fl[keep], sub.fh[keep], sub.boundary[keep], sub.settings, sub.thresholds)
+    return lh.LHResult.from_dense(sub.fl[keep], sub.fh[keep], sub.boundary[keep], sub.settings, sub.thresholds)
 
 
 def gpu_tracker():

@@ -164,3 +164,39 @@ def test_depth_groups_hold_every_voxel_once(groups):
         split = lh.histogram(res, bins=16, depth=depth, groups=groups, include_inner=inner)
         np.testing.assert_array_equal(split.counts.sum(axis=0), one.counts[0])
         assert one.counts.sum() == (res.fl.size if inner else res.boundary.sum())
+
+
+@pytest.mark.parametrize("chunk", [1 << 21, 999])
+def test_boundary_pairs_only_give_what_the_dense_volumes_give(monkeypatch, chunk):
+    """The result stores the boundary voxels' pairs only (inner voxels are their value):
+    its dense FL/FH, histograms (all voxels, boundary only, by depth) and the proposal's
+    ranges and voxel counts are those of the dense volumes, computed the plain way."""
+    monkeypatch.setattr(lh, "CHUNK", chunk)
+    grid = phantom.torso_phantom((40, 36, 50), spacing_mm=(8.0, 8.0, 2.0), noise_hu=10.0)
+    res = lh.classify(grid, lh.LHSettings(method="region"), slab_voxels=40 * 36 * 7)
+    fl, fh, b = res.fl, res.fh, res.boundary
+    assert 0.01 < b.mean() < 0.9 and res.index.dtype == np.int32
+    assert np.array_equal(fl[~b], grid.values[~b]) and np.array_equal(fh[~b], grid.values[~b])
+    assert np.array_equal(np.sort(res.index), np.flatnonzero(b)) and (fl[b] <= fh[b]).all()
+    assert res.values is grid.values or np.array_equal(res.values, grid.values)   # the input, unchanged
+    dense = lh.LHResult.from_dense(fl, fh, b, res.settings, res.thresholds)
+    depth = lh.depth_mm(grid)
+    for inner in (True, False):
+        lo, hi = (min(fl.min(), fh.min()), max(fl.max(), fh.max())) if inner else (fl[b].min(), fh[b].max())
+        for groups in (1, 3):
+            h = lh.histogram(res, bins=32, depth=depth if groups > 1 else None, groups=groups, include_inner=inner)
+            assert (h.edges[0], h.edges[-1]) == (lo, hi)
+            m = np.ones(b.shape, bool) if inner else b
+            want, _, _ = np.histogram2d(fl[m], fh[m], bins=[h.edges, h.edges])
+            np.testing.assert_array_equal(h.counts.sum(axis=0), want)
+            np.testing.assert_array_equal(
+                lh.histogram(dense, bins=32, depth=depth if groups > 1 else None, groups=groups,
+                             include_inner=inner).counts, h.counts)
+    for r in lh.propose(res):
+        a, c = r.fl
+        if r.kind == "material":   # FL = FH in the interval (the ends padded by a bin)
+            count = int(((fl == fh) & (fl >= a) & (fl <= c)).sum())
+        else:
+            (e, f) = r.fh
+            count = int((b & (fl >= a) & (fl <= c) & (fh >= e) & (fh <= f)).sum())
+        assert r.voxels == count, r

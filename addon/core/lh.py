@@ -140,16 +140,70 @@ class LHSettings:
 
 @dataclass
 class LHResult:
-    fl: np.ndarray                   # float32, volume shape
-    fh: np.ndarray
-    boundary: np.ndarray             # bool
+    """FL and FH of every voxel. Inner voxels keep their own value (FL = FH = value), so
+    only the boundary voxels' pairs are stored: a 512x512x1200 CT's FL and FH would be two
+    more volumes of 1.2 GB each, its boundary voxels' pairs (2-50% of the voxels) are a
+    fraction of that. `fl` and `fh` give the dense volumes, made on each use."""
+    values: np.ndarray               # float32, volume shape: the input (not a copy; read only)
+    boundary: np.ndarray             # bool, volume shape
+    index: np.ndarray                # flat (C order) indices of the boundary voxels, any order
+    fl_boundary: np.ndarray          # float32, FL of the voxel at each index
+    fh_boundary: np.ndarray
     settings: LHSettings
     thresholds: dict
     tracked_on: str = "cpu"          # where the tracks ran: "cpu" (numpy) or "gpu"
 
-    def pairs(self, mask=None) -> np.ndarray:
-        m = self.boundary if mask is None else mask
-        return np.stack([self.fl[m], self.fh[m]], axis=1)
+    @classmethod
+    def from_dense(cls, fl, fh, boundary, settings, thresholds, tracked_on: str = "cpu") -> "LHResult":
+        """From FL and FH volumes whose inner voxels hold FL = FH (as classify makes them)."""
+        index = np.flatnonzero(boundary)
+        fl = np.asarray(fl, np.float32)
+        return cls(fl, np.asarray(boundary, bool), index, fl.reshape(-1)[index],
+                   np.asarray(fh, np.float32).reshape(-1)[index], settings, thresholds, tracked_on)
+
+    @property
+    def fl(self) -> np.ndarray:
+        return self._dense(self.fl_boundary)
+
+    @property
+    def fh(self) -> np.ndarray:
+        return self._dense(self.fh_boundary)
+
+    def _dense(self, at_boundary: np.ndarray) -> np.ndarray:
+        out = np.array(self.values, np.float32)        # a copy: the inner voxels' FL = FH
+        out.reshape(-1)[self.index] = at_boundary
+        return out
+
+    def inner_range(self) -> tuple[float, float] | None:
+        """(min, max) of the inner voxels' values, CHUNK voxels at a time; None if none."""
+        lo, hi = np.inf, -np.inf
+        v, b = self.values.reshape(-1), self.boundary.reshape(-1)
+        for start in range(0, v.size, CHUNK):
+            inner = v[start:start + CHUNK][~b[start:start + CHUNK]]
+            if inner.size:
+                lo, hi = min(lo, inner.min()), max(hi, inner.max())
+        return (lo, hi) if hi >= lo else None
+
+    def value_range(self, include_inner: bool = True) -> tuple[float, float]:
+        """(lowest, highest) of FL and FH over every voxel, or the boundary voxels only."""
+        ends = [(min(self.fl_boundary.min(), self.fh_boundary.min()),
+                 max(self.fl_boundary.max(), self.fh_boundary.max()))] if self.index.size else []
+        inner = self.inner_range() if include_inner else None
+        ends += [inner] if inner is not None else []
+        if not ends:
+            raise ValueError("no voxels to take a range of")
+        return float(min(e[0] for e in ends)), float(max(e[1] for e in ends))
+
+    def counts(self, edges: np.ndarray, selected=None) -> np.ndarray:
+        """(bins, bins) counts of the (FL, FH) pairs of every voxel (`selected`: of those it
+        marks): inner voxels on the diagonal from their values, then the boundary pairs."""
+        inner = counts_2d(self.values, self.values, edges, selected, exclude=self.boundary)
+        chosen = None if selected is None else selected.reshape(-1)[self.index]
+        return inner + counts_2d(self.fl_boundary, self.fh_boundary, edges, chosen)
+
+    def boundary_counts(self, edges: np.ndarray, selected=None) -> np.ndarray:
+        chosen = None if selected is None else selected.reshape(-1)[self.index]
+        return counts_2d(self.fl_boundary, self.fh_boundary, edges, chosen)
 
 
 def noise_gradient_sd(noise: float, spacing_mm, sigma_mm: float) -> float:
@@ -190,23 +244,21 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
         raise ValueError(f"unknown LH method {s.method!r}; choose region or gradient")
     report = progress or (lambda f: None)
     tracker = tracker or NumpyTracker()
-    values = grid.sanitized().astype(np.float32)   # our own copy: it becomes FL in place
+    values = grid.sanitized().astype(np.float32, copy=False)   # read only: inner voxels keep it
     spacing = grid.spacing_mm
     thresholds, cut, floor = _thresholds(values, spacing, s)
     plan = SlabPlan.make(values.shape, spacing, s, slab_voxels)
-    fh = np.empty_like(values)
     boundary = np.zeros(values.shape, bool)
     window = _FieldWindow(values, spacing, s.sigma_mm, getattr(tracker, "allocate_field", None))
     eps = s.track.epsilon if s.track.epsilon is not None else thresholds["gradient"]
-    pending = None                                 # the previous slab's FL, written once no slab reads it
-    results = Workspace()                          # one slab's FL and FH, reused (written out before the next)
+    results = Workspace()                          # one slab's FL and FH, reused
+    index_type = np.int32 if values.size < 2 ** 31 else np.int64
+    index, fl_boundary, fh_boundary = [], [], []   # per slab: the boundary voxels' pairs
     try:
         with ThreadPoolExecutor(max_workers=1) as pool:
             prepared = pool.submit(_prepare, window, plan, 0, s, cut, floor)
             for n in range(plan.count):
                 field, core_boundary, (a, b), (lo, hi) = prepared.result()
-                if pending is not None:
-                    values[:, :, pending[0]:pending[1]] = pending[2]
                 if n + 1 < plan.count:            # the next slab's filters run while this one tracks
                     prepared = pool.submit(_prepare, window, plan, n + 1, s, cut, floor)
                 boundary[:, :, a:b] = core_boundary
@@ -214,13 +266,16 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
                 fl_core, fh_core = tracker(field, core_boundary, a - lo, spacing, eps, s.track,
                                            lambda f, n=n: report((n + f) / plan.count),
                                            out=(results.array("fl", core_shape), results.array("fh", core_shape)))
-                fh[:, :, a:b] = fh_core
-                pending = (a, b, fl_core)
+                at = np.flatnonzero(core_boundary)
+                fl_boundary.append(fl_core.reshape(-1)[at])
+                fh_boundary.append(fh_core.reshape(-1)[at])
+                # Slab (i, j, k - a) -> volume (i, j, k), in C order: (i * ny + j) * nz + k.
+                index.append((at // (b - a) * values.shape[2] + at % (b - a) + a).astype(index_type))
                 report((n + 1) / plan.count)
     finally:
         window.close()
-    values[:, :, pending[0]:pending[1]] = pending[2]
-    return LHResult(values, fh, boundary, s, thresholds, tracker.device)
+    return LHResult(values, boundary, np.concatenate(index), np.concatenate(fl_boundary),
+                    np.concatenate(fh_boundary), s, thresholds, tracker.device)
 
 
 @dataclass
@@ -449,19 +504,23 @@ def bin_index(x: np.ndarray, edges: np.ndarray) -> np.ndarray:
     return i
 
 
-def counts_2d(fl: np.ndarray, fh: np.ndarray, edges: np.ndarray, mask=None) -> np.ndarray:
+def counts_2d(fl: np.ndarray, fh: np.ndarray, edges: np.ndarray, mask=None, exclude=None) -> np.ndarray:
     """(bins, bins) int64 counts of (FL, FH) pairs: np.histogram2d's result, chunk by chunk
-    (flat views; no copy of the volume)."""
+    (flat views; no copy of the volume). `mask`: only the pairs it marks; `exclude`: not the
+    pairs it marks."""
     bins = len(edges) - 1
     counts = np.zeros(bins * bins, np.int64)
     fl, fh = fl.reshape(-1), fh.reshape(-1)
     m = None if mask is None else mask.reshape(-1)
+    x = None if exclude is None else exclude.reshape(-1)
     for start in range(0, fl.size, CHUNK):
         sl = slice(start, start + CHUNK)
         a, b = bin_index(fl[sl], edges), bin_index(fh[sl], edges)
         keep = (a >= 0) & (b >= 0)
         if m is not None:
             keep &= m[sl]
+        if x is not None:
+            keep &= ~x[sl]
         counts += np.bincount((a * bins + b)[keep], minlength=bins * bins)
     return counts.reshape(bins, bins)
 
@@ -470,20 +529,17 @@ def histogram(result: LHResult, bins: int = 128, depth=None, groups: int = 1,
               value_range=None, include_inner: bool = True) -> LHHistogram:
     """LH histogram (FL on one axis, FH on the other), optionally grouped by depth (groups
     of equal voxel counts: the quantiles of depth, from at most QUANTILE_SAMPLES voxels)."""
-    mask = None if include_inner else result.boundary
+    counts_of = result.counts if include_inner else result.boundary_counts
     if value_range:
         lo, hi = value_range
-    elif mask is None:
-        lo, hi = float(min(result.fl.min(), result.fh.min())), float(max(result.fl.max(), result.fh.max()))
     else:
-        lo, hi = float(min(result.fl[mask].min(), result.fh[mask].min())), \
-            float(max(result.fl[mask].max(), result.fh[mask].max()))
+        lo, hi = result.value_range(include_inner)
     if not hi > lo:
         hi = lo + 1.0
     edges = np.linspace(lo, hi, bins + 1)
     if depth is None or groups <= 1:
-        return LHHistogram(counts_2d(result.fl, result.fh, edges, mask)[None], edges, np.array([0.0, 1.0]))
-    d = depth.reshape(-1) if mask is None else depth[mask]
+        return LHHistogram(counts_of(edges)[None], edges, np.array([0.0, 1.0]))
+    d = depth.reshape(-1) if include_inner else depth[result.boundary]
     d_edges = np.quantile(d[::max(1, d.size // QUANTILE_SAMPLES)], np.linspace(0, 1, groups + 1))
     d_edges[-1] = max(d_edges[-1], float(d.max())) + 1e-6   # the record's upper edge
     counts = np.zeros((groups, bins, bins), dtype=np.int64)
@@ -496,9 +552,7 @@ def histogram(result: LHResult, bins: int = 128, depth=None, groups: int = 1,
             sel &= depth >= d_edges[g]
         if g < groups - 1:
             sel &= depth < d_edges[g + 1]
-        if mask is not None:
-            sel &= mask
-        counts[g] = counts_2d(result.fl, result.fh, edges, sel)
+        counts[g] = counts_of(edges, sel)
     return LHHistogram(counts, edges, d_edges)
 
 
@@ -576,13 +630,14 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
     of the smoothed log histogram becomes a rectangle reaching halfway to the next peaks.
     At most `max_regions` in all (the renderers' slots): the MAX_MATERIALS strongest
     materials, then the strongest boundaries."""
-    fl, fh = result.fl.ravel(), result.fh.ravel()
-    lo, hi = float(fl.min()), float(fh.max())
+    lo, hi = _lowest_fl_highest_fh(result)
     if not hi > lo:
-        return [Region.span("material", (lo, lo), (lo, lo), _PALETTE[0], 0.1, int(fl.size))]
+        return [Region.span("material", (lo, lo), (lo, lo), _PALETTE[0], 0.1, int(result.values.size))]
     edges = np.linspace(lo, hi, bins + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
-    counts = counts_2d(fl, fh, edges)
+    counts = result.counts(edges)
+    values, inner = result.values.reshape(-1), ~result.boundary.reshape(-1)
+    fl_b, fh_b = result.fl_boundary, result.fh_boundary
     smooth = _smooth2d(np.log1p(counts))
     diag_band = np.abs(np.subtract.outer(np.arange(bins), np.arange(bins))) <= 1
     regions = []
@@ -597,7 +652,9 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         nxt = d_peaks[n + 1] if n + 1 < len(d_peaks) else None
         a = centres[i] - (centres[i] - centres[prev]) / 2 if prev is not None else lo
         b = centres[i] + (centres[nxt] - centres[i]) / 2 if nxt is not None else hi
-        voxels = _count(lambda c: (fl[c] == fh[c]) & (fl[c] >= a) & (fl[c] <= b), fl.size)
+        # Inner voxels (FL = FH = value) in the interval, and boundary voxels with FL = FH.
+        voxels = _count(lambda c: inner[c] & (values[c] >= a) & (values[c] <= b), values.size) + \
+            _count(lambda c: (fl_b[c] == fh_b[c]) & (fl_b[c] >= a) & (fl_b[c] <= b), fl_b.size)
         opacity = 0.0 if n == 0 else MATERIAL_OPACITY   # the lowest (air, background) always clear
         regions.append(Region.span("material", (a, b), (a, b), _PALETTE[len(regions) % 8], opacity, voxels))
     # Boundaries: off-diagonal peaks (FH > FL).
@@ -616,12 +673,19 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         w = 3
         a0, a1 = edges[max(i - w, 0)], edges[min(i + w + 1, bins)]
         b0, b1 = edges[max(j - w, 0)], edges[min(j + w + 1, bins)]
-        boundary = result.boundary.ravel()
-        voxels = _count(lambda c: boundary[c] & (fl[c] >= a0) & (fl[c] <= a1) & (fh[c] >= b0) & (fh[c] <= b1),
-                        fl.size)
+        voxels = _count(lambda c: (fl_b[c] >= a0) & (fl_b[c] <= a1) & (fh_b[c] >= b0) & (fh_b[c] <= b1),
+                        fl_b.size)
         regions.append(Region.span("boundary", (float(a0), float(a1)), (float(b0), float(b1)),
                               _PALETTE[len(regions) % 8], BOUNDARY_OPACITY, voxels))
     return [_pad_ends(r, lo, hi, (hi - lo) / bins) for r in regions]
+
+
+def _lowest_fl_highest_fh(result: LHResult) -> tuple[float, float]:
+    """The lowest FL and the highest FH over every voxel."""
+    ends = [(result.fl_boundary.min(), result.fh_boundary.max())] if result.index.size else []
+    inner = result.inner_range()
+    ends += [inner] if inner is not None else []
+    return float(min(e[0] for e in ends)), float(max(e[1] for e in ends))
 
 
 def _count(selected, size: int) -> int:
@@ -656,5 +720,6 @@ def pair_accuracy(result: LHResult, truth: np.ndarray, dist: np.ndarray, tol: fl
     """Fraction of the voxels within `band` voxels of an interface that are classified as
     boundary with (FL, FH) within `tol` of the true pair."""
     near = dist <= band
-    ok = (np.abs(result.fl - truth[..., 0]) <= tol) & (np.abs(result.fh - truth[..., 1]) <= tol)
-    return float((ok & result.boundary & near).sum() / max(near.sum(), 1))
+    truth_b, near_b = truth.reshape(-1, 2)[result.index], near.reshape(-1)[result.index]
+    ok = (np.abs(result.fl_boundary - truth_b[:, 0]) <= tol) & (np.abs(result.fh_boundary - truth_b[:, 1]) <= tol)
+    return float((ok & near_b).sum() / max(near.sum(), 1))
