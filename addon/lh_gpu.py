@@ -177,17 +177,16 @@ class GPUTracker:
         _, rows = _texel_rows(max(seed_count, 1))
         return max(field_shape) <= grid_limits.MAX_3D_TEXELS and rows <= gpu.capabilities.max_texture_size_get()
 
-    def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None, out=None):
-        from .core.lh import NumpyTracker, slab_results
+    def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None):
+        from .core.lh import NumpyTracker
         seeds = np.flatnonzero(boundary)
         if not self.fits(field.shape[:3], len(seeds)):   # beyond the texture limits: the reference
-            return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress, out)
-        fl, fh = slab_results(field, boundary.shape, z0, out)
-        if len(seeds):
-            low, high = on_main_thread(lambda: self._track(field, boundary.shape, seeds, z0, spacing_mm,
-                                                           epsilon, settings))
-            fl.reshape(-1)[seeds], fh.reshape(-1)[seeds] = low, high
-        return fl, fh
+            return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress)
+        if not len(seeds):
+            return np.zeros(0, np.float32), np.zeros(0, np.float32)
+        low, high = on_main_thread(lambda: self._track(field, boundary.shape, seeds, z0, spacing_mm,
+                                                       epsilon, settings))
+        return np.array(low, np.float32), np.array(high, np.float32)
 
     def _track(self, field, core_shape, seeds, z0, spacing_mm, epsilon, settings):
         """FL and FH of the seeds (flat indices into the core slab), tracked on the GPU."""
@@ -195,7 +194,7 @@ class GPUTracker:
         shader = _track_shader()
         field_tex = _upload(field, "RGBA32F")
         width, rows = _texel_rows(len(seeds))
-        ny, nz = core_shape[1], core_shape[2]
+        nz = core_shape[2]
         seed_texels = np.zeros((rows * width, 2), np.float32)
         seed_texels[:len(seeds), 0] = seeds // nz          # i * ny + j
         seed_texels[:len(seeds), 1] = seeds % nz

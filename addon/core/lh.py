@@ -251,7 +251,6 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
     boundary = np.zeros(values.shape, bool)
     window = _FieldWindow(values, spacing, s.sigma_mm, getattr(tracker, "allocate_field", None))
     eps = s.track.epsilon if s.track.epsilon is not None else thresholds["gradient"]
-    results = Workspace()                          # one slab's FL and FH, reused
     index_type = np.int32 if values.size < 2 ** 31 else np.int64
     index, fl_boundary, fh_boundary = [], [], []   # per slab: the boundary voxels' pairs
     try:
@@ -262,13 +261,11 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
                 if n + 1 < plan.count:            # the next slab's filters run while this one tracks
                     prepared = pool.submit(_prepare, window, plan, n + 1, s, cut, floor)
                 boundary[:, :, a:b] = core_boundary
-                core_shape = core_boundary.shape
-                fl_core, fh_core = tracker(field, core_boundary, a - lo, spacing, eps, s.track,
-                                           lambda f, n=n: report((n + f) / plan.count),
-                                           out=(results.array("fl", core_shape), results.array("fh", core_shape)))
+                fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track,
+                                             lambda f, n=n: report((n + f) / plan.count))
+                fl_boundary.append(fl_seeds)
+                fh_boundary.append(fh_seeds)
                 at = np.flatnonzero(core_boundary)
-                fl_boundary.append(fl_core.reshape(-1)[at])
-                fh_boundary.append(fh_core.reshape(-1)[at])
                 # Slab (i, j, k - a) -> volume (i, j, k), in C order: (i * ny + j) * nz + k.
                 index.append((at // (b - a) * values.shape[2] + at % (b - a) + a).astype(index_type))
                 report((n + 1) / plan.count)
@@ -421,38 +418,25 @@ def _thresholds(values: np.ndarray, spacing, s: LHSettings):
     return thresholds, max(r, floor), floor
 
 
-def slab_results(field, core_shape, z0: int, out=None):
-    """FL and FH arrays for one slab, holding the voxels' own values (what inner voxels
-    keep): `out` when given (reused memory), else new arrays."""
-    values = field[:, :, z0:z0 + core_shape[2], 3]
-    if out is None:
-        return values.copy(), values.copy()
-    for array in out:
-        np.copyto(array, values)
-    return out
-
-
 class NumpyTracker:
     """The reference tracker: track() over one slab's boundary voxels, in numpy."""
     device = "cpu"
 
     def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings: TrackSettings,
-                 progress=None, out=None):
-        """FL and FH of the slab's voxels (`boundary`: the slab's own slices, which begin at
-        slice z0 of `field`); inner voxels keep their value. `out`: two float32 arrays of
-        the slab's shape to write them into (else new ones)."""
-        fl, fh = slab_results(field, boundary.shape, z0, out)
-        seeds = np.argwhere(boundary).astype(np.float64)
-        if len(seeds):
-            seeds_in_field = seeds + np.array([0.0, 0.0, z0])
-            report = progress or (lambda f: None)
-            low = track(None, None, spacing_mm, seeds_in_field, -1.0, epsilon, settings,
-                        lambda f: report(0.5 * f), field)
-            high = track(None, None, spacing_mm, seeds_in_field, +1.0, epsilon, settings,
-                         lambda f: report(0.5 + 0.5 * f), field)
-            b = tuple(seeds.astype(np.int64).T)
-            fl[b], fh[b] = np.minimum(low, high), np.maximum(low, high)
-        return fl, fh
+                 progress=None):
+        """FL and FH (float32) of the slab's boundary voxels, in the order of
+        np.flatnonzero(boundary) (`boundary`: the slab's own slices, which begin at slice z0
+        of `field`)."""
+        seeds = np.argwhere(boundary).astype(np.float64)        # C order, as flatnonzero
+        if not len(seeds):
+            return np.zeros(0, np.float32), np.zeros(0, np.float32)
+        seeds_in_field = seeds + np.array([0.0, 0.0, z0])
+        report = progress or (lambda f: None)
+        low = track(None, None, spacing_mm, seeds_in_field, -1.0, epsilon, settings,
+                    lambda f: report(0.5 * f), field)
+        high = track(None, None, spacing_mm, seeds_in_field, +1.0, epsilon, settings,
+                     lambda f: report(0.5 + 0.5 * f), field)
+        return np.minimum(low, high).astype(np.float32), np.maximum(low, high).astype(np.float32)
 
 
 # ---------------------------------------------------------------- depth and histograms
