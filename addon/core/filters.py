@@ -97,26 +97,29 @@ def gradient_mm(values: np.ndarray, spacing_mm, sigma_mm: float = 1.0, ws: Works
     return grads
 
 
-def gradient_component_mm(values: np.ndarray, spacing_mm, sigma_mm: float, axis: int, out: np.ndarray,
+def gradient_component_mm(values: np.ndarray, spacing_mm, sigma_mm: float, axis: int, out: np.ndarray | None,
                           ws: Workspace | None = None) -> np.ndarray:
     """One component of gradient_mm, into `out` (the components are independent: threads
-    with a Workspace each may compute them side by side)."""
+    with a Workspace each may compute them side by side). `out=None`: into one of the two
+    work volumes, valid until the workspace's next use (no third volume)."""
     v = np.asarray(values, dtype=np.float32)
+    work = [_scratch(ws, f"work{n}", v.shape) for n in range(2)]
     if v.shape[axis] == 1:
+        out = work[0] if out is None else out
         out.fill(0.0)
         return out  # no extent along this axis: no derivative
     spacing = np.asarray(spacing_mm, float)
     kernels = [gaussian_kernels(sigma_mm / spacing[a] if v.shape[a] > 1 else 0.0) for a in range(3)]
-    work = [_scratch(ws, f"work{n}", v.shape) for n in range(2)]
     scratch = _scratch(ws, "scratch", v.shape)
     passes = [(other, kernels[other][1] if other == axis else kernels[other][0])
               for other in range(3) if v.shape[other] > 1 or other == axis]
     src = v
     for n, (other, kernel) in enumerate(passes):
-        dst = out if n == len(passes) - 1 else work[n % 2]
+        last = n == len(passes) - 1
+        dst = out if last and out is not None else work[n % 2]
         src = shift_sum(src, kernel, other, out=dst, scratch=scratch)
-    out /= np.float32(spacing[axis])
-    return out
+    src /= np.float32(spacing[axis])
+    return src
 
 
 def box_mean(values: np.ndarray, radius: int, ws: Workspace | None = None) -> np.ndarray:
@@ -124,7 +127,7 @@ def box_mean(values: np.ndarray, radius: int, ws: Workspace | None = None) -> np
     a uniform kernel, in float32 like every filter here."""
     kernel = np.full(2 * radius + 1, 1.0 / (2 * radius + 1))
     v = np.asarray(values, dtype=np.float32)
-    work = [_scratch(ws, f"mean{n}", v.shape) for n in range(2)]
+    work = [_scratch(ws, f"work{n}", v.shape) for n in range(2)]   # the gradient's: one set per thread
     scratch = _scratch(ws, "scratch", v.shape)
     out = v
     for axis in range(3):

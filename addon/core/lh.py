@@ -354,7 +354,7 @@ class _FieldWindow:
 
             def component(axis):
                 ws = self.thread_workspace()
-                g = gradient_component_mm(chunk, self.spacing, self.sigma, axis, ws.array("component", chunk.shape), ws)
+                g = gradient_component_mm(chunk, self.spacing, self.sigma, axis, None, ws)
                 new[..., axis] = g[:, :, start - a:hi - a]
             tasks[:0] = [lambda axis=axis: component(axis) for axis in range(3)]
         for done in [self.pool.submit(task) for task in tasks]:
