@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from petct_fusion.addon.core import filters, jobs, lh, phantom
+from petct_fusion.addon.core.grid import Grid
 
 
 def _padded_correlation(a, kernel, axis):
@@ -200,3 +201,15 @@ def test_boundary_pairs_only_give_what_the_dense_volumes_give(monkeypatch, chunk
             (e, f) = r.fh
             count = int((b & (fl >= a) & (fl <= c) & (fh >= e) & (fh <= f)).sum())
         assert r.voxels == count, r
+
+
+def test_a_non_contiguous_grid_is_copied_once_and_a_contiguous_one_not_at_all():
+    grid = phantom.torso_phantom((20, 18, 24), spacing_mm=(8.0, 8.0, 2.0), noise_hu=10.0)
+    res = lh.classify(grid, lh.LHSettings(method="region"))
+    assert res.values is grid.values                      # read in place, not copied
+    flipped = Grid(grid.values[::-1], grid.affine, "CT", "HU")
+    res_flipped = lh.classify(flipped, lh.LHSettings(method="region"))
+    assert res_flipped.values.flags.c_contiguous and np.array_equal(res_flipped.values, flipped.values)
+    copied = lh.classify(Grid(np.ascontiguousarray(flipped.values), grid.affine, "CT", "HU"), lh.LHSettings(method="region"))
+    np.testing.assert_array_equal(res_flipped.boundary, copied.boundary)
+    np.testing.assert_array_equal(res_flipped.fl, copied.fl)

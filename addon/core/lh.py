@@ -244,7 +244,8 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
         raise ValueError(f"unknown LH method {s.method!r}; choose region or gradient")
     report = progress or (lambda f: None)
     tracker = tracker or NumpyTracker()
-    values = grid.sanitized().astype(np.float32, copy=False)   # read only: inner voxels keep it
+    # Read only (inner voxels keep their value): the grid's own array where it is contiguous float32.
+    values = np.ascontiguousarray(grid.sanitized(), dtype=np.float32)
     spacing = grid.spacing_mm
     thresholds, cut, floor = _thresholds(values, spacing, s)
     plan = SlabPlan.make(values.shape, spacing, s, slab_voxels)
