@@ -177,7 +177,12 @@ class GPUTracker:
         _, rows = _texel_rows(max(seed_count, 1))
         return max(field_shape) <= grid_limits.MAX_3D_TEXELS and rows <= gpu.capabilities.max_texture_size_get()
 
-    def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None):
+    copies_field = True   # the window goes into a texture first: lh.classify may then reuse it
+
+    def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None,
+                 released=None):
+        """As lh.NumpyTracker; `released()` is called once the field is in the GPU's texture
+        (the window's memory is free again)."""
         from .core.lh import NumpyTracker
         seeds = np.flatnonzero(boundary)
         if not self.fits(field.shape[:3], len(seeds)):   # beyond the texture limits: the reference
@@ -185,14 +190,16 @@ class GPUTracker:
         if not len(seeds):
             return np.zeros(0, np.float32), np.zeros(0, np.float32)
         low, high = on_main_thread(lambda: self._track(field, boundary.shape, seeds, z0, spacing_mm,
-                                                       epsilon, settings))
+                                                       epsilon, settings, released))
         return np.array(low, np.float32), np.array(high, np.float32)
 
-    def _track(self, field, core_shape, seeds, z0, spacing_mm, epsilon, settings):
+    def _track(self, field, core_shape, seeds, z0, spacing_mm, epsilon, settings, released=None):
         """FL and FH of the seeds (flat indices into the core slab), tracked on the GPU."""
         import gpu
         shader = _track_shader()
         field_tex = _upload(field, "RGBA32F")
+        if released is not None:
+            released()
         width, rows = _texel_rows(len(seeds))
         nz = core_shape[2]
         seed_texels = np.zeros((rows * width, 2), np.float32)

@@ -213,3 +213,51 @@ def test_a_non_contiguous_grid_is_copied_once_and_a_contiguous_one_not_at_all():
     copied = lh.classify(Grid(np.ascontiguousarray(flipped.values), grid.affine, "CT", "HU"), lh.LHSettings(method="region"))
     np.testing.assert_array_equal(res_flipped.boundary, copied.boundary)
     np.testing.assert_array_equal(res_flipped.fl, copied.fl)
+
+
+class _CopyingTracker(lh.NumpyTracker):
+    """The reference tracker on its own copy of each window, like the GPU's texture: it
+    releases the window at once, and the next window's filters may then overwrite it."""
+    copies_field = True
+
+    def __init__(self, release_early=True):
+        self.release_early, self.calls = release_early, 0
+
+    def __call__(self, field, boundary, z0, spacing_mm, epsilon, settings, progress=None, released=None):
+        own = field.copy()
+        self.calls += 1
+        if self.release_early:
+            released()
+            time.sleep(0.01)          # let the next window's filters move into the buffer
+        return super().__call__(own, boundary, z0, spacing_mm, epsilon, settings, progress)
+
+
+@pytest.mark.parametrize("method", ["region", "gradient"])
+@pytest.mark.parametrize("release_early", [True, False])
+def test_one_window_buffer_gives_the_two_buffer_result(method, release_early, monkeypatch):
+    """Slabs of 10 slices with a reach of 10: the window grows after the first slab and
+    shrinks at the end, and its overlap moves within one buffer (row groups of 7: many
+    groups, both directions). FL/FH equal the two-buffer reference to the bit; a tracker
+    that releases only when it is done (the classification's own release) too."""
+    monkeypatch.setattr(lh, "MOVE_ROWS", 7)
+    grid = phantom.torso_phantom((30, 26, 44), spacing_mm=(8.0, 8.0, 4.0), noise_hu=10.0)
+    s = lh.LHSettings(method=method)
+    plan = lh.SlabPlan.make(grid.shape, grid.spacing_mm, s, 30 * 26 * 5)
+    sizes = [hi - lo for lo, hi in (plan.window(n, 44) for n in range(plan.count))]
+    assert plan.count >= 5 and sizes[0] < max(sizes) and sizes[-1] < max(sizes)
+    reference = lh.classify(grid, s, slab_voxels=30 * 26 * 5)
+    tracker = _CopyingTracker(release_early)
+    single = lh.classify(grid, s, tracker=tracker, slab_voxels=30 * 26 * 5)
+    assert tracker.calls == plan.count
+    np.testing.assert_array_equal(single.boundary, reference.boundary)
+    np.testing.assert_array_equal(single.fl, reference.fl)
+    np.testing.assert_array_equal(single.fh, reference.fh)
+
+
+def test_a_failing_tracker_releases_its_window_and_fails_the_classification():
+    class Failing(_CopyingTracker):
+        def __call__(self, *a, **k):
+            raise RuntimeError("the GPU went away")
+    grid = phantom.torso_phantom((20, 18, 40), spacing_mm=(8.0, 8.0, 4.0), noise_hu=10.0)
+    with pytest.raises(RuntimeError, match="went away"):   # and no hang: the next window's filters go on
+        lh.classify(grid, lh.LHSettings(), tracker=Failing(), slab_voxels=20 * 18 * 4)

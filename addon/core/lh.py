@@ -250,7 +250,12 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
     thresholds, cut, floor = _thresholds(values, spacing, s)
     plan = SlabPlan.make(values.shape, spacing, s, slab_voxels)
     boundary = np.zeros(values.shape, bool)
-    window = _FieldWindow(values, spacing, s.sigma_mm, getattr(tracker, "allocate_field", None))
+    # A tracker with its own copy of each window (the GPU's texture) frees it once copied:
+    # then one window buffer serves, the next slab's filters waiting for the copy.
+    single = bool(getattr(tracker, "copies_field", False))
+    capacity = max(hi - lo for lo, hi in (plan.window(n, values.shape[2]) for n in range(plan.count)))
+    window = _FieldWindow(values, spacing, s.sigma_mm, getattr(tracker, "allocate_field", None),
+                          capacity if single else 0)
     eps = s.track.epsilon if s.track.epsilon is not None else thresholds["gradient"]
     index_type = np.int32 if values.size < 2 ** 31 else np.int64
     index, fl_boundary, fh_boundary = [], [], []   # per slab: the boundary voxels' pairs
@@ -262,8 +267,16 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
                 if n + 1 < plan.count:            # the next slab's filters run while this one tracks
                     prepared = pool.submit(_prepare, window, plan, n + 1, s, cut, floor)
                 boundary[:, :, a:b] = core_boundary
-                fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track,
-                                             lambda f, n=n: report((n + f) / plan.count))
+                step = (lambda f, n=n: report((n + f) / plan.count))
+                if single:
+                    released = (lambda generation=window.generation: window.release(generation))
+                    try:
+                        fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track, step,
+                                                     released=released)
+                    finally:
+                        released()        # at the latest now (the next slab's filters wait for it)
+                else:
+                    fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track, step)
                 fl_boundary.append(fl_seeds)
                 fh_boundary.append(fh_seeds)
                 at = np.flatnonzero(core_boundary)
@@ -305,15 +318,20 @@ class _FieldWindow:
     """The packed field (gradient and value) of a moving range of slices. Each slice's
     gradient is computed once, from its values and the kernel's reach beyond them (the
     result is the same as over the whole volume: edges are replicated at the volume's ends
-    only). Windows alternate between two reused buffers, so the one a tracker still reads
-    is never overwritten by the next. The filters of a slab (the three gradient components,
-    the inner/boundary criterion) run on FILTER_THREADS threads, each with its own
-    work volumes."""
+    only). The filters of a slab (the three gradient components, the inner/boundary
+    criterion) run on FILTER_THREADS threads, each with its own work volumes.
 
-    def __init__(self, values, spacing_mm, sigma_mm, allocate=None):
+    Windows alternate between two reused buffers, so the one a tracker still reads is never
+    overwritten by the next. With `capacity_slices` (a tracker that copies each window
+    before it tracks, and says so by release()), one buffer of that many slices serves: the
+    next window's filters run at once, but its slices go into the buffer only once the
+    tracker has its copy, the overlap moved within the buffer first (one window of memory
+    less: 272 MB for a 512x512 CT)."""
+
+    def __init__(self, values, spacing_mm, sigma_mm, allocate=None, capacity_slices: int = 0):
         self.values, self.spacing, self.sigma = values, spacing_mm, sigma_mm
         self.allocate = allocate       # where the windows' memory comes from (the tracker's choice)
-        nz = values.shape[2]
+        nx, ny, nz = values.shape
         self.kernel_reach = max(1, int(np.ceil(3 * sigma_mm / spacing_mm[2]))) if nz > 1 else 0
         self.lo = self.hi = 0
         self.ws = Workspace()
@@ -321,9 +339,23 @@ class _FieldWindow:
         self.field = None
         self.pool = ThreadPoolExecutor(max_workers=FILTER_THREADS)
         self._local = threading.local()
+        self.single = capacity_slices > 0
+        self.generation = -1           # the window last handed out
+        self._free = threading.Event()  # single buffer: the last window's tracker has its copy
+        self._free.set()
+        self._lock = threading.Lock()
+        if self.single:
+            self._buffer = self.ws.array("field", (nx * ny * capacity_slices * 4,), allocate)
 
     def close(self):
         self.pool.shutdown()
+
+    def release(self, generation: int):
+        """The tracker of window `generation` has its own copy: the buffer may be reused (a
+        release of an older window, which comes late, changes nothing)."""
+        with self._lock:
+            if generation == self.generation:
+                self._free.set()
 
     def thread_workspace(self) -> Workspace:
         """The calling thread's own work volumes."""
@@ -336,32 +368,66 @@ class _FieldWindow:
         """The field of slices [lo, hi); windows only move up (lo and hi never decrease).
         `also`: more work (callables) for the filter threads while they fill the window."""
         nx, ny, nz = self.values.shape
-        self.turn ^= 1
-        field = self.ws.array(f"field{self.turn}", (nx, ny, hi - lo, 4), self.allocate)
+        if self.single:
+            field = self._buffer[:nx * ny * (hi - lo) * 4].reshape(nx, ny, hi - lo, 4)
+        else:
+            self.turn ^= 1
+            field = self.ws.array(f"field{self.turn}", (nx, ny, hi - lo, 4), self.allocate)
         start = max(lo, self.hi)
-        tasks = list(also)
-        if self.field is not None and lo < self.hi:   # the slices both windows hold
-            previous, offset = self.field, lo - self.lo
+        writable = threading.Event()   # the window's memory may take its new slices
+        previous, offset, overlap = self.field, lo - self.lo, (start - lo if self.field is not None else 0)
 
-            def copy_overlap():
-                field[:, :, :start - lo] = previous[:, :, offset:offset + start - lo]
-            tasks.append(copy_overlap)
+        def make_room():
+            if self.single:
+                self._free.wait()
+                if overlap:
+                    _move_overlap(previous, field, offset, overlap)
+            elif overlap:
+                field[:, :, :overlap] = previous[:, :, offset:offset + overlap]
+            writable.set()
+        tasks = [make_room]            # first: the other tasks may wait for it
         if start < hi:
             a, b = max(start - self.kernel_reach, 0), min(hi + self.kernel_reach, nz)
             chunk = self.ws.array("chunk", (nx, ny, b - a))
             chunk[...] = self.values[:, :, a:b]
             new = field[:, :, start - lo:]
-            new[..., 3] = chunk[:, :, start - a:hi - a]
+
+            def value_channel():
+                writable.wait()
+                new[..., 3] = chunk[:, :, start - a:hi - a]
 
             def component(axis):
                 ws = self.thread_workspace()
                 g = gradient_component_mm(chunk, self.spacing, self.sigma, axis, None, ws)
+                writable.wait()
                 new[..., axis] = g[:, :, start - a:hi - a]
-            tasks[:0] = [lambda axis=axis: component(axis) for axis in range(3)]
+            tasks += [lambda axis=axis: component(axis) for axis in range(3)] + [value_channel]
+        tasks += list(also)
         for done in [self.pool.submit(task) for task in tasks]:
             done.result()
+        with self._lock:
+            self.generation += 1
+            if self.single:
+                self._free.clear()     # in use until its tracker releases it
         self.field, self.lo, self.hi = field, lo, hi
         return field
+
+
+MOVE_ROWS = 1024   # (i, j) rows of the window moved at a time (numpy copies each group once)
+
+
+def _move_overlap(previous: np.ndarray, field: np.ndarray, offset: int, slices: int):
+    """field[:, :, :slices] = previous[:, :, offset:offset + slices] where both are views of
+    one buffer's start with different slice counts: row groups in the order in which no
+    group overwrites a row not yet moved (forwards when rows shrink or stay, backwards when
+    they grow); within a group numpy copies the overlapping source first."""
+    src = previous.reshape(-1, previous.shape[2] * 4)
+    dst = field.reshape(-1, field.shape[2] * 4)
+    starts = list(range(0, src.shape[0], MOVE_ROWS))
+    if dst.shape[1] > src.shape[1]:
+        starts.reverse()
+    for r in starts:
+        dst[r:r + MOVE_ROWS, :slices * 4] = src[r:r + MOVE_ROWS, offset * 4:(offset + slices) * 4]
 
 
 def _prepare(window: _FieldWindow, plan: SlabPlan, n: int, s: LHSettings, cut: float, floor: float):
