@@ -357,16 +357,15 @@ class StudyTextures:
         self._dummy2d = gpu.types.GPUTexture((1, 1), format="RGBA32F",
                                              data=gpu.types.Buffer("FLOAT", 4, [0.0] * 4))
         self._pre = {}
-        self._full_grids = grids
-        self.ranges = {}   # modality key -> value range, for pre-integration (on first use)
+        # Value ranges for pre-integration, by min and max (no copy), from the full grids: kept
+        # here rather than the grids themselves, which a reduced texture must not hold on to.
+        self.ranges = {key: preintegration.value_range(g.sanitized()) for key, g in grids.items()}
         self.table_builds = 0
 
     def preintegrated(self, key: str, style):
         """The modality's pre-integration table for this style, rebuilt only when the
         TF, LUT or window changes (a 256x256 table: no volume upload)."""
         mod = self.modalities[key]
-        if key not in self.ranges:
-            self.ranges[key] = preintegration.value_range(self._full_grids[key].sanitized())
         lo, hi = self.ranges[key]
         style_key = (repr(style), lo, hi)
         cached = self._pre.get(key)

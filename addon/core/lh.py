@@ -198,8 +198,7 @@ class LHResult:
         """(bins, bins) counts of the (FL, FH) pairs of every voxel (`selected`: of those it
         marks): inner voxels on the diagonal from their values, then the boundary pairs."""
         inner = counts_2d(self.values, self.values, edges, selected, exclude=self.boundary)
-        chosen = None if selected is None else selected.reshape(-1)[self.index]
-        return inner + counts_2d(self.fl_boundary, self.fh_boundary, edges, chosen)
+        return inner + self.boundary_counts(edges, selected)
 
     def boundary_counts(self, edges: np.ndarray, selected=None) -> np.ndarray:
         chosen = None if selected is None else selected.reshape(-1)[self.index]
@@ -681,7 +680,7 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
     of the smoothed log histogram becomes a rectangle reaching halfway to the next peaks.
     At most `max_regions` in all (the renderers' slots): the MAX_MATERIALS strongest
     materials, then the strongest boundaries."""
-    lo, hi = _lowest_fl_highest_fh(result)
+    lo, hi = result.value_range()   # the lowest FL and the highest FH (FL <= FH)
     if not hi > lo:
         return [Region.span("material", (lo, lo), (lo, lo), _PALETTE[0], 0.1, int(result.values.size))]
     edges = np.linspace(lo, hi, bins + 1)
@@ -729,14 +728,6 @@ def propose(result: LHResult, bins: int = 96, max_regions: int = 8,
         regions.append(Region.span("boundary", (float(a0), float(a1)), (float(b0), float(b1)),
                               _PALETTE[len(regions) % 8], BOUNDARY_OPACITY, voxels))
     return [_pad_ends(r, lo, hi, (hi - lo) / bins) for r in regions]
-
-
-def _lowest_fl_highest_fh(result: LHResult) -> tuple[float, float]:
-    """The lowest FL and the highest FH over every voxel."""
-    ends = [(result.fl_boundary.min(), result.fh_boundary.max())] if result.index.size else []
-    inner = result.inner_range()
-    ends += [inner] if inner is not None else []
-    return float(min(e[0] for e in ends)), float(max(e[1] for e in ends))
 
 
 def _count(selected, size: int) -> int:
