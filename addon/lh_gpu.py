@@ -22,9 +22,14 @@ _TRACK_SOURCE = """
 /* Textures hold the numpy [i][j][k] arrays as they lie in memory (k fastest): texel (k, j, i). */
 vec4 fetch(ivec3 c) { return texelFetch(field, c.zyx, 0); }
 
+/* Positions are in the volume's voxels (slices counted from the volume's first, not the
+   window's), so float32 round-off does not depend on where a slab's window begins; p - origin
+   is exact (integer slices, |p| < 2^24). */
+vec3 inWindow(vec3 p) { return p - vec3(0.0, 0.0, float(origin)); }
+
 /* lh.trilinear_packed: clamp to the field, the upper corner index at most shape - 2. */
 vec4 trilinear(vec3 p) {
-  vec3 q = clamp(p, vec3(0.0), vec3(shape - 1));
+  vec3 q = clamp(inWindow(p), vec3(0.0), vec3(shape - 1));
   ivec3 i0 = min(ivec3(floor(q)), max(shape - 2, ivec3(0)));
   vec3 f = q - vec3(i0);
   ivec3 i1 = min(i0 + 1, shape - 1);
@@ -53,7 +58,8 @@ float track(vec3 seed, float dir) {
     if (mag < epsilon) break;
     vec3 k2 = velocity(trilinear(pos + stepMm * k1), dir, mag2);
     vec3 p_new = pos + 0.5 * stepMm * (k1 + k2);
-    if (any(lessThan(p_new, vec3(0.0))) || any(greaterThan(p_new, vec3(shape - 1)))) break;
+    vec3 w = inWindow(p_new);
+    if (any(lessThan(w, vec3(0.0))) || any(greaterThan(w, vec3(shape - 1)))) break;
     vec4 there = trilinear(p_new);
     if (dir * (there.w - value) <= 0.0) break;     /* monotonic, or the track ends */
     if (falling && mag > last_mag) break;          /* past the plateau between two boundaries */
@@ -74,7 +80,7 @@ void main() {
   ivec2 texel = ivec2(n % texelRow, n / texelRow);
   vec2 seed = texelFetch(seeds, texel, 0).rg;   /* (i * ny + j, k): exact integers in float */
   int row = int(seed.x);
-  ivec3 src = ivec3(row / shape.y, row % shape.y, int(seed.y) + coreOffset);
+  ivec3 src = ivec3(row / shape.y, row % shape.y, int(seed.y) + coreOffset + origin);
   float low = track(vec3(src), -1.0);
   float high = track(vec3(src), 1.0);
   imageStore(flfh, texel, vec4(min(low, high), max(low, high), 0.0, 0.0));
@@ -99,6 +105,7 @@ def _track_shader():
         info.push_constant("INT", "maxSteps")
         info.push_constant("IVEC3", "shape")
         info.push_constant("INT", "coreOffset")
+        info.push_constant("INT", "origin")
         info.push_constant("INT", "seedCount")
         info.push_constant("INT", "texelRow")
         info.push_constant("INT", "rowInvocations")
@@ -180,20 +187,21 @@ class GPUTracker:
     copies_field = True   # the window goes into a texture first: lh.classify may then reuse it
 
     def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings, progress=None,
-                 released=None):
+                 released=None, origin: int = 0):
         """As lh.NumpyTracker; `released()` is called once the field is in the GPU's texture
-        (the window's memory is free again)."""
+        (the window's memory is free again). `origin`: the window's first slice in the
+        volume (the shader's positions are the volume's)."""
         from .core.lh import NumpyTracker
         seeds = np.flatnonzero(boundary)
         if not self.fits(field.shape[:3], len(seeds)):   # beyond the texture limits: the reference
-            return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress)
+            return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress, origin=origin)
         if not len(seeds):
             return np.zeros(0, np.float32), np.zeros(0, np.float32)
         low, high = on_main_thread(lambda: self._track(field, boundary.shape, seeds, z0, spacing_mm,
-                                                       epsilon, settings, released))
+                                                       epsilon, settings, released, origin))
         return np.array(low, np.float32), np.array(high, np.float32)
 
-    def _track(self, field, core_shape, seeds, z0, spacing_mm, epsilon, settings, released=None):
+    def _track(self, field, core_shape, seeds, z0, spacing_mm, epsilon, settings, released=None, origin=0):
         """FL and FH of the seeds (flat indices into the core slab), tracked on the GPU."""
         import gpu
         shader = _track_shader()
@@ -218,6 +226,7 @@ class GPUTracker:
         shader.uniform_int("maxSteps", int(settings.max_steps))
         shader.uniform_int("shape", [int(n) for n in field.shape[:3]])
         shader.uniform_int("coreOffset", int(z0))
+        shader.uniform_int("origin", int(origin))
         shader.uniform_int("seedCount", len(seeds))
         shader.uniform_int("texelRow", width)
         groups = -(-len(seeds) // LOCAL_INVOCATIONS)
@@ -226,7 +235,22 @@ class GPUTracker:
         gpu.compute.dispatch(shader, groups_x, -(-groups // groups_x), 1)
         from .preview import buffer_array
         result = buffer_array(out.read()).reshape(-1, 2)[:len(seeds)]
+        _unbind(shader)
         return result[:, 0], result[:, 1]
+
+
+def _unbind(shader):
+    """Bind 1-texel textures in the slab's place and dispatch no work: the driver keeps a
+    bound texture alive after its last Python reference goes, until the next dispatch binds
+    another (on llvmpipe the slab's field, 272 MB of host memory for a 512x512 CT, stayed
+    while the next slab's filters ran)."""
+    import gpu
+    shader.bind()
+    shader.uniform_sampler("field", gpu.types.GPUTexture((1, 1, 1), format="RGBA32F"))
+    shader.uniform_sampler("seeds", gpu.types.GPUTexture((1, 1), format="RG32F"))
+    shader.image("flfh", gpu.types.GPUTexture((1, 1), format="RG32F"))
+    shader.uniform_int("seedCount", 0)
+    gpu.compute.dispatch(shader, 1, 1, 1)
 
 
 def tracker(device: str = "auto"):

@@ -57,12 +57,14 @@ def test_gpu_tracks_like_the_reference_on_a_real_ct(gpu_tracker):
 
 
 def test_gpu_slabs_and_worker_thread_give_the_same_result(gpu_tracker):
+    """The shader tracks in the volume's coordinates, not its window's: the slab layout does
+    not change float32 round-off, so slabs give the whole volume's result to the bit."""
     grid = phantom.torso_phantom((48, 40, 60), spacing_mm=(8.0, 8.0, 1.0), noise_hu=10.0)
     whole = lh.classify(grid, tracker=gpu_tracker)
     slabs = lh.classify(grid, tracker=gpu_tracker, slab_voxels=48 * 40)
     np.testing.assert_array_equal(slabs.boundary, whole.boundary)
-    np.testing.assert_allclose(slabs.fl, whole.fl, atol=1e-3)
-    np.testing.assert_allclose(slabs.fh, whole.fh, atol=1e-3)
+    np.testing.assert_array_equal(slabs.fl, whole.fl)
+    np.testing.assert_array_equal(slabs.fh, whole.fh)
     # From a worker (the operator's job) the GPU work runs on the main thread, which polls.
     job = jobs.Job(lambda progress: lh.classify(grid, progress=progress, tracker=gpu_tracker,
                                                 slab_voxels=48 * 40)).start()
@@ -121,3 +123,27 @@ def test_gpu_field_windows_go_to_the_texture_without_a_copy(gpu_tracker, monkeyp
     lh.classify(grid, tracker=gpu_tracker, slab_voxels=48 * 40 * 8)
     assert len(handed_over) >= 2 and all(handed_over)   # both alternating windows
     assert lh_gpu.FieldBuffers.owner(np.zeros((4, 4), np.float32)) is None
+
+
+def _resident_mb() -> float:
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) / 1024 for line in f if line.startswith("VmRSS:"))
+
+
+def test_gpu_tracker_leaves_no_field_texture_behind(gpu_tracker):
+    """A texture still bound when its last reference goes lives on in the driver until the
+    next dispatch (on llvmpipe in host memory: a slab's whole field, 272 MB for a 512x512
+    CT, beside the next slab's filters). The tracker unbinds it: tracking a 64 MB field
+    leaves the process no larger."""
+    from petct_fusion.addon import lh_gpu
+    field = lh_gpu.FieldBuffers.allocate(256 * 256 * 64 * 4).reshape(256, 256, 64, 4)
+    field[...] = np.random.default_rng(0).random(field.shape, dtype=np.float32)
+    boundary = np.zeros((256, 256, 32), bool)
+    boundary[::9, ::7, ::5] = True
+    settings = lh.TrackSettings()
+    small = np.ascontiguousarray(field[:8, :8])
+    gpu_tracker(small, boundary[:8, :8], 16, (1.0, 1.0, 1.0), 0.01, settings)   # the shader compiled
+    before = _resident_mb()
+    fl, fh = gpu_tracker(field, boundary, 16, (1.0, 1.0, 1.0), 0.01, settings)
+    assert len(fl) == boundary.sum() and np.all(fl <= fh)
+    assert _resident_mb() - before < 24   # the 64 MB texture is gone

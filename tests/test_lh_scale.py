@@ -223,7 +223,7 @@ class _CopyingTracker(lh.NumpyTracker):
     def __init__(self, release_early=True):
         self.release_early, self.calls = release_early, 0
 
-    def __call__(self, field, boundary, z0, spacing_mm, epsilon, settings, progress=None, released=None):
+    def __call__(self, field, boundary, z0, spacing_mm, epsilon, settings, progress=None, released=None, origin=0):
         own = field.copy()
         self.calls += 1
         if self.release_early:
@@ -261,3 +261,20 @@ def test_a_failing_tracker_releases_its_window_and_fails_the_classification():
     grid = phantom.torso_phantom((20, 18, 40), spacing_mm=(8.0, 8.0, 4.0), noise_hu=10.0)
     with pytest.raises(RuntimeError, match="went away"):   # and no hang: the next window's filters go on
         lh.classify(grid, lh.LHSettings(), tracker=Failing(), slab_voxels=20 * 18 * 4)
+
+
+@pytest.mark.parametrize("method", ["region", "gradient"])
+def test_filter_pieces_do_not_change_the_result(method, monkeypatch):
+    """The filters (gradient, region criterion, |gradient|) run on pieces of PIECE_SLICES
+    slices with their kernels' reach beyond: any piece size gives the same bits, pieces of
+    one slice and pieces larger than the slab alike."""
+    grid = phantom.torso_phantom((30, 26, 44), spacing_mm=(8.0, 8.0, 2.0), noise_hu=10.0)
+    s = lh.LHSettings(method=method)
+    results = []
+    for piece in (1, 3, 1000):
+        monkeypatch.setattr(lh, "PIECE_SLICES", piece)
+        results.append(lh.classify(grid, s, slab_voxels=30 * 26 * 12))
+    for other in results[1:]:
+        np.testing.assert_array_equal(other.boundary, results[0].boundary)
+        np.testing.assert_array_equal(other.fl, results[0].fl)
+        np.testing.assert_array_equal(other.fh, results[0].fh)

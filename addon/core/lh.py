@@ -228,7 +228,7 @@ def region_noise_threshold(noise: float, radius: int) -> float:
     return float(mean + 4 * np.sqrt(1 - 2 / np.pi) / np.sqrt(n) * noise)
 
 
-SLAB_VOXELS = 1 << 23   # voxels per slab: a 512x512 CT goes 32 slices at a time
+SLAB_VOXELS = 1 << 22   # voxels per slab: a 512x512 CT goes 16 slices at a time (at least the reach, 18 at 2 mm)
 
 
 def classify(grid: Grid, settings: LHSettings | None = None, progress=None, tracker=None,
@@ -271,11 +271,12 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
                     released = (lambda generation=window.generation: window.release(generation))
                     try:
                         fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track, step,
-                                                     released=released)
+                                                     released=released, origin=lo)
                     finally:
                         released()        # at the latest now (the next slab's filters wait for it)
                 else:
-                    fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track, step)
+                    fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track, step,
+                                                 origin=lo)
                 fl_boundary.append(fl_seeds)
                 fh_boundary.append(fh_seeds)
                 at = np.flatnonzero(core_boundary)
@@ -311,6 +312,12 @@ class SlabPlan:
 
 
 FILTER_THREADS = 2   # numpy releases the GIL in its loops: a slab's filters run side by side
+PIECE_SLICES = 8     # slices filtered at a time: the filters' work volumes hold a piece, not a slab
+
+
+def pieces(a: int, b: int):
+    """Slices [a, b) in pieces of at most PIECE_SLICES."""
+    return [(p, min(p + PIECE_SLICES, b)) for p in range(a, b, PIECE_SLICES)]
 
 
 class _FieldWindow:
@@ -318,7 +325,8 @@ class _FieldWindow:
     gradient is computed once, from its values and the kernel's reach beyond them (the
     result is the same as over the whole volume: edges are replicated at the volume's ends
     only). The filters of a slab (the three gradient components, the inner/boundary
-    criterion) run on FILTER_THREADS threads, each with its own work volumes.
+    criterion) run on FILTER_THREADS threads in pieces of PIECE_SLICES slices, each thread
+    with its own work volumes of one piece.
 
     Windows alternate between two reused buffers, so the one a tracker still reads is never
     overwritten by the next. With `capacity_slices` (a tracker that copies each window
@@ -386,21 +394,21 @@ class _FieldWindow:
             writable.set()
         tasks = [make_room]            # first: the other tasks may wait for it
         if start < hi:
-            a, b = max(start - self.kernel_reach, 0), min(hi + self.kernel_reach, nz)
-            chunk = self.ws.array("chunk", (nx, ny, b - a))
-            chunk[...] = self.values[:, :, a:b]
-            new = field[:, :, start - lo:]
-
             def value_channel():
                 writable.wait()
-                new[..., 3] = chunk[:, :, start - a:hi - a]
+                field[:, :, start - lo:, 3] = self.values[:, :, start:hi]
 
-            def component(axis):
+            def component(axis, p0, p1):
+                # A piece's gradient from its values and the kernel's reach beyond them.
                 ws = self.thread_workspace()
+                a, b = max(p0 - self.kernel_reach, 0), min(p1 + self.kernel_reach, nz)
+                chunk = ws.array("chunk", (nx, ny, b - a))
+                chunk[...] = self.values[:, :, a:b]
                 g = gradient_component_mm(chunk, self.spacing, self.sigma, axis, None, ws)
                 writable.wait()
-                new[..., axis] = g[:, :, start - a:hi - a]
-            tasks += [lambda axis=axis: component(axis) for axis in range(3)] + [value_channel]
+                field[:, :, p0 - lo:p1 - lo, axis] = g[:, :, p0 - a:p1 - a]
+            tasks += [lambda axis=axis, p=p: component(axis, *p)
+                      for p in pieces(start, hi) for axis in range(3)] + [value_channel]
         tasks += list(also)
         for done in [self.pool.submit(task) for task in tasks]:
             done.result()
@@ -434,20 +442,24 @@ def _prepare(window: _FieldWindow, plan: SlabPlan, n: int, s: LHSettings, cut: f
     nz = window.values.shape[2]
     a, b = plan.bounds[n]
     lo, hi = plan.window(n, nz)
-    region = {}
+    nx, ny, _ = window.values.shape
+    boundary = np.empty((nx, ny, b - a), bool)
+    criteria = []
     if s.method == "region":
-        r0, r1 = max(a - s.radius, 0), min(b + s.radius, nz)
-
-        def criterion():
+        def criterion(q0, q1):
+            # The region deviation of slices [q0, q1) reads `radius` slices either side.
             ws = window.thread_workspace()
+            r0, r1 = max(q0 - s.radius, 0), min(q1 + s.radius, nz)
             _, dev = region_deviation(window.values[:, :, r0:r1], s.radius, ws)
-            region["boundary"] = dev[:, :, a - r0:b - r0] > cut
-        field = window.get(lo, hi, also=[criterion])
-    else:
-        field = window.get(lo, hi)
-    mag = _magnitude(field[:, :, a - lo:b - lo], window.ws)
-    boundary = region["boundary"] if s.method == "region" else mag > cut
-    boundary &= mag > floor   # a plateau has no direction to track along
+            np.greater(dev[:, :, q0 - r0:q1 - r0], cut, out=boundary[:, :, q0 - a:q1 - a])
+        criteria = [lambda q=q: criterion(*q) for q in pieces(a, b)]
+    field = window.get(lo, hi, also=criteria)
+    for q0, q1 in pieces(a, b):
+        mag = _magnitude(field[:, :, q0 - lo:q1 - lo], window.ws)
+        piece = boundary[:, :, q0 - a:q1 - a]
+        if s.method != "region":
+            np.greater(mag, cut, out=piece)
+        piece &= mag > floor   # a plateau has no direction to track along
     return field, boundary, (a, b), (lo, hi)
 
 
@@ -489,10 +501,11 @@ class NumpyTracker:
     device = "cpu"
 
     def __call__(self, field, boundary, z0: int, spacing_mm, epsilon: float, settings: TrackSettings,
-                 progress=None):
+                 progress=None, origin: int = 0):
         """FL and FH (float32) of the slab's boundary voxels, in the order of
         np.flatnonzero(boundary) (`boundary`: the slab's own slices, which begin at slice z0
-        of `field`)."""
+        of `field`; `field` begins at slice `origin` of the volume, which tracks in float64
+        window coordinates do not need: their round-off stays below float32's)."""
         seeds = np.argwhere(boundary).astype(np.float64)        # C order, as flatnonzero
         if not len(seeds):
             return np.zeros(0, np.float32), np.zeros(0, np.float32)
