@@ -1,5 +1,6 @@
 """Import speed and peak memory against SimpleITK's ImageSeriesReader on the same files,
-each run in a fresh process (median of 5, the two readers taking turns), plus the VDB the import writes, sparse and dense.
+each run in a fresh process (median of 5, the two readers taking turns), cold (the library's
+import timed) and warm (imported before the clock), plus the VDB the import writes, sparse and dense.
 
 Cases: the IBSI CT, the gantry-tilt CT, and a 512x512x300 CT series written from the phantom.
 Peak memory is the worker process's peak resident set, VmHWM (Python, numpy and the
@@ -31,8 +32,15 @@ def _vm_hwm_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def worker(kind: str, path: str):
+def worker(kind: str, path: str, warm: bool = False):
+    """One read in this fresh process. Cold: the reader's library import counts (a user's
+    first study in a session); warm: pydicom or SimpleITK imported before the clock (every
+    study after that)."""
     import numpy as np
+    if warm:
+        import pydicom  # noqa: F401
+        import SimpleITK  # noqa: F401
+        from petct_fusion.addon.core import loaders  # noqa: F401
     t = time.perf_counter()
     if kind == "ours":
         from petct_fusion.addon.core import loaders
@@ -60,8 +68,9 @@ def _run(kind, path):
 
 
 def measure(path, kinds=("ours", "sitk")):
-    """Per reader: (median seconds, median peak MB, shape), the readers taking turns so that
-    a slow spell of the machine falls on both."""
+    """Per reader, cold and warm ("ours", "ours_warm", ...): (median seconds, median peak MB,
+    shape), the readers taking turns so that a slow spell of the machine falls on both."""
+    kinds = [k for kind in kinds for k in (kind, f"{kind}_warm")]
     runs = {kind: [] for kind in kinds}
     for _ in range(REPEATS):
         for kind in kinds:
@@ -100,12 +109,15 @@ def main():
                 continue
             both = measure(path)
             (t_ours, m_ours, shape), (t_sitk, m_sitk, shape_sitk) = both["ours"], both["sitk"]
+            t_ours_warm, t_sitk_warm = both["ours_warm"][0], both["sitk_warm"][0]
             grid, _ = loaders.load_volume(path, "ct")
             with tempfile.TemporaryDirectory() as vtmp:
                 vdb_figures = sparse_and_dense(grid, vtmp)
             emit({"bench": "import", "case": label, "shape": shape, "simpleitk_shape": shape_sitk,
                   "seconds": round(t_ours, 3), "simpleitk_seconds": round(t_sitk, 3),
                   "time_ratio_vs_simpleitk": round(t_ours / t_sitk, 3),
+                  "warm_seconds": round(t_ours_warm, 3), "simpleitk_warm_seconds": round(t_sitk_warm, 3),
+                  "warm_time_ratio_vs_simpleitk": round(t_ours_warm / t_sitk_warm, 3),
                   "peak_rss_mb": round(m_ours, 1), "simpleitk_peak_rss_mb": round(m_sitk, 1),
                   "memory_ratio_vs_simpleitk": round(m_ours / m_sitk, 3),
                   "idle_worker_mb": round(idle_ours, 1), "simpleitk_idle_worker_mb": round(idle_sitk, 1),
@@ -114,6 +126,7 @@ def main():
 
 if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "--worker":
-        worker(sys.argv[2], sys.argv[3])
+        kind = sys.argv[2]
+        worker(kind.removesuffix("_warm"), sys.argv[3], warm=kind.endswith("_warm"))
     else:
         main()
