@@ -10,7 +10,7 @@ def all_active_grid(grid):
     ensure_bundled_modules()
     import openvdb
     dense = openvdb.FloatGrid(3.0e38)
-    dense.copyFromArray(vdb.sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
+    vdb.fill(dense, grid)
     dense.name = grid.modality.lower()
     return dense
 

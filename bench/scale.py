@@ -50,9 +50,12 @@ def _vm_hwm_mb() -> float:
 
 
 def _volume(folder):
-    from petct_fusion.addon.core.grid import Grid
+    """The CT as the import gives it: air below CT's empty-space threshold (so the VDB write
+    is sparse, as the study's is)."""
+    from petct_fusion.addon.core.grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
     meta = json.load(open(os.path.join(folder, "ct.json")))
-    return Grid(np.load(os.path.join(folder, "ct.npy"), mmap_mode=None), np.array(meta["affine"]), "CT", "HU")
+    return Grid(np.load(os.path.join(folder, "ct.npy"), mmap_mode=None), np.array(meta["affine"]), "CT", "HU",
+                DEFAULT_BACKGROUND["CT"], DEFAULT_EMPTY_BELOW["CT"])
 
 
 def _stage_import(folder):

@@ -77,3 +77,21 @@ def test_vdb_round_trip_is_sparse_and_anonymous(blender, tmp_path):
     grids, _ = openvdb.readAll(path)
     meta = " ".join(str(x) for x in dict(grids[0].metadata).values())
     assert "DOE" not in meta.upper() and "PID-" not in meta.upper()
+
+
+def test_vdb_fill_slab_by_slab_keeps_every_value_and_empties_the_rest(blender, tmp_path, monkeypatch):
+    """The write prepares the values a slab at a time (vdb.fill): with slabs of one leaf
+    node (8 along i) over an i extent that is not a multiple of 8, every kept voxel reads
+    back as written and NaN, +-inf and values below empty_below become inactive background."""
+    from petct_fusion.addon.core import vdb
+    monkeypatch.setattr(vdb, "FILL_SLAB_VOXELS", 1)
+    rng = np.random.default_rng(3)
+    v = rng.uniform(-1100.0, 400.0, (21, 13, 9)).astype(np.float32)
+    v[0, 0, 0], v[8, 1, 2], v[20, 12, 8], v[9, 3, 4] = np.nan, np.inf, -np.inf, -975.0
+    ct = Grid(v, scaled_affine((1, 1, 2)), "CT", "HU", -1000, -975)
+    kept = np.isfinite(v) & (v >= -975.0)
+    path = str(tmp_path / "fill.vdb")
+    assert vdb.write_vdb(path, [ct]) == {"ct": int(kept.sum())}
+    back = vdb.read_vdb(path)["ct"].values
+    np.testing.assert_array_equal(back[kept], v[kept])
+    assert np.all(back[~kept] == -1000.0)

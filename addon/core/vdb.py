@@ -36,19 +36,32 @@ def vdb_transform_mm(affine_m: np.ndarray, sample_offset_voxels: float = 0.0) ->
     return np.diag([VDB_UNITS_PER_M] * 3 + [1.0]) @ affine_m @ shift
 
 
-def sparse_values(grid: Grid) -> np.ndarray:
-    """Values as written: non-finite and empty-space values become the background."""
-    v = grid.sanitized()
-    empty = v < grid.empty_below
-    if empty.any():
-        v = np.where(empty, np.float32(grid.background), v).astype(np.float32)
-    return np.ascontiguousarray(v, dtype=np.float32)
+FILL_SLAB_VOXELS = 1 << 22   # values prepared at a time for copyFromArray, in one reused buffer
+
+
+def fill(vgrid, grid: Grid):
+    """The grid's values into the openvdb grid, slab by slab along i (the slowest axis, in
+    whole leaf nodes of 8): non-finite and empty-space values become the grid's background,
+    which copyFromArray leaves inactive where it is the VDB's background too. A slab buffer
+    instead of a sanitized copy of the volume: the copy was fresh memory, which on some
+    machines costs more than the rest of the write (512x512x1200: 14 s of 24)."""
+    values = grid.values
+    per = max(8, FILL_SLAB_VOXELS // max(values[0].size, 1) // 8 * 8)
+    buffer = np.empty((min(per, values.shape[0]),) + values.shape[1:], np.float32)
+    background = np.float32(grid.background)
+    for i0 in range(0, values.shape[0], per):
+        slab = buffer[:min(per, values.shape[0] - i0)]
+        slab[...] = values[i0:i0 + len(slab)]
+        empty = ~np.isfinite(slab)
+        empty |= slab < grid.empty_below
+        slab[empty] = background
+        vgrid.copyFromArray(slab, ijk=(i0, 0, 0), tolerance=0.0)
 
 
 def to_vdb_grid(grid: Grid, name: str | None = None, sample_offset_voxels: float = 0.0):
     import openvdb
     g = openvdb.FloatGrid(float(grid.background))
-    g.copyFromArray(sparse_values(grid), ijk=(0, 0, 0), tolerance=0.0)
+    fill(g, grid)
     g.prune(tolerance=0.0)  # leaves that hold only background collapse to inactive tiles
     g.name = name or GRID_NAMES.get(grid.modality, grid.modality.lower())
     # openvdb takes row vectors (translation in the last row): the transpose of ours.
@@ -78,14 +91,14 @@ def write_vdb(path: str, grids: list[Grid], sample_offset_voxels: float = 0.0,
     Grids are named after their modality (ct, pet) unless `names` says otherwise."""
     names = names or [None] * len(grids)
     vgrids = [to_vdb_grid(g, n, sample_offset_voxels=sample_offset_voxels) for g, n in zip(grids, names)]
-    _write_atomic(path, vgrids)
-    return {g.name: int(g.activeVoxelCount()) for g in vgrids}
+    return _write_atomic(path, vgrids)
 
 
-def _write_atomic(path, vgrids):
+def _write_atomic(path, vgrids: list) -> dict:
     """openvdb.write raises nothing on a full disk: the file is written to a temporary name,
     read back (every grid and its active voxel count) and only then renamed over `path`
-    (core/safe_write.py)."""
+    (core/safe_write.py). The list is emptied once written, so that the grids' memory is
+    free for the read-back. Returns the active voxel counts."""
     import openvdb
     names = [g.name for g in vgrids]
     if len(set(names)) != len(names):
@@ -102,6 +115,9 @@ def _write_atomic(path, vgrids):
             openvdb.write(tmp, grids=vgrids, metadata={"petct_format": FORMAT_VERSION})
         except (RuntimeError, ValueError) as e:
             raise OSError(str(e)) from None
+        finally:
+            vgrids.clear()
+    return expected
 
 
 def is_project_vdb(path: str) -> bool:
