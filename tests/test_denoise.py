@@ -113,10 +113,10 @@ def test_the_shipped_weights_are_small():
     assert m["patch"] ** 2 == m["layers"][0][0].shape[0] == m["layers"][-1][0].shape[1]
 
 
-def test_diffusion_slab_by_slab_is_the_whole_volume_diffusion():
-    """perona_malik goes slab by slab into a second float32 volume (two volumes of memory):
-    any slab size gives the same volume, within float32 storage of the float64 diffusion of
-    the whole volume at once."""
+def test_diffusion_block_by_block_is_the_whole_volume_diffusion():
+    """perona_malik goes block by block (rows by slices) into a second float32 volume (two
+    volumes of memory): any block size gives the same volume, within float32 storage of the
+    float64 diffusion of the whole volume at once; blocks of one voxel's row and slice too."""
     rng = np.random.default_rng(0)
     v = (rng.normal(0, 30, (40, 37, 29)) + 100 * (np.arange(29) > 14)).astype(np.float32)
     h, kappa = np.array([1.0, 1.0, 2.0]), 60.0
@@ -124,7 +124,7 @@ def test_diffusion_slab_by_slab_is_the_whole_volume_diffusion():
     dt = 0.9 / (2.0 * np.sum(1.0 / h ** 2))
     for _ in range(10):
         whole += dt * denoise._diffusion_change(whole, h, [0, 1, 2], kappa)
-    results = [denoise.perona_malik(v, h, 10, kappa, slab_voxels=n) for n in (1, 40 * 37 * 3, 1 << 30)]
+    results = [denoise.perona_malik(v, h, 10, kappa, block_voxels=n) for n in (1, 37 * 4, 37 * 9, 1 << 30)]
     for got in results:
         assert got.dtype == np.float32
         np.testing.assert_array_equal(got, results[0])

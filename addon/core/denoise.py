@@ -106,36 +106,43 @@ def gaussian(values: np.ndarray, spacing_mm, sigma_mm: float) -> np.ndarray:
     return out.copy() if np.shares_memory(out, values) else out   # never the caller's array
 
 
-DIFFUSION_SLAB_VOXELS = 1 << 21   # voxels per slab of an iteration (float64 work arrays of ~16 MB)
+DIFFUSION_BLOCK_VOXELS = 1 << 18   # voxels per block of an iteration (float64 work arrays of ~2 MB)
 
 
 def perona_malik(values: np.ndarray, spacing_mm, iterations: int, kappa: float, progress=None,
-                 slab_voxels: int = DIFFUSION_SLAB_VOXELS) -> np.ndarray:
+                 block_voxels: int = DIFFUSION_BLOCK_VOXELS) -> np.ndarray:
     """Perona-Malik diffusion, conductance exp(-(|dI/dx| / kappa)^2) per face, where dI/dx is
     the difference over the face divided by the spacing (value/mm; kappa is then in value/mm
     times 1 mm). Explicit step dt = 0.9 / (2 sum 1/h^2) (stable for conductance <= 1).
-    Each iteration goes slab by slab of slices, in float64 within a slab (one slice either
-    side read), into a second float32 volume: two volumes in all, however many slices."""
+    Each iteration goes block by block (rows by slices, all columns), in float64 within a
+    block (one row and one slice either side read), into a second float32 volume: two volumes
+    in all, however large. Blocks of about block_voxels keep the work arrays in the cache:
+    512x512 slabs of 8 slices (16 MB arrays) took 1.4x the time per voxel of 256^3's blocks."""
     h = np.asarray(spacing_mm, float)
     u = np.array(values, np.float32)
     axes = [a for a in range(3) if u.shape[a] > 1]
     if not axes:
         return u
     dt = 0.9 / (2.0 * sum(1.0 / h[a] ** 2 for a in axes))
-    nz = u.shape[2]
-    step = max(1, slab_voxels // max(u.shape[0] * u.shape[1], 1))
+    nx, ny, nz = u.shape
+    side = max(1, int(np.sqrt(block_voxels / ny)))   # rows and slices per block, alike
+    rows, slices = _spans(nx, side), _spans(nz, side)
     nxt = np.empty_like(u)
     for it in range(iterations):
-        for a in range(0, nz, step):
-            b = min(a + step, nz)
-            lo, hi = max(a - 1, 0), min(b + 1, nz)
-            block = u[:, :, lo:hi].astype(np.float64)
-            change = _diffusion_change(block, h, axes, kappa)[:, :, a - lo:b - lo]
-            nxt[:, :, a:b] = block[:, :, a - lo:b - lo] + dt * change
+        for a, b in slices:
+            for c, d in rows:
+                (c0, c1), (a0, a1) = (max(c - 1, 0), min(d + 1, nx)), (max(a - 1, 0), min(b + 1, nz))
+                block = u[c0:c1, :, a0:a1].astype(np.float64)
+                inner = (slice(c - c0, d - c0), slice(None), slice(a - a0, b - a0))
+                nxt[c:d, :, a:b] = block[inner] + dt * _diffusion_change(block, h, axes, kappa)[inner]
         u, nxt = nxt, u
         if progress is not None:
             progress((it + 1) / iterations)
     return u
+
+
+def _spans(n: int, size: int) -> list:
+    return [(a, min(a + size, n)) for a in range(0, n, size)]
 
 
 def _diffusion_change(u: np.ndarray, h, axes, kappa: float) -> np.ndarray:
