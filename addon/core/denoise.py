@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .filters import estimate_noise_sd, gaussian_kernels, shift_sum  # shared with LH classification
+from .filters import estimate_noise_sd, gaussian_kernels, shift_sum, spans  # shared with LH classification
 
 METHODS = ("mlp", "diffusion", "gaussian", "nlm", "tv", "bilateral", "wavelet")
 SKIMAGE_METHODS = ("nlm", "tv", "bilateral", "wavelet")
@@ -126,7 +126,7 @@ def perona_malik(values: np.ndarray, spacing_mm, iterations: int, kappa: float, 
     dt = 0.9 / (2.0 * sum(1.0 / h[a] ** 2 for a in axes))
     nx, ny, nz = u.shape
     side = max(1, int(np.sqrt(block_voxels / ny)))   # rows and slices per block, alike
-    rows, slices = _spans(nx, side), _spans(nz, side)
+    rows, slices = spans(0, nx, side), spans(0, nz, side)
     nxt = np.empty_like(u)
     for it in range(iterations):
         for a, b in slices:
@@ -139,10 +139,6 @@ def perona_malik(values: np.ndarray, spacing_mm, iterations: int, kappa: float, 
         if progress is not None:
             progress((it + 1) / iterations)
     return u
-
-
-def _spans(n: int, size: int) -> list:
-    return [(a, min(a + size, n)) for a in range(0, n, size)]
 
 
 def _diffusion_change(u: np.ndarray, h, axes, kappa: float) -> np.ndarray:

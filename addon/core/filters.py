@@ -28,6 +28,11 @@ class Workspace:
         return flat[:n].reshape(shape)
 
 
+def spans(start: int, stop: int, size: int) -> list:
+    """[start, stop) in consecutive (a, b) ranges of at most `size` (slabs, pieces, blocks)."""
+    return [(a, min(a + size, stop)) for a in range(start, stop, size)]
+
+
 def _plain_float32(n: int) -> np.ndarray:
     return np.empty(n, np.float32)
 

@@ -27,7 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .filters import Workspace, estimate_noise_sd, gaussian_kernels, gradient_component_mm, region_deviation
+from .filters import (Workspace, estimate_noise_sd, gaussian_kernels, gradient_component_mm, region_deviation,
+                      spans)
 from .grid import Grid
 from .transfer import LHRegionTF
 
@@ -267,16 +268,13 @@ def classify(grid: Grid, settings: LHSettings | None = None, progress=None, trac
                     prepared = pool.submit(_prepare, window, plan, n + 1, s, cut, floor)
                 boundary[:, :, a:b] = core_boundary
                 step = (lambda f, n=n: report((n + f) / plan.count))
-                if single:
-                    released = (lambda generation=window.generation: window.release(generation))
-                    try:
-                        fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track, step,
-                                                     released=released, origin=lo)
-                    finally:
-                        released()        # at the latest now (the next slab's filters wait for it)
-                else:
+                released = (lambda generation=window.generation: window.release(generation))
+                extra = {"released": released} if single else {}
+                try:
                     fl_seeds, fh_seeds = tracker(field, core_boundary, a - lo, spacing, eps, s.track, step,
-                                                 origin=lo)
+                                                 origin=lo, **extra)
+                finally:
+                    released()        # at the latest now (the next slab's filters wait for it)
                 fl_boundary.append(fl_seeds)
                 fh_boundary.append(fh_seeds)
                 at = np.flatnonzero(core_boundary)
@@ -303,7 +301,7 @@ class SlabPlan:
         nz = shape[2]
         reach = int(np.ceil((s.track.max_steps + 1) * s.track.step_mm / spacing_mm[2])) + 1
         per_slab = max(reach, s.radius + 1, int(slab_voxels // max(shape[0] * shape[1], 1)))
-        bounds = [(a, min(a + per_slab, nz)) for a in range(0, nz, per_slab)]
+        bounds = spans(0, nz, per_slab)
         return cls(bounds, reach, len(bounds))
 
     def window(self, n: int, nz: int) -> tuple[int, int]:
@@ -316,8 +314,8 @@ PIECE_SLICES = 8     # slices filtered at a time: the filters' work volumes hold
 
 
 def pieces(a: int, b: int):
-    """Slices [a, b) in pieces of at most PIECE_SLICES."""
-    return [(p, min(p + PIECE_SLICES, b)) for p in range(a, b, PIECE_SLICES)]
+    """Slices [a, b) in pieces of at most PIECE_SLICES (read at each call: tests vary it)."""
+    return spans(a, b, PIECE_SLICES)
 
 
 class _FieldWindow:

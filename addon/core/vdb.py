@@ -44,7 +44,7 @@ def fill(vgrid, grid: Grid):
     whole leaf nodes of 8): non-finite and empty-space values become the grid's background,
     which copyFromArray leaves inactive where it is the VDB's background too. A slab buffer
     instead of a sanitized copy of the volume: the copy was fresh memory, which on some
-    machines costs more than the rest of the write (512x512x1200: 14 s of 24)."""
+    machines costs more than the rest of the write (512x512x1200: 23 s of 35, profiled)."""
     values = grid.values
     per = max(8, FILL_SLAB_VOXELS // max(values[0].size, 1) // 8 * 8)
     buffer = np.empty((min(per, values.shape[0]),) + values.shape[1:], np.float32)
