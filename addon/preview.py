@@ -830,10 +830,16 @@ def _draw_viewport():
     studies = _studies(context)
     if not studies or missing_modules():   # the panel says what is missing, once
         return
+    # Creating an offscreen in this callback (a new target on a resize or a quality
+    # change) leaves Blender 5.2 with another framebuffer bound than the viewport's: the
+    # first frame into a new target composited nowhere, and the view stayed empty until
+    # the next redraw. Composites go to the framebuffer bound on entry. (Binding it
+    # around the whole handler fails: its exit finds the other one bound.)
+    viewport_fb = gpu.state.active_framebuffer_get()
     occluders = occluder_batches(context, studies)
     for obj in studies:
         try:
-            _draw_study(context, region, rv3d, obj, occluders)
+            _draw_study(context, region, rv3d, obj, viewport_fb, occluders)
         except InputError:
             continue
 
@@ -845,7 +851,7 @@ def viewport_quality(setting: str, moving: bool) -> str:
     return "full"
 
 
-def _draw_study(context, region, rv3d, obj, occluders=()):
+def _draw_study(context, region, rv3d, obj, viewport_fb, occluders=()):
     p = obj.petct
     key = _view_key(context, obj)
     now = time.monotonic()
@@ -879,7 +885,8 @@ def _draw_study(context, region, rv3d, obj, occluders=()):
                             "planes_per_voxel": q.planes_per_voxel, "seconds": seconds,
                             "seconds_per_fragment": rate.seconds_per_fragment,
                             "done_at": time.monotonic()}
-    composite(target.offscreen.texture_color, region.width, region.height)
+    with viewport_fb.bind():
+        composite(target.offscreen.texture_color, region.width, region.height)
 
 
 _COMPOSITE_VERTEX = """

@@ -336,6 +336,14 @@ def preview_offscreen(name: str):
     RESULT.setdefault("offscreen", {})[name] = save_array(name, px)
 
 
+def drop_viewport_targets():
+    """Free the preview's viewport targets: the next frame draws into a new one."""
+    state = preview_module()._state
+    for target in state["targets"].values():
+        target.free()
+    state["targets"].clear()
+
+
 def preview_case(name: str, redraws: int):
     """Background (all as it is but the preview's composite), study and offscreen of the
     current view, and the preview's last frame: the test composites the offscreen over the

@@ -45,7 +45,10 @@ def test_typed_values_and_a_menu_pick_change_the_viewport(ui):
     assert all(tries[k] != "failed" for k in ("fusion", "centre", "lut")), tries
     before, fusion = _shot(ui, "before_edits"), _shot(ui, "after_fusion_edit")
     centre, lut = _shot(ui, "after_centre_edit"), _shot(ui, "after_lut_pick")
-    assert _heat(fusion) < 0.75 * _heat(before)               # PET weight 0.7 -> 0.2 (measured 0.61)
+    # PET weight 0.7 -> 0.2 (measured 0.61); the hot spheres still show (an empty frame,
+    # the axis line's red alone, measured 0.15)
+    assert 0.4 * _heat(before) < _heat(fusion) < 0.75 * _heat(before)
+    assert _heat(centre) > 0.4 * _heat(before)                 # the study drawn after this edit too
     assert (np.abs(centre - fusion).max(axis=2) > 0.03).sum() > 2000   # the CT spike moved (measured 6286)
     assert _heat(lut) < 0.3 * _heat(centre)                    # PET in grey, not hot (measured 0.18)
 
@@ -87,6 +90,11 @@ def test_a_finished_classification_shows_its_regions_and_image(ui):
     assert done["tracked_on"] == "gpu"   # the job's GPU work came back to the main thread and ran
     rect = ui["sidebar"]
     assert np.abs(_shot(ui, "sidebar_classified", rect) - _shot(ui, "sidebar_scrolled", rect)).max() > 0.3
+    # The viewport draws the classified study (its boundary regions), not an empty view.
+    x, y, _w, h = ui["screenshots"]["sidebar_classified"]["viewport"]
+    left = [x, y, rect[0] - x - 8, h]   # the viewport left of the sidebar
+    shown = np.abs(_shot(ui, "sidebar_classified", left) - _shot(ui, "classified_hidden", left)).max(axis=2)
+    assert (shown > 0.05).sum() > 5000
 
 
 def test_a_file_dropped_on_the_viewport_imports(ui):

@@ -30,7 +30,8 @@ def _rmse(a, b):
     return float(np.sqrt(np.mean((a[m:-m, m:-m] - b[m:-m, m:-m]) ** 2)))
 
 
-@pytest.mark.parametrize("case", ["solid_persp", "material_persp", "solid_ortho", "camera"])
+@pytest.mark.parametrize("case", ["solid_persp", "first_frame", "material_persp", "solid_ortho", "camera",
+                                  "lh_classified"])
 def test_viewport_shows_what_the_offscreen_render_shows(viewport, case):
     """Measured: RMSE 0.0002-0.0005 (Solid perspective, orthographic, camera view;
     Material Preview); the bound leaves room for 8-bit screen quantisation."""
@@ -39,7 +40,7 @@ def test_viewport_shows_what_the_offscreen_render_shows(viewport, case):
     expected = np.clip(rgba[..., :3] + (1.0 - rgba[..., 3:4]) * background, 0.0, 1.0)
     assert expected.max() > 0.3, "the offscreen preview shows the study"
     assert _rmse(shot, expected) <= 0.003
-    assert viewport["last_frames"][case]["quality"] == "full"
+    assert viewport["last_frames"][case]["quality"].startswith("full")   # "full+lh": by its LH regions
 
 
 def test_blender_does_not_draw_its_own_volume(viewport):

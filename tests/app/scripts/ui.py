@@ -134,6 +134,16 @@ def shot(name: str, redraws: int = 2):
     return named(lambda: d.screenshot(name, redraws=redraws) and None, f"shot_{name}")
 
 
+def hidden_shot(name: str):
+    """The same view with the study hidden: what the viewport shows without it."""
+    obj = d.study()
+    obj.hide_set(True)
+    try:
+        d.screenshot(name, redraws=2)
+    finally:
+        obj.hide_set(False)
+
+
 def record(name: str, value):
     return named(lambda: d.RESULT.__setitem__(name, value()), f"record_{name}")
 
@@ -373,6 +383,23 @@ def _half_of_denoise_row(fraction):
     return d.to_screen(ui, win, int(ui.width * fraction), 0)[0], y
 
 
+def hold_jobs(on: bool):
+    """While on, a job's worker waits at its first progress report until Esc cancels it
+    (at most 60 s): on this small study a classification can end within the second
+    between the click and Esc, and the cancel steps must see a job that is still running.
+    The operator, its timer, its progress and Esc run as always."""
+    jobs = sys.modules[next(m for m in sys.modules if m.endswith("petct_fusion.addon.core.jobs"))]
+    if on and "progress" not in S:
+        S["progress"] = jobs.Job.progress
+
+        def held(job, fraction):
+            job._cancel.wait(timeout=60)
+            S["progress"](job, fraction)
+        jobs.Job.progress = held
+    elif not on and "progress" in S:
+        jobs.Job.progress = S.pop("progress")
+
+
 def job(label: str, command: str, point=None):
     """Click a job's button, see its progress, Esc: the study stays as it was."""
     short = command.split(".")[-1].split("(")[0]
@@ -389,11 +416,12 @@ def job(label: str, command: str, point=None):
             "vdb_unchanged": vdb_hash() == S["vdb_hash"], "regions": len(obj.petct.lh_regions),
             "grids": sorted(g.name for g in obj.data.grids)}
     op_id = "PETCT_OT_" + short
-    return [*attempt(click(point or button(command), short, after=0.5), lambda: op_id in d.modal_operators(), short),
+    return [named(lambda: hold_jobs(True), f"{short}_hold"),
+            *attempt(click(point or button(command), short, after=0.5), lambda: op_id in d.modal_operators(), short),
             named(running, f"{short}_running"),
             *attempt([key("Escape", name=f"{short}_escape", after=0.5)], lambda: op_id not in d.modal_operators(),
                      f"{short}_escape", timeout=5.0),
-            named(check, f"{short}_check")]
+            named(check, f"{short}_check"), named(lambda: hold_jobs(False), f"{short}_release")]
 
 
 def drop():
@@ -416,7 +444,7 @@ STEPS = [setup, tabs, *map_sidebar("petct_tab"), *EDITS, *PRESETS, *HISTOGRAM,
          *click(classify_button, "classify_full", after=1.0),
          until(lambda: len(_p().lh_regions) > 0 and "PETCT_OT_classify_lh" not in d.modal_operators(),
                "classified", timeout=240),
-         pause(1.5), shot("sidebar_classified"),
+         pause(1.5), shot("sidebar_classified"), named(lambda: hidden_shot("classified_hidden"), "classified_hidden"),
          record("classified", lambda: {"regions": len(_p().lh_regions), "lh_enabled": _p().lh_enabled,
                                        "image": _p().lh_image.name if _p().lh_image else "",
                                        "tracked_on": json.loads(_p().lh_record or "{}").get("tracked_on")}),

@@ -41,6 +41,23 @@ def solid_perspective():
     case("solid_persp")
 
 
+def first_frame():
+    """The first frame drawn into a new viewport target (the region resized, the quality
+    changed; while interactive the fitted resolution changes from frame to frame) shows
+    the study like every later one. Blender 5.2 leaves another framebuffer bound after
+    an offscreen is created in a draw callback: that frame's composite went nowhere."""
+    composite = mod.composite
+    mod.composite = lambda *args, **kw: None
+    try:
+        d.screenshot("first_frame_background", redraws=REDRAWS)
+    finally:
+        mod.composite = composite
+    d.drop_viewport_targets()
+    d.screenshot("first_frame", redraws=1)
+    d.preview_offscreen("first_frame")
+    d.RESULT.setdefault("last_frames", {})["first_frame"] = mod.last_frame()
+
+
 def material_preview():
     _win, _area, _region, space = d.view3d()
     space.shading.type = "MATERIAL"
@@ -173,6 +190,22 @@ def reduced_textures():
         mod._study_cache.clear()
 
 
-d.run([setup, calibrate, solid_perspective, material_preview, material_shot, ortho, ortho_shot,
+def classify():
+    """The study LH-classified in place (the operator's execute path), its proposed regions
+    switched on: the viewport then draws the CT by its (FL, FH) regions."""
+    bpy.context.view_layer.objects.active = d.study()
+    with d.override():
+        d.RESULT["classify"] = sorted(bpy.ops.petct.classify_lh())
+    p = d.study().petct
+    d.RESULT["lh"] = {"enabled": p.lh_enabled, "regions": len(p.lh_regions),
+                      "visible": sum(1 for r in p.lh_regions if r.opacity > 0)}
+    return 1.0
+
+
+def classified_shot():
+    case("lh_classified")
+
+
+d.run([setup, calibrate, solid_perspective, first_frame, material_preview, material_shot, ortho, ortho_shot,
        camera_view, camera_shot, mesh_in_front, mesh_in_front_shot, opaque_with_plane_behind,
-       plane_shot, controls_change_image, reduced_textures])
+       plane_shot, controls_change_image, reduced_textures, classify, classified_shot])
