@@ -31,7 +31,8 @@ def test_shift_sum_is_the_edge_replicated_correlation(shape):
     g, dg = filters.gaussian_kernels(1.3)
     ws = filters.Workspace()
     for axis in range(3):
-        for kernel in (g, dg, np.ones(11) / 11):   # a kernel longer than the axis too
+        # a kernel longer than the axis, and one neither symmetric nor antisymmetric (tap by tap)
+        for kernel in (g, dg, np.ones(11) / 11, np.array([0.2, 0.5, 0.1, -0.3, 0.05])):
             want = _padded_correlation(a, kernel, axis)
             np.testing.assert_allclose(filters.shift_sum(a, kernel, axis), want, atol=1e-5)
             out, scratch = ws.array("o", shape), ws.array("s", shape)

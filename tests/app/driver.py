@@ -179,9 +179,13 @@ def run(steps, first_delay: float = 2.0):
 RAMP_VALUES = [(i / 63) ** 2.2 for i in range(64)]   # even steps in display values
 
 
+def extension_module(name: str):
+    """The extension's module `name` (e.g. "addon.preview"), wherever it is installed."""
+    return sys.modules[next(m for m in sys.modules if m.endswith(f"petct_fusion.{name}"))]
+
+
 def preview_module():
-    """The extension's addon.preview module, wherever the extension is installed."""
-    return sys.modules[next(m for m in sys.modules if m.endswith("petct_fusion.addon.preview"))]
+    return extension_module("addon.preview")
 
 
 def calibrate_display(name: str = "calibration"):

@@ -16,7 +16,7 @@ S = {}
 
 
 def _segmentation():
-    return sys.modules[next(m for m in sys.modules if m.endswith("petct_fusion.addon.segmentation"))]
+    return d.extension_module("addon.segmentation")
 
 
 def setup():

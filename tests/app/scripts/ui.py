@@ -388,7 +388,7 @@ def hold_jobs(on: bool):
     (at most 60 s): on this small study a classification can end within the second
     between the click and Esc, and the cancel steps must see a job that is still running.
     The operator, its timer, its progress and Esc run as always."""
-    jobs = sys.modules[next(m for m in sys.modules if m.endswith("petct_fusion.addon.core.jobs"))]
+    jobs = d.extension_module("addon.core.jobs")
     if on and "progress" not in S:
         S["progress"] = jobs.Job.progress
 
