@@ -7,7 +7,6 @@ one copy and materials that use it keep working.
 import bpy
 
 from ..addon.core.modality import IMAGES
-from ..addon.core.reference import EXTENT_PAD_VOXELS
 from ..addon.core.transfer import ALPHA_CLAMP, LUTS, MAX_LH_REGIONS, WIDTH_EPS
 
 PREFIX = "PETCT "
@@ -56,18 +55,20 @@ def _io(ng):
 
 def _build_spike(ng):
     """alpha = a_min + (a_max - a_min) * min(clamp(1 + d/wl), clamp(1 - d/wr)), d = x - c;
-    zero opacity for values below Empty Below (empty space, SPEC 1 and grid.py)."""
+    zero opacity for values below Empty Below (empty space, SPEC 1 and grid.py). Each side is
+    one multiply-add by the reciprocal width: the widths are driven constants, so Cycles folds
+    the reciprocals and every shader evaluation runs 8 math nodes."""
     for name, default in (("Value", 0.0), ("Centre", 0.0), ("Left Width", 1.0), ("Right Width", 1.0),
                           ("Alpha Min", 0.0), ("Alpha Max", 1.0), ("Empty Below", -1e30)):
         _socket(ng, name, "INPUT", default=default)
     _socket(ng, "Alpha", "OUTPUT")
     i, o = _io(ng)
     d = _math(ng, "SUBTRACT", i["Value"], i["Centre"])
-    # A zero width is the limit w -> 0+: dividing by WIDTH_EPS makes the edge a step.
-    wl = _math(ng, "MAXIMUM", i["Left Width"], WIDTH_EPS)
-    wr = _math(ng, "MAXIMUM", i["Right Width"], WIDTH_EPS)
-    left = _math(ng, "ADD", _math(ng, "DIVIDE", d, wl), 1.0, clamp=True)
-    right = _math(ng, "SUBTRACT", 1.0, _math(ng, "DIVIDE", d, wr), clamp=True)
+    # A zero width is the limit w -> 0+: the WIDTH_EPS floor makes the edge a step.
+    per_left = _math(ng, "DIVIDE", 1.0, _math(ng, "MAXIMUM", i["Left Width"], WIDTH_EPS))
+    per_right = _math(ng, "DIVIDE", -1.0, _math(ng, "MAXIMUM", i["Right Width"], WIDTH_EPS))
+    left = _math(ng, "MULTIPLY_ADD", d, per_left, 1.0, clamp=True)
+    right = _math(ng, "MULTIPLY_ADD", d, per_right, 1.0, clamp=True)
     s = _math(ng, "MINIMUM", left, right)
     span = _math(ng, "SUBTRACT", i["Alpha Max"], i["Alpha Min"])
     alpha = _math(ng, "MULTIPLY_ADD", s, span, i["Alpha Min"], clamp=True)
@@ -100,39 +101,44 @@ def _build_lut(ng, lut):
     ng.links.new(ramp.outputs["Color"], o["Colour"])
 
 
+def _box_excess(ng, offset_from_centre, half=None):
+    """max over the axes of |offset| (less half, a vector, if given): a box test in a few
+    nodes, however the box was found."""
+    magnitude = _vmath(ng, "ABSOLUTE", offset_from_centre)
+    excess = ng.nodes.new("ShaderNodeSeparateXYZ")
+    ng.links.new(magnitude if half is None else _vmath(ng, "SUBTRACT", magnitude, half), excess.inputs[0])
+    return _math(ng, "MAXIMUM", _math(ng, "MAXIMUM", excess.outputs[0], excess.outputs[1]), excess.outputs[2])
+
+
 def _build_in_grid(ng):
     """1 where the object-space position lies within the grid's extent (EXTENT_PAD_VOXELS
-    around its voxel centres, as the reference has it), else 0. EEVEE
-    clamps a grid at its edge; without this mask it would show the edge value everywhere the
-    other modality's grid reaches beyond (PET partly outside the CT)."""
+    around its voxel centres, as the reference has it), else 0. EEVEE clamps a grid at its
+    edge; without this mask it would show the edge value everywhere the other modality's grid
+    reaches beyond (PET partly outside the CT). The inputs (reference.extent_unit_box) make the extent a
+    unit box about its centre: each row maps the position, less the extent's centre, to that
+    axis's offset in half-extents, so inside is max |u| < 1 (strict, as the reference's
+    extent test)."""
     _socket(ng, "Position", "INPUT", kind="NodeSocketVector")
-    for name in ("Row I", "Row J", "Row K", "Offset", "Size"):
+    for name in ("Centre", "Row I", "Row J", "Row K"):
         _socket(ng, name, "INPUT", kind="NodeSocketVector")
+    _socket(ng, "Limit", "INPUT", default=1.0)
     _socket(ng, "Mask", "OUTPUT")
     i, o = _io(ng)
-    off = ng.nodes.new("ShaderNodeSeparateXYZ")
-    size = ng.nodes.new("ShaderNodeSeparateXYZ")
-    ng.links.new(i["Offset"], off.inputs[0])
-    ng.links.new(i["Size"], size.inputs[0])
-    mask = None
+    local = _vmath(ng, "SUBTRACT", i["Position"], i["Centre"])
+    u = ng.nodes.new("ShaderNodeCombineXYZ")
     for axis, row in enumerate(("Row I", "Row J", "Row K")):
-        dot = ng.nodes.new("ShaderNodeVectorMath")
-        dot.operation = "DOT_PRODUCT"
-        ng.links.new(i["Position"], dot.inputs[0])
-        ng.links.new(i[row], dot.inputs[1])
-        index = _math(ng, "ADD", dot.outputs["Value"], off.outputs[axis])
-        above = _math(ng, "GREATER_THAN", index, -EXTENT_PAD_VOXELS)
-        below = _math(ng, "LESS_THAN", index, _math(ng, "ADD", size.outputs[axis], EXTENT_PAD_VOXELS - 1.0))
-        inside = _math(ng, "MULTIPLY", above, below)
-        mask = inside if mask is None else _math(ng, "MULTIPLY", mask, inside)
-    ng.links.new(mask, o["Mask"])
+        ng.links.new(_vmath_value(ng, "DOT_PRODUCT", local, i[row]), u.inputs[axis])
+    ng.links.new(_math(ng, "LESS_THAN", _box_excess(ng, u.outputs[0]), i["Limit"]), o["Mask"])
 
 
 def _build_clip(ng):
     """core/clipping.py in object space: 1 where the position is inside the kept box
     (Study Lo + Study Size x [min(Clip Min, Clip Max), max(...)]) and, with Use Plane,
     behind the plane n . p <= n . centre + Plane Offset x half the box along n; else 0.
-    Edges are kept. A zero normal is no plane, as in the core."""
+    Edges are kept. A zero normal is no plane, as in the core. The box is tested as
+    max |p - its centre| - its half size <= 0: the sockets are driven constants, so Cycles
+    folds everything but eight nodes on the position, and the plane's nodes fold away while
+    Use Plane is off."""
     _socket(ng, "Position", "INPUT", kind="NodeSocketVector")
     for name in ("Study Lo", "Study Size", "Clip Min", "Clip Max", "Plane Normal"):
         _socket(ng, name, "INPUT", kind="NodeSocketVector")
@@ -141,22 +147,16 @@ def _build_clip(ng):
     _socket(ng, "Keep", "OUTPUT")
     i, o = _io(ng)
     size = i["Study Size"]
-    lo = _vmath(ng, "ADD", i["Study Lo"], _vmath(ng, "MULTIPLY", size, _vmath(ng, "MINIMUM", i["Clip Min"], i["Clip Max"])))
-    hi = _vmath(ng, "ADD", i["Study Lo"], _vmath(ng, "MULTIPLY", size, _vmath(ng, "MAXIMUM", i["Clip Min"], i["Clip Max"])))
-    parts = []
-    for vec in (i["Position"], lo, hi):
-        sep = ng.nodes.new("ShaderNodeSeparateXYZ")
-        ng.links.new(vec, sep.inputs[0])
-        parts.append(sep.outputs)
-    keep = None
-    for axis in range(3):
-        p, a, b = parts[0][axis], parts[1][axis], parts[2][axis]
-        # p >= lo is 1 - (p < lo); p <= hi is 1 - (p > hi)
-        inside = _math(ng, "MULTIPLY", _math(ng, "SUBTRACT", 1.0, _math(ng, "LESS_THAN", p, a)),
-                       _math(ng, "SUBTRACT", 1.0, _math(ng, "GREATER_THAN", p, b)))
-        keep = inside if keep is None else _math(ng, "MULTIPLY", keep, inside)
+    lo_f = _vmath(ng, "MINIMUM", i["Clip Min"], i["Clip Max"])
+    hi_f = _vmath(ng, "MAXIMUM", i["Clip Min"], i["Clip Max"])
+    half_scale = _math(ng, "ADD", 0.5, 0.0)
+    box_centre = _vmath(ng, "ADD", i["Study Lo"],
+                        _vmath(ng, "MULTIPLY", size, _vmath(ng, "SCALE", _vmath(ng, "ADD", lo_f, hi_f), scale=half_scale)))
+    box_half = _vmath(ng, "MULTIPLY", size, _vmath(ng, "SCALE", _vmath(ng, "SUBTRACT", hi_f, lo_f), scale=half_scale))
+    outside = _math(ng, "GREATER_THAN", _box_excess(ng, _vmath(ng, "SUBTRACT", i["Position"], box_centre), box_half), 0.0)
+    keep = _math(ng, "SUBTRACT", 1.0, outside)
     n = _vmath(ng, "NORMALIZE", i["Plane Normal"])
-    centre = _vmath(ng, "ADD", i["Study Lo"], _vmath(ng, "SCALE", size, scale=_math(ng, "ADD", 0.5, 0.0)))
+    centre = _vmath(ng, "ADD", i["Study Lo"], _vmath(ng, "SCALE", size, scale=half_scale))
     half = _math(ng, "MULTIPLY", _vmath_value(ng, "DOT_PRODUCT", _vmath(ng, "ABSOLUTE", size),
                                                _vmath(ng, "ABSOLUTE", n)), 0.5)
     dist = _math(ng, "MULTIPLY_ADD", i["Plane Offset"], half, _vmath_value(ng, "DOT_PRODUCT", n, centre))
@@ -175,14 +175,15 @@ def _vmath_value(ng, op, a, b):
 
 
 def _build_extinction(ng):
-    """SPEC 4: sigma = -ln(1 - min(alpha, 1 - 1e-6)) / d0, per metre for d0 in mm."""
+    """SPEC 4: sigma = -ln(1 - min(alpha, 1 - 1e-6)) / d0, per metre for d0 in mm (the
+    logarithm times -1000 / d0, a driven constant Cycles folds)."""
     _socket(ng, "Alpha", "INPUT", default=0.0)
     _socket(ng, "Unit Distance mm", "INPUT", default=1.0)
     _socket(ng, "Extinction", "OUTPUT")
     i, o = _io(ng)
     transmit = _math(ng, "SUBTRACT", 1.0, _math(ng, "MINIMUM", i["Alpha"], ALPHA_CLAMP))
-    neg_ln = _math(ng, "MULTIPLY", _math(ng, "LOGARITHM", transmit, 2.718281828459045), -1.0)
-    ng.links.new(_math(ng, "DIVIDE", neg_ln, _math(ng, "MULTIPLY", i["Unit Distance mm"], 1e-3)),
+    per_ln = _math(ng, "DIVIDE", -1e3, i["Unit Distance mm"])
+    ng.links.new(_math(ng, "MULTIPLY", _math(ng, "LOGARITHM", transmit, 2.718281828459045), per_ln),
                  o["Extinction"])
 
 
@@ -266,13 +267,14 @@ def _build_lh_region(ng):
 # kind -> (version, builder). A group's version goes up when its builder changes, and only
 # that group is rebuilt in files made before. History up to 6 (one version for all then):
 # 2 Opacity to Extinction; 3 In Grid mask; 4 LH Region; 5 Clip; 6 every group laid out.
-# Fusion 7: the MR input and its weight.
+# Fusion 7: the MR input and its weight. 7 for Spike TF, Opacity to Extinction, In Grid and
+# Clip: fewer nodes on the position and the value (Cycles evaluates them 33 million times a frame).
 GROUPS = {
     "LH Region": (6, _build_lh_region),
-    "Spike TF": (6, _build_spike),
-    "Opacity to Extinction": (6, _build_extinction),
-    "In Grid": (6, _build_in_grid),
-    "Clip": (6, _build_clip),
+    "Spike TF": (7, _build_spike),
+    "Opacity to Extinction": (7, _build_extinction),
+    "In Grid": (7, _build_in_grid),
+    "Clip": (7, _build_clip),
     "Fusion": (7, _build_fusion),
     **{f"LUT {name}": (6, lambda ng, n=name: _build_lut(ng, n)) for name in LUTS},
 }

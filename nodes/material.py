@@ -9,7 +9,8 @@ import bpy
 from . import groups
 from ..addon.core.modality import BY_KEY, KEYS
 
-MATERIAL_VERSION = 5  # 2: each modality masked to its own grid; 3: LH regions; 4: clipping; 5: MR
+MATERIAL_VERSION = 6  # 2: each modality masked to its own grid; 3: LH regions; 4: clipping; 5: MR;
+# 6: In Grid from its extent's centre and half-extent rows
 MODALITIES = tuple((k, k) for k in KEYS)   # (property group name, grid name): the same word
 OPTIONAL = ("mr",)   # a branch only in studies that hold the grid (the Fusion input stays 0)
 CLIP_VECTORS = (("Clip Min", "clip_min"), ("Clip Max", "clip_max"), ("Plane Normal", "clip_plane_normal"))
@@ -240,10 +241,12 @@ def _multiply(nt, a, b, location):
 def _mask_to_grid(nt, coords, alpha, index_map, name, y):
     """alpha x (object position within the grid): the grid's object -> index map as constants."""
     node = _group_node(nt, "In Grid", name, -100, y + 250)
-    rows = index_map["rows"]
-    for sock, value in zip(("Row I", "Row J", "Row K", "Offset", "Size"),
-                           (rows[0], rows[1], rows[2], index_map["offset"], index_map["size"])):
-        node.inputs[sock].default_value = value
+    from ..addon.core.reference import extent_unit_box
+    centre, rows, limit = extent_unit_box(index_map)
+    node.inputs["Centre"].default_value = centre.tolist()
+    for sock, row in zip(("Row I", "Row J", "Row K"), rows):
+        node.inputs[sock].default_value = row.tolist()
+    node.inputs["Limit"].default_value = limit
     nt.links.new(coords.outputs["Object"], node.inputs["Position"])
     return _multiply(nt, alpha, node.outputs["Mask"], (150, y))
 

@@ -120,3 +120,33 @@ def test_sanitized_replaces_only_non_finite_values_and_copies_only_then(bad):
         assert not np.isfinite(v[1, 2, 3])          # the grid's own values untouched
     assert np.array_equal(s, expected)
     assert Grid(np.zeros((0, 2, 2), np.float32), scaled_affine((1, 1, 1)), "CT", "HU").sanitized().size == 0
+
+
+@pytest.mark.parametrize("kind", ["axial", "flipped_and_permuted", "sheared"])
+def test_the_extent_as_a_unit_box_is_the_samplers_extent(kind):
+    """The node groups' In Grid mask tests max |rows @ (p - centre)| < 1
+    (reference.extent_unit_box): the same extent as the reference's sampler, for any affine
+    (a gantry tilt's shear included), except within round-off of its faces."""
+    rng = np.random.default_rng(5)
+    linear = {"axial": np.diag([0.7, 0.7, 2.0]),
+              "flipped_and_permuted": np.array([[0, -0.7, 0], [0.9, 0, 0], [0, 0, -3.0]]),
+              "sheared": np.array([[0.7, 0, 0], [0, 0.7, 0.4], [0, 0, 2.0]])}[kind]
+    affine = np.eye(4)
+    affine[:3, :3], affine[:3, 3] = linear, (-30.0, 12.0, 5.0)
+    grid = Grid(np.zeros((20, 30, 9), np.float32), affine, "CT", "HU", -1000.0, -975.0)
+    inv = np.linalg.inv(affine)
+    index_map = {"rows": inv[:3, :3].tolist(), "offset": inv[:3, 3].tolist(), "size": [20.0, 30.0, 9.0]}
+    centre, rows, limit = reference.extent_unit_box(index_map)
+    # Points over and around the extent, in index space first so that both sides are hit.
+    index = rng.uniform(-0.5, 1.5, (20000, 3)) * np.array([20, 30, 9])
+    points = index @ linear.T + affine[:3, 3]
+    unit = np.abs((points - centre) @ rows.T).max(axis=1)
+    sampler = reference.GridSampler(grid)
+    near_face = np.abs(unit - limit) < 1e-9
+    assert limit == 1.0 and 0.05 < (unit < limit).mean() < 0.5
+    np.testing.assert_array_equal((unit < limit)[~near_face], sampler.inside(points)[~near_face])
+
+
+def test_a_grid_without_extent_along_an_axis_holds_no_point():
+    index_map = {"rows": np.eye(3).tolist(), "offset": [0.0, 0.0, 0.0], "size": [4.0, 4.0, 1.0]}
+    assert reference.extent_unit_box(index_map)[2] == 0.0

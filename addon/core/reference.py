@@ -22,6 +22,22 @@ TRANSMITTANCE_CUTOFF = 1e-6  # rays this opaque are finished (error <= 1e-6 of t
 EXTENT_PAD_VOXELS = 0.0
 
 
+
+def extent_unit_box(index_map) -> tuple[np.ndarray, np.ndarray, float]:
+    """A grid's extent as a unit box, for the node groups' In Grid mask: (centre, rows,
+    limit) such that a point p of object space lies within the extent exactly where
+    max |rows @ (p - centre)| < limit. From the grid's object -> index map ({"rows",
+    "offset", "size"}: index = rows @ p + offset): centre is the extent's centre, the rows
+    are scaled to half-extents. A grid without extent along an axis holds no point (limit 0)."""
+    rows = np.array([list(r) for r in index_map["rows"]], float)
+    offset = np.array(list(index_map["offset"]), float)
+    size = np.array(list(index_map["size"]), float)
+    centre_index = (size - 1.0) / 2.0
+    half = centre_index + EXTENT_PAD_VOXELS
+    scaled = rows / np.where(half > 0, half, 1.0)[:, None]
+    return np.linalg.solve(rows, centre_index - offset), scaled, 0.0 if (half <= 0).any() else 1.0
+
+
 class GridSampler:
     """Trilinear sampler of one grid in its own index space, background outside."""
 
