@@ -153,6 +153,7 @@ def render_image(scene, engine: str, size=None, samples=None,
     pixel the ray through its centre) or "area" (the mean over the pixel's square: Cycles'
     one-pixel box filter, the others camera.AREA_SUPERSAMPLE^2 centres averaged): what a
     picture of an edge sharper than a pixel (an opaque spike's iso-surface) needs."""
+    from ..nodes.material import sync_clip
     from .core.camera import AREA_SUPERSAMPLE, PIXELS
     if engine not in ENGINES:
         raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
@@ -176,6 +177,7 @@ def render_image(scene, engine: str, size=None, samples=None,
         image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits)
     else:
         study.ensure_vdb_convention(obj)
+        sync_clip(obj)   # a cut set where no update reached the material (fcurves written by a script)
         image = study.render_engine(scene, engine, fine, samples, pixels)
         if n > 1:   # the scene keeps the size asked for, not its sub-pixels'
             study.assign(scene.render, "resolution_x", full_size[0])

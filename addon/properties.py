@@ -32,6 +32,15 @@ def _lut_changed(self, context):
         obj.update_tag()
 
 
+def _clip_changed(self, context):
+    """A cut set on a study whose material left the Clip group out (nothing was cut)
+    brings the group in."""
+    obj = self.id_data
+    if obj is not None and getattr(obj, "petct", None) and obj.petct.is_study:
+        from ..nodes.material import sync_clip
+        sync_clip(obj)
+
+
 def _preview_toggled(self, context):
     from .study import sync_viewport_display
     sync_viewport_display(self.id_data)
@@ -134,11 +143,13 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
         name="Pre-integrated", default=False,
         description="Average each spike over the value range between planes (for spikes narrower "
                     "than the value change from one plane to the next)")
-    clip_min: FloatVectorProperty(name="Clip Min", size=3, min=0.0, max=1.0, default=(0.0, 0.0, 0.0),
-                                  subtype="XYZ", description="Box clip: lower bound, fraction of each axis")
-    clip_max: FloatVectorProperty(name="Clip Max", size=3, min=0.0, max=1.0, default=(1.0, 1.0, 1.0),
-                                  subtype="XYZ", description="Box clip: upper bound, fraction of each axis")
-    use_clip_plane: BoolProperty(name="Clip Plane", default=False,
+    clip_min: FloatVectorProperty(update=_clip_changed, name="Clip Min", size=3, min=0.0, max=1.0,
+                                  default=(0.0, 0.0, 0.0), subtype="XYZ",
+                                  description="Box clip: lower bound, fraction of each axis")
+    clip_max: FloatVectorProperty(update=_clip_changed, name="Clip Max", size=3, min=0.0, max=1.0,
+                                  default=(1.0, 1.0, 1.0), subtype="XYZ",
+                                  description="Box clip: upper bound, fraction of each axis")
+    use_clip_plane: BoolProperty(update=_clip_changed, name="Clip Plane", default=False,
                                  description="Cut the study with a free plane (keeps the side behind its normal)")
     clip_plane_normal: FloatVectorProperty(name="Normal", size=3, default=(0.0, 0.0, 1.0), subtype="DIRECTION")
     clip_plane_offset: FloatProperty(name="Offset", min=-1.0, max=1.0, default=0.0,

@@ -63,7 +63,7 @@ def build_study_material(obj) -> bpy.types.Material:
     coords = nt.nodes.new("ShaderNodeTexCoord")
     coords.location = (-900, 0)
     index_maps = props.index_maps()
-    clip = _clip_node(nt, obj, coords, index_maps)
+    clip = _clip_node(nt, obj, coords, index_maps) if needs_clip(obj) else None
     for row, (prop, grid) in enumerate(MODALITIES):
         if prop in OPTIONAL and grid not in index_maps:
             continue
@@ -127,9 +127,12 @@ def material_is_intact(obj) -> bool:
         node = nodes.get(name)
         if node is None or not groups.is_current(node.node_tree):
             return False
+    has_clip = nodes.get("Clip") is not None
+    if needs_clip(obj) and not has_clip:
+        return False
     anim = mat.node_tree.animation_data
     drivers = list(anim.drivers) if anim else []
-    expected = len(branches) * (len(SPIKE_INPUTS) + 2) + 3 + CLIP_DRIVERS  # spike, window, fusion, clip
+    expected = len(branches) * (len(SPIKE_INPUTS) + 2) + 3 + CLIP_DRIVERS * has_clip  # spike, window, fusion, clip
     return len(drivers) >= expected and all(fc.driver.is_valid for fc in drivers)
 
 
@@ -208,6 +211,27 @@ def drive_lh_regions(obj):
         _drive(out, obj, "petct.lh_enabled")
     else:
         out.default_value = 0.0
+
+
+def needs_clip(obj) -> bool:
+    """Whether the study's material needs its Clip group: a cut is set, or the study is
+    animated (a keyframed cut may lie elsewhere on the timeline). Without a cut the group
+    only costs time: Cycles evaluates the whole shader 33 million times a frame to bound
+    the volume, and the Clip group was a fifth of it (README, Shading)."""
+    from ..addon.core.clipping import NO_CLIP_MAX, NO_CLIP_MIN
+    p = obj.petct
+    anim = obj.animation_data
+    return (p.use_clip_plane or tuple(p.clip_min) != NO_CLIP_MIN or tuple(p.clip_max) != NO_CLIP_MAX
+            or (anim is not None and anim.action is not None))
+
+
+def sync_clip(obj):
+    """Rebuild the study's material with its Clip group when a cut is set and the group is
+    not there (called when a clip property changes and before an engine renders)."""
+    mat = obj.data.materials[0] if obj.data.materials else None
+    if mat is not None and mat.node_tree is not None and mat.node_tree.nodes.get("Clip") is None \
+            and needs_clip(obj):
+        build_study_material(obj)
 
 
 def _clip_node(nt, obj, coords, index_maps):

@@ -142,3 +142,30 @@ def test_the_clip_fly_through_renders_with_eevee(hard_study, tmp_path):  # noqa:
     scene, _ = hard_study("pet_partly_outside_ct")
     record = animate.animate_scene(scene, "clip", 3, str(tmp_path / "fly"), "eevee", SIZE, 1, mp4=False)
     assert record["rendered"] == 3
+
+
+def test_the_material_holds_the_clip_group_only_where_a_cut_can_show(hard_study):  # noqa: F811
+    """No cut, no Clip group (Cycles evaluates every node of the shader 33 million times a
+    frame); setting a cut brings the group in, from a property edit or, where the value came
+    without an update (written by a script as an ID property or an fcurve), before the render."""
+    from petct_fusion.addon import commands
+    from petct_fusion.nodes.material import build_study_material, material_is_intact
+    scene, obj = hard_study("pet_partly_outside_ct")
+    p = obj.petct
+    clip_group = lambda: obj.data.materials[0].node_tree.nodes.get("Clip")  # noqa: E731
+    assert clip_group() is None and material_is_intact(obj)
+    p.use_clip_plane = True
+    assert clip_group() is not None and material_is_intact(obj)
+    p.use_clip_plane = False
+    build_study_material(obj)
+    assert clip_group() is None
+    p["clip_min"] = (0.0, 0.6, 0.0)        # no update: the material does not know yet
+    assert clip_group() is None and not material_is_intact(obj)
+    ref, _ = commands.render_image(scene, "reference", SIZE)
+    eevee, _ = commands.render_image(scene, "eevee", SIZE, 1)
+    assert clip_group() is not None
+    assert compare(eevee, ref)["rmse"] <= BOUND["eevee"]
+    p["clip_min"] = (0.0, 0.0, 0.0)
+    p.keyframe_insert("fusion_ratio", frame=1)   # animated: a keyframed cut may lie ahead
+    build_study_material(obj)
+    assert clip_group() is not None
