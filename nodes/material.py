@@ -214,15 +214,13 @@ def drive_lh_regions(obj):
 
 
 def needs_clip(obj) -> bool:
-    """Whether the study's material needs its Clip group: a cut is set, or the study is
-    animated (a keyframed cut may lie elsewhere on the timeline). Without a cut the group
-    only costs time: Cycles evaluates the whole shader 33 million times a frame to bound
-    the volume, and the Clip group was a fifth of it (README, Shading)."""
-    from ..addon.core.clipping import NO_CLIP_MAX, NO_CLIP_MIN
-    p = obj.petct
+    """Whether the study's material needs its Clip group: a cut is set (study.clip_of, as
+    every renderer has it), or the study is animated (a keyframed cut may lie elsewhere on
+    the timeline). Without a cut the group only costs time: Cycles evaluates the whole
+    shader 33 million times a frame to bound the volume (README, Cutaways: 10-11%)."""
+    from ..addon.study import clip_of
     anim = obj.animation_data
-    return (p.use_clip_plane or tuple(p.clip_min) != NO_CLIP_MIN or tuple(p.clip_max) != NO_CLIP_MAX
-            or (anim is not None and anim.action is not None))
+    return clip_of(obj) is not None or (anim is not None and anim.action is not None)
 
 
 def sync_clip(obj):

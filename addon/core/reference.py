@@ -22,7 +22,6 @@ TRANSMITTANCE_CUTOFF = 1e-6  # rays this opaque are finished (error <= 1e-6 of t
 EXTENT_PAD_VOXELS = 0.0
 
 
-
 def extent_unit_box(index_map) -> tuple[np.ndarray, np.ndarray, float]:
     """A grid's extent as a unit box, for the node groups' In Grid mask: (centre, rows,
     limit) such that a point p of object space lies within the extent exactly where

@@ -57,6 +57,12 @@ def test_undo_takes_back_the_last_edit_only(ui):
     assert ui["after_undo"] == {"lut": "hot", "centre": 700.0, "fusion": 0.2}
 
 
+def test_a_cut_typed_in_the_panel_brings_the_clip_group_into_the_material(ui):
+    assert ui["tries"]["clip"] != "failed"
+    assert ui["clip_before"] == {"clip_min_x": 0.0, "clip_group": False, "intact": True}
+    assert ui["clip_after"] == {"clip_min_x": 0.5, "clip_group": True, "intact": True}
+
+
 def test_presets_apply_add_and_remove_through_the_menu(ui):
     assert ui["tries"]["preset_applied"] != "failed"           # CT Bone from the menu
     assert ui["preset_added"] and ui["preset_menu_label"] == "Ui Test"

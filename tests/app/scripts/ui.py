@@ -220,7 +220,22 @@ def edit_field(path: str, text: str, check, name: str):
                    check, name)
 
 
+def clip_state():
+    material = d.extension_module("nodes.material")
+    study = d.study()
+    return {"clip_min_x": round(study.petct.clip_min[0], 4),
+            "clip_group": study.data.materials[0].node_tree.nodes.get("Clip") is not None,
+            "intact": material.material_is_intact(study)}
+
+
 # ---------------------------------------------------------------- the steps
+
+# A cut typed into the panel (its field shows once the sidebar is scrolled) brings the
+# material's Clip group in, left out while nothing is cut; the cut is then taken back.
+CLIP = [record("clip_before", clip_state),
+        *edit_field("petct.clip_min[0]", "0.5", lambda: abs(_p().clip_min[0] - 0.5) < 1e-6, "clip"),
+        record("clip_after", clip_state), shot("after_clip_edit"),
+        named(lambda: _p().clip_min.__setitem__(0, 0.0), "clip_reset")]
 
 EDITS = [
     shot("before_edits"),
@@ -438,7 +453,7 @@ STEPS = [setup, tabs, *map_sidebar("petct_tab"), *EDITS, *PRESETS, *HISTOGRAM,
          *import_steps("imported", cancel=False), *import_steps("cancelled_import", cancel=True),
          select_first_study, scroll_sidebar, pause(0.2),
          named(lambda: d.xdotool("click", "--repeat", "80", "--delay", "10", "5") and None, "scroll"), pause(1.0),
-         *map_sidebar("scrolled", right_end=False),
+         *map_sidebar("scrolled", right_end=False), *CLIP,
          *job("Classify (LH)", "bpy.ops.petct.classify_lh()", classify_button), *job("Denoise", "bpy.ops.petct.denoise()", denoise_button),
          # A classification run to its end: the LH regions and the LH histogram image in the panel.
          *click(classify_button, "classify_full", after=1.0),
