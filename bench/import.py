@@ -2,7 +2,10 @@
 each run in a fresh process (median of 5, the two readers taking turns), cold (the library's
 import timed) and warm (imported before the clock), plus the VDB the import writes, sparse and dense.
 
-Cases: the IBSI CT, the gantry-tilt CT, and a 512x512x300 CT series written from the phantom.
+Cases: the IBSI CT, the gantry-tilt CT, and a 512x512x300 CT series written from the phantom;
+then the IBSI CT and the phantom series compressed in each common lossless transfer syntax
+(tests/compressed_dicom.py), warm, against the same series uncompressed and against SimpleITK
+(GDCM) reading the compressed files, the three taking turns.
 Peak memory is the worker process's peak resident set, VmHWM (Python, numpy and the
 library included); `volume_mb` is the float32 volume itself, and `idle_worker_mb` a worker that
 imports the libraries and reads nothing.
@@ -12,6 +15,7 @@ import os
 
 import numpy as np
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -79,6 +83,41 @@ def measure(path, kinds=("ours", "sitk")):
                    rs[0]["shape"]) for kind, rs in runs.items()}
 
 
+COMPRESSED = ("JPEGLosslessSV1", "JPEGLSLossless", "JPEG2000Lossless", "RLELossless")
+
+
+def measure_compressed(compressed: str, plain: str) -> dict:
+    """Warm medians: ours on the compressed and on the uncompressed series, SimpleITK on the
+    compressed one, taking turns."""
+    runs = {"ours": [], "plain": [], "sitk": []}
+    for _ in range(REPEATS):
+        runs["ours"].append(_run("ours_warm", compressed))
+        runs["plain"].append(_run("ours_warm", plain))
+        runs["sitk"].append(_run("sitk_warm", compressed))
+    return {k: statistics.median(r["seconds"] for r in rs) for k, rs in runs.items()}
+
+
+def compressed_records(label: str, plain: str, tmp: str):
+    sys.path.insert(0, os.path.join(ROOT, "tests"))
+    import compressed_dicom
+    from petct_fusion.addon.core.records import emit
+    size_plain = _folder_mb(plain)
+    for name in COMPRESSED:
+        folder = compressed_dicom.write_series(plain, os.path.join(tmp, name), compressed_dicom.BY_NAME[name])
+        t = measure_compressed(folder, plain)
+        emit({"bench": "import", "case": f"{label} {name}", "syntax": name, "warm_seconds": round(t["ours"], 3),
+              "uncompressed_warm_seconds": round(t["plain"], 3),
+              "time_ratio_vs_uncompressed": round(t["ours"] / t["plain"], 3),
+              "simpleitk_warm_seconds": round(t["sitk"], 3),
+              "warm_time_ratio_vs_simpleitk": round(t["ours"] / t["sitk"], 3),
+              "files_mb": round(_folder_mb(folder), 1), "uncompressed_files_mb": round(size_plain, 1)})
+        shutil.rmtree(folder)
+
+
+def _folder_mb(folder: str) -> float:
+    return sum(os.path.getsize(os.path.join(d, f)) for d, _, fs in os.walk(folder) for f in fs) / 1e6
+
+
 def phantom_series(folder):
     """A 512x512x300 CT series of the NEMA phantom (about 0.62 x 0.50 x 0.67 mm voxels)."""
     from petct_fusion.addon.core import dicom_write, phantom
@@ -122,6 +161,8 @@ def main():
                   "memory_ratio_vs_simpleitk": round(m_ours / m_sitk, 3),
                   "idle_worker_mb": round(idle_ours, 1), "simpleitk_idle_worker_mb": round(idle_sitk, 1),
                   "volume_mb": round(grid.values.size * 4 / 1e6, 1), **vdb_figures})
+            if label != "gantry-tilt CT":
+                compressed_records(label, path, os.path.join(tmp, "compressed"))
 
 
 if __name__ == "__main__":

@@ -58,6 +58,18 @@ def run_python(args, env=None, timeout=600):
                           timeout=timeout, env=full_env, cwd=ROOT)
 
 
+@pytest.fixture(scope="session")
+def extension_zip(tmp_path_factory) -> str:
+    """The extension zip as `make build` makes it (scripts/build.py), built once a session."""
+    import glob
+    out = tmp_path_factory.mktemp("dist")
+    proc = run_python([os.path.join(ROOT, "scripts", "build.py"), "--out", str(out)], timeout=1200)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    zips = glob.glob(str(out / "petct_fusion-*.zip"))
+    assert len(zips) == 1, zips
+    return zips[0]
+
+
 def front_ortho_camera(width, height, scale_m, distance_m=0.5):
     """Orthographic camera in front of the patient (looking along +Y), radiological."""
     from petct_fusion.addon.core.camera import CameraModel

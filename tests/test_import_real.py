@@ -158,7 +158,7 @@ def test_totalsegmentator_jpeg2000_dicom_decodes_with_the_bundled_decoder():
 
 
 def test_compressed_syntax_without_decoder_is_refused_by_name(tmp_path, monkeypatch):
-    """Without the decoder, the message names the transfer syntax."""
+    """Without the decoder (its plugin not installed), the message names the transfer syntax."""
     import shutil
     import pydicom.config
     from petct_fusion.addon.core.errors import InputError
@@ -170,6 +170,7 @@ def test_compressed_syntax_without_decoder_is_refused_by_name(tmp_path, monkeypa
     def no_decoder(self, *a, **k):
         raise RuntimeError("Unable to decompress: no plugins available")
     monkeypatch.setattr(base.Decoder, "as_array", no_decoder)
-    with pytest.raises(InputError, match="JPEG 2000"):
+    monkeypatch.setattr(base.Decoder, "is_available", property(lambda self: False))
+    with pytest.raises(InputError, match="JPEG 2000.*no decoder bundled here"):
         loaders.load_volume(str(tmp_path), "ct")
     monkeypatch.setattr(base.Decoder, "as_array", real)

@@ -1,9 +1,7 @@
 """Build the extension zip and install it with Blender's own machinery into a clean profile."""
-import glob
 import os
-import sys
 
-from conftest import ROOT, run_python
+from conftest import run_python
 
 CHECK = r"""
 import sys, bpy
@@ -31,12 +29,8 @@ print("INSTALL-OK")
 """
 
 
-def test_built_zip_installs_enables_and_disables_cleanly(tmp_path):
-    out = tmp_path / "dist"
-    proc = run_python([os.path.join(ROOT, "scripts", "build.py"), "--out", str(out)])
-    assert proc.returncode == 0, proc.stderr
-    zips = glob.glob(str(out / "petct_fusion-*.zip"))
-    assert len(zips) == 1
+def test_built_zip_installs_enables_and_disables_cleanly(tmp_path, extension_zip):
+    zips = [extension_zip]
     profile = tmp_path / "profile"
     profile.mkdir()
     script = tmp_path / "check.py"

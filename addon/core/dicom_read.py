@@ -228,14 +228,35 @@ def _pixels(path: str, rows: int, columns: int, where: str) -> np.ndarray:
     try:
         px = ds.pixel_array
     except Exception as e:  # noqa: BLE001
-        name = getattr(syntax, "name", None) or str(syntax)
-        if syntax is not None and getattr(syntax, "is_compressed", False):
-            raise InputError(f"{where}: pixel data compressed as {name}, which no bundled decoder "
-                             "reads; export the series uncompressed") from None
-        raise InputError(f"{where}: pixel data unreadable ({e})") from None
+        raise InputError(_undecodable(where, syntax, e)) from None
     if px.shape != (rows, columns):
         raise InputError(f"{where}: pixel data is {px.shape}, the series is {rows}x{columns}")
     return px, ds
+
+
+def _undecodable(where: str, syntax, error: Exception) -> str:
+    """One line on pixel data that could not be decoded: a transfer syntax that no decoder
+    here reads is named (the bundled ones read JPEG baseline, extended and lossless, JPEG-LS,
+    JPEG 2000 and RLE), anything else is broken data."""
+    if syntax is not None and not _decodable(syntax):
+        name = getattr(syntax, "name", str(syntax))
+        name = str(syntax) if name == str(syntax) else f"{name} ({syntax})"
+        return (f"{where}: pixel data compressed as {name}, which no decoder bundled here reads; "
+                "export the series uncompressed or as JPEG, JPEG-LS, JPEG 2000 or RLE")
+    return f"{where}: pixel data unreadable ({limits.printable(str(error), limit=300)})"
+
+
+def _decodable(syntax) -> bool:
+    """Whether pydicom has a decoder for the syntax here (native, or a plugin installed)."""
+    from pydicom.pixels import get_decoder
+    if not getattr(syntax, "is_transfer_syntax", False):
+        return False        # a syntax newer than this pydicom (JPEG XL) or not one at all
+    if not syntax.is_compressed:
+        return True
+    try:
+        return bool(get_decoder(syntax).is_available)
+    except (NotImplementedError, ValueError):
+        return False
 
 
 def _dedupe(headers, paths):
@@ -376,9 +397,12 @@ class _FrameReader:
             import pydicom
             try:
                 ds = pydicom.dcmread(path)
+            except Exception as e:  # noqa: BLE001
+                raise InputError(f"{where}: cannot read the file ({type(e).__name__}: {e})") from None
+            try:
                 arr = ds.pixel_array
             except Exception as e:  # noqa: BLE001
-                raise InputError(f"{where}: multi-frame pixel data unreadable ({e})") from None
+                raise InputError(_undecodable(where, ds.file_meta.get("TransferSyntaxUID"), e)) from None
             self.cached_path, self.cached = path, arr.reshape((-1, *arr.shape[-2:]))
         if frame >= len(self.cached) or self.cached.shape[1:] != (self.rows, self.columns):
             raise InputError(f"{where}: frame {frame + 1} does not match the series size")
