@@ -222,3 +222,55 @@ def test_a_grid_beyond_the_gpu_limits_is_reduced_said_and_still_close(phantom, m
     image, _ = commands.render_image(scene, "preview", SIZE, quality="full")
     assert compare(image, ref)["rmse"] <= 0.01
     preview._study_cache.clear()
+
+
+@pytest.fixture(scope="module")
+def ibsi_textures(blender, tmp_path_factory):
+    """The IBSI STS-001 CT (0.98 x 0.98 x 3.27 mm) and PET, as the preview holds them."""
+    from conftest import shared_data_path
+    from petct_fusion.addon import commands, preview, study
+    root = shared_data_path("ibsi_sts001_petct_mr", "dicom")
+    blend = str(tmp_path_factory.mktemp("ibsi_preview") / "ibsi.blend")
+    commands.import_study(os.path.join(root, "CT", "image"), os.path.join(root, "PET", "image"), blend,
+                          log=lambda m: None)
+    scene = commands.open_blend(blend)
+    obj = study.find_study(scene)
+    obj.petct.fusion_ratio = 0.42
+    return obj, preview.study_textures(obj)
+
+
+def _tilted_camera(grids, axis: int, tilt_deg: float, size=(96, 72)):
+    """A perspective camera looking along grid axis `axis`, tilted by tilt_deg off it."""
+    from petct_fusion.addon.core.camera import CameraModel
+    from petct_fusion.addon.core.slicing import study_box
+    lo, hi = study_box(list(grids))
+    centre, radius = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
+    along = np.eye(3)[axis]
+    across = np.cross(along, [1.0, 0, 0] if axis == 2 else [0, 0, 1.0])
+    across /= np.linalg.norm(across)
+    t = np.deg2rad(tilt_deg)
+    forward = np.cos(t) * along + np.sin(t) * across
+    up = across - forward * (across @ forward)
+    up /= np.linalg.norm(up)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = np.cross(forward, up), up, -forward, centre - forward * 2.6 * radius
+    return CameraModel(m, *size, "PERSP", 50.0, 36.0, 24.0, "AUTO", 1.0, 0, 0, 0.01, 5.0)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_views_close_to_a_grid_axis_show_no_bands(ibsi_textures, axis):
+    """Planes nearly parallel to the slices of an anisotropic CT: with one plane per voxel
+    footprint along the view (one per 3.27 mm slice along z) they aliased with the slices
+    into hard bands (RMSE 0.0052-0.0056 along z at 0-5 degrees, the other axes 0.0012-0.0017);
+    spaced by the smallest voxel, every axis measures 0.0008-0.0017."""
+    from petct_fusion.addon import preview
+    from petct_fusion.addon.core import reference
+    obj, textures = ibsi_textures
+    params = obj.petct.to_params()
+    grids = textures.grids
+    for tilt in (2.0, 5.0):
+        cam = _tilted_camera(grids.values(), axis, tilt)
+        ref = reference.render(grids.get("ct"), grids.get("pet"), params, cam)
+        image, _plan = preview.render_array(textures, params, cam, "full", **preview._draw_options(obj))
+        assert ref.max() > 0.1
+        assert compare(image, ref)["rmse"] <= 0.003, (axis, tilt)

@@ -65,12 +65,15 @@ def test_plane_count_follows_the_data_and_the_quality():
     assert slicing.plan([fine, coarse], cam_pos, view, 0.01, 2.0, "full").spacing_m == pytest.approx(1e-3)
 
 
-def test_plane_spacing_uses_the_voxel_footprint_along_the_view():
+def test_plane_spacing_is_the_smallest_voxel_spacing_whatever_the_view():
     aniso = _grid(spacing=(1.0, 1.0, 5.0))
-    along_z = slicing.plane_spacing_m([aniso], [0, 0, 1], slicing.Quality("t", 2.0, 1000, 1.0), 0.05)
-    along_x = slicing.plane_spacing_m([aniso], [1, 0, 0], slicing.Quality("t", 2.0, 1000, 1.0), 0.05)
-    # Along z a ray crosses a 5 mm layer per 5 mm, along x a 1 mm layer per 1 mm.
-    assert along_x == pytest.approx(0.5e-3) and along_z == pytest.approx(2.5e-3)
+    q = slicing.Quality("t", 2.0, 1000, 1.0)
+    along_z = slicing.plane_spacing_m([aniso], [0, 0, 1], q, 0.05)
+    along_x = slicing.plane_spacing_m([aniso], [1, 0, 0], q, 0.05)
+    oblique = slicing.plane_spacing_m([aniso], [0.6, 0.0, 0.8], q, 0.05)
+    # Along the 5 mm axis too: half a millimetre, not one plane per 2.5 mm (which aliases
+    # with slices nearly parallel to the planes into bands).
+    assert along_x == along_z == oblique == pytest.approx(0.5e-3)
     capped = slicing.plane_spacing_m([aniso], [1, 0, 0], slicing.Quality("t", 2.0, 10, 1.0), 0.05)
     assert capped == pytest.approx(0.005)  # no more planes than the cap
 

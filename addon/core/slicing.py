@@ -52,7 +52,7 @@ QUALITIES = {
     # In the viewport: at most 25 ms of fragments a frame.
     "interactive": Quality("interactive", 0.5, 96, 0.25, max_fragments=900_000, budget_s=0.025,
                            min_planes_per_voxel=0.25, min_resolution_scale=0.125),
-    # Still: a plane per voxel footprint along the view, full resolution (RMSE against
+    # Still: a plane per smallest voxel spacing, full resolution (RMSE against
     # the reference 0.001-0.003 in bench/preview; four planes per voxel halve it again).
     # In the viewport: at most 0.6 s of fragments, never below half a plane per voxel at
     # half resolution (on a real GPU the budget never binds).
@@ -141,20 +141,17 @@ MIN_PLANES = 8   # planes through any box, however thin along the view
 
 
 def plane_spacing_m(grids: list[Grid], view_dir, q: Quality, depth_range_m: float) -> float:
-    """Distance between planes: the finest voxel footprint along the view direction of any
-    grid, divided by the planes per voxel, and no closer than the plane cap allows."""
-    view_dir = np.asarray(view_dir, float)
-    footprints = []
-    for g in grids:
-        # Step along the view that crosses one voxel layer of the grid: for each index
-        # axis, the voxel size over |cos| to the view; the smallest axis-crossing governs.
-        axes = g.affine[:3, :3]
-        lengths = np.linalg.norm(axes, axis=0)
-        cosines = np.abs(view_dir @ (axes / lengths))
-        with np.errstate(divide="ignore"):
-            crossing = np.where(cosines > 1e-9, lengths / cosines, np.inf)
-        footprints.append(min(float(crossing.min()), float(lengths.max())))
-    spacing = min(footprints) / q.planes_per_voxel
+    """Distance between planes: the smallest voxel spacing of any grid over the planes per
+    voxel (as the reference's step is a quarter of it, SPEC 7), whatever the view's
+    direction, and no closer than the plane cap allows. Spacing the planes by the voxel
+    footprint along the view instead (the slice spacing, for a view along the slices of an
+    anisotropic CT) sampled such a view about once per slice: planes nearly parallel to the
+    slices then alias with them into hard bands (IBSI CT, 3.27 mm slices, 0.98 mm pixels,
+    within 5 degrees of axial at 96x72: RMSE 0.0052-0.0056 against 0.0008-0.0010 now;
+    views along the other axes unchanged). `view_dir` is kept for callers; it no longer
+    changes the spacing."""
+    smallest = min(float(np.linalg.norm(g.affine[:3, :3], axis=0).min()) for g in grids)
+    spacing = smallest / q.planes_per_voxel
     # A box thinner than a few voxels along the view (a thin cut) still gets MIN_PLANES.
     spacing = min(spacing, depth_range_m / MIN_PLANES) if depth_range_m > 0 else spacing
     return max(spacing, depth_range_m / q.max_planes)
