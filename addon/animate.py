@@ -14,8 +14,9 @@ import struct
 import bpy
 import numpy as np
 
-from . import bundled, commands, study
+from . import bundled, commands, engines, scene_render, study
 from .core import animation, imageio
+from .core import engines as engine_table
 from .core.errors import InputError
 from .core.modality import KEYS
 
@@ -32,8 +33,7 @@ def animate_file(blend: str, kind: str, frames: int, out_dir: str, engine: str =
 def check_request(kind, frames, engine, modality, axis, fps):
     if kind not in animation.KINDS:
         raise InputError(f"unknown animation kind {kind!r}; choose one of {', '.join(animation.KINDS)}")
-    if engine not in commands.ENGINES:
-        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(commands.ENGINES)}")
+    engine_table.get(engine)
     if frames < 1 or fps < 1:
         raise InputError("--frames and --fps must be >= 1")
     if modality not in KEYS or axis not in animation.CLIP_AXES:
@@ -49,7 +49,7 @@ def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, sam
     size = tuple(settings["size"])
     paths = [os.path.join(out_dir, animation.frame_name(i)) for i in range(1, frames + 1)]
     record = {"frames": os.path.join(out_dir, "frame_####.png"), "count": frames, "rendered": len(todo),
-              "resumed_from": frames - len(todo), "kind": kind, "engine": engine, "size": list(size)}
+              "resumed_from": frames - len(todo), "kind": kind, "engine": settings["engine"], "size": list(size)}
     if mp4:
         movie = os.path.join(out_dir, f"{kind}.mp4")
         encode_mp4(paths, movie, fps, size)
@@ -62,9 +62,10 @@ def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, sa
     """Check the request, fix its settings (a tf-sweep's default ends are the window) and
     prepare the folder; returns (settings, the 1-based frames still to render). The batch
     command splits those frames over workers (render_frames)."""
+    engine = engines.resolve(engine)[0]
     check_request(kind, frames, engine, modality, axis, fps)
     obj = study.find_study(scene)
-    size = tuple(size or (scene.render.resolution_x, scene.render.resolution_y))
+    size = tuple(size or scene_render.render_size(scene))
     if modality == "mr" and not obj.petct.has_mr():
         raise InputError("the study has no MR grid to sweep (import one with --mr)")
     style = getattr(obj.petct, modality)
@@ -78,7 +79,13 @@ def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, sa
 
 def render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
     """Render the given 1-based frames of a planned animation into out_dir (each a verified
-    PNG renamed into place); the study and camera are restored afterwards."""
+    PNG renamed into place); the study, camera and every render setting are restored
+    afterwards, whatever the outcome."""
+    with scene_render.kept(scene):
+        _render_frames(scene, settings, out_dir, indices, progress)
+
+
+def _render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
     obj = study.find_study(scene)
     kind, modality, axis = settings["kind"], settings["modality"], settings["axis"]
     values = animation.schedule(kind, settings["frames"], settings["start"], settings["end"])
@@ -91,7 +98,7 @@ def render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
     try:
         for n, index in enumerate(indices):
             _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
-            image, _ = commands.render_image(scene, settings["engine"], tuple(settings["size"]), settings["samples"])
+            image, _ = commands.render_frame(scene, settings["engine"], tuple(settings["size"]), settings["samples"])
             _write_frame(image, out_dir, index)
             if progress is not None:
                 progress((n + 1) / len(indices))

@@ -32,11 +32,11 @@ from .core import safe_write
 from .core.errors import InputError
 from .core.limits import printable
 from .core.modality import KEYS
+from .core.engines import choices as engine_choices
 
 DEFAULT_OUTPUTS = "still:preview"
 # The measurements the summary carries per segment (stats.csv has them all).
 SUMMARY_STATS = ("segment", "volume_ml", "suv_max", "suv_peak", "suv_mean", "mtv_abs_ml", "tlg_abs")
-STILL_ENGINES = ("preview", "eevee", "cycles", "reference")
 ANIMATION_KINDS = ("turntable", "fusion-sweep", "clip", "tf-sweep")
 DEFAULT_SIZE = (256, 256)
 FRAMES_PER_CHUNK = 4
@@ -99,11 +99,11 @@ def parse_outputs(spec: str, sid: str = "") -> list[tuple[str, str, int]]:
         parts = item.split(":")
         if parts == ["stats"]:
             out.append(("stats", "", 0))
-        elif parts[0] == "still" and len(parts) == 2 and parts[1] in STILL_ENGINES:
+        elif parts[0] == "still" and len(parts) == 2 and parts[1] in engine_choices():
             out.append(("still", parts[1], 0))
         elif parts[0] in ANIMATION_KINDS and len(parts) in (2, 3) and parts[1].isdigit() and int(parts[1]) > 0:
             engine = parts[2] if len(parts) == 3 else "preview"
-            if engine not in STILL_ENGINES:
+            if engine not in engine_choices():
                 raise InputError(f"{sid}: output {item!r}: unknown engine {engine}")
             out.append((parts[0], engine, int(parts[1])))
         else:

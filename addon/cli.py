@@ -32,6 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .core.lh import METHODS as LH_METHODS
     from .core.modality import KEYS as MODALITY_KEYS
     from .core.camera import PIXELS
+    from .core import engines
     p = _Parser(prog=PROG, description="PET/CT Fusion: import, render and explore fused PET/CT studies.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     d = sub.add_parser("demo", help="digital NEMA phantom -> DICOM -> VDB -> Cycles and reference renders")
@@ -39,10 +40,13 @@ def build_parser() -> argparse.ArgumentParser:
     _size(d)
     d.add_argument("--samples", type=int, default=64, help="Cycles samples (default 64)")
     d.add_argument("--ct-spacing", type=float, default=1.0, help="phantom CT voxel size in mm")
-    d.add_argument("--engine", choices=("cycles", "eevee", "preview"), default="cycles",
-                   help="the engine compared with the reference (default cycles)")
-    i = sub.add_parser("import", help="import a CT (and PET) study into a .blend with its VDB cache")
-    i.add_argument("--ct", required=True, help="CT: DICOM folder or file, NIfTI (.nii/.nii.gz) or NRRD (.nrrd/.nhdr)")
+    d.add_argument("--engine", choices=engines.choices(only=("cycles", "eevee", "preview")), default=engines.AUTO,
+                   help="the engine compared with the reference (default auto: Cycles where this "
+                        "Blender renders volume grids, else EEVEE)")
+    i = sub.add_parser("import", help="import a CT (and PET, MR) study into a .blend with its VDB cache")
+    i.add_argument("--folder", help="a DICOM folder holding the study: its CT, PET and MR (the series with the "
+                                    "most slices of each) and the RTSTRUCT/SEG drawn on them (instead of --ct)")
+    i.add_argument("--ct", help="CT: DICOM folder or file, NIfTI (.nii/.nii.gz) or NRRD (.nrrd/.nhdr)")
     i.add_argument("--pet", help="PET: DICOM folder or file, NIfTI or NRRD")
     i.add_argument("--mr", help="MR, a third image in the CT's frame of reference: DICOM folder or file, NIfTI or NRRD")
     i.add_argument("--out", help="the .blend to write (the .vdb goes beside it)")
@@ -60,6 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="read a detached NRRD's data from outside its header's folder (refused by default)")
     i.add_argument("--seg", action="append", default=[], metavar="PATH",
                    help="a segmentation to add: RTSTRUCT, DICOM SEG, NIfTI or NRRD label map (repeatable)")
+    i.add_argument("--fuse-anyway", action="store_true",
+                   help="fuse a PET or MR whose FrameOfReferenceUID or patient differs from the CT's, as their "
+                        "headers place them (refused by default; the study then carries a warning)")
     g = sub.add_parser("segment", help="add segmentations (RTSTRUCT, SEG, label maps) to a study as masks and surfaces")
     g.add_argument("blend", help="the study .blend")
     g.add_argument("--add", action="append", default=[], metavar="PATH",
@@ -86,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
     r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
-    r.add_argument("--engine", choices=("cycles", "eevee", "reference", "preview"), default="cycles")
+    r.add_argument("--engine", choices=engines.choices(), default=engines.AUTO,
+                   help="default auto: Cycles where this Blender renders volume grids, else EEVEE")
     r.add_argument("--quality", choices=("interactive", "full"), default="full",
                    help="preview quality (engine preview only; default full)")
     _size(r)
@@ -116,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--kind", choices=("turntable", "tf-sweep", "fusion-sweep", "clip"), required=True)
     a.add_argument("--frames", type=int, required=True, help="number of frames")
     a.add_argument("--out", required=True, help="folder for frame_0001.png ... and <kind>.mp4")
-    a.add_argument("--engine", choices=("cycles", "eevee", "preview", "reference"), default="preview")
+    a.add_argument("--engine", choices=engines.choices(), default="preview")
     _size(a)
     a.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
     a.add_argument("--from", dest="start", type=float, help="tf-sweep: first spike centre (default: window low)")
@@ -166,18 +174,24 @@ def run(args) -> dict:
         return commands.demo(args.out, size, args.samples, (sp, sp, sp),
                              log=_stderr_line, engine=args.engine)
     if args.command == "import":
+        if bool(args.folder) == bool(args.ct):
+            raise _UsageError(f"{PROG} import: give --folder DIR, or --ct PATH (with --pet, --mr)")
         if args.list:
             from .core import loaders
-            return {name: loaders.list_series(path) for name, path in (("ct", args.ct), ("pet", args.pet),
-                                                                        ("mr", args.mr))
+            return {name: loaders.list_series(path) for name, path in (("folder", args.folder), ("ct", args.ct),
+                                                                        ("pet", args.pet), ("mr", args.mr))
                     if path and not path.lower().endswith((".nii", ".nii.gz", ".nrrd", ".nhdr"))}
         if not args.out:
             raise _UsageError(f"{PROG} import: --out is required (or --list)")
+        if args.folder:
+            return commands.import_folder(args.folder, args.out, log=_stderr_line,
+                                          allow_outside_data=args.allow_outside_data, fuse_anyway=args.fuse_anyway)
         return commands.import_study(args.ct, args.pet, args.out, log=_stderr_line,
                                      ct_series=args.ct_series, pet_series=args.pet_series,
                                      ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing,
                                      allow_outside_data=args.allow_outside_data, seg_paths=args.seg,
-                                     mr_path=args.mr, mr_series=args.mr_series, mr_spacing_mm=args.mr_spacing)
+                                     mr_path=args.mr, mr_series=args.mr_series, mr_spacing_mm=args.mr_spacing,
+                                     fuse_anyway=args.fuse_anyway)
     if args.command == "segment":
         if not (args.add or args.sphere or args.box):
             raise _UsageError(f"{PROG} segment: give --add PATH, --sphere X Y Z R or --box X0 Y0 Z0 X1 Y1 Z1")
@@ -204,7 +218,7 @@ def run(args) -> dict:
                                progress=_stderr_line)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
-                                    args.quality, args.pixels)
+                                    args.quality, args.pixels, log=_stderr_line)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
 
 

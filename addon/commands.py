@@ -8,18 +8,20 @@ from __future__ import annotations
 import os
 import sys
 import time
+from dataclasses import dataclass
 
 import bpy
 import numpy as np
 
-from . import bundled, study
+from . import bundled, engines, scene_render, study
 from .core import dicom_write, imageio, loaders, phantom, volume_files
+from .core import engines as engine_table
+from .core.dicom_read import PATIENT_KEY
 from .core.segments import grid_name as segments_grid_name
 from .cli import PROG
 from .core.errors import InputError
-from .core.modality import BY_KEY
+from .core.modality import BY_KEY, IMAGES, KEYS
 
-ENGINES = ("cycles", "eevee", "reference", "preview")
 PREVIEW_QUALITIES = ("interactive", "full")
 
 
@@ -36,30 +38,100 @@ def clear_scene():
     return scene
 
 
-def import_steps(ct_path: str, pet_path: str | None = None, ct_series: str | None = None,
-                 pet_series: str | None = None, ct_spacing_mm=None, pet_spacing_mm=None,
-                 allow_outside_data: bool = False, mr_path: str | None = None, mr_series: str | None = None,
-                 mr_spacing_mm=None):
-    """The one import path (CLI and operator): read CT (and PET, and MR) as a generator
-    that yields the fraction done and returns (grids, notes); nothing is written, so
-    stopping it (the operator's Esc) leaves everything as it was. The spacings are for TIFF
-    stacks; allow_outside_data lets a detached NRRD read data outside its header's folder."""
+@dataclass
+class Source:
+    """Where one modality of a study comes from: a DICOM folder or file, a NIfTI, NRRD or
+    TIFF file; the series (an id or its start) where a folder holds several; the voxel
+    spacing of a TIFF stack (TIFF carries none); the folder's search when already made."""
+    path: str
+    series: str | None = None
+    spacing_mm: tuple | None = None
+    scan: object = None
+
+
+def sources_of(ct=None, pet=None, mr=None, ct_series=None, pet_series=None, mr_series=None,
+               ct_spacing_mm=None, pet_spacing_mm=None, mr_spacing_mm=None) -> dict:
+    """{modality key: Source} from per-modality arguments (the CLI's flags); None are left out."""
+    given = {"ct": (ct, ct_series, ct_spacing_mm), "pet": (pet, pet_series, pet_spacing_mm),
+             "mr": (mr, mr_series, mr_spacing_mm)}
+    return {k: Source(path, series, spacing) for k, (path, series, spacing) in given.items() if path}
+
+
+def folder_sources(folder: str, walk=None) -> tuple[dict, list, list]:
+    """What an import of a whole folder takes: each image modality's series with the most
+    slices, the segmentation objects drawn on one of them, and one line each on what was
+    found and skipped. The folder is searched once, within the walk's limits."""
+    from .core import dicom_read, limits
+    if not os.path.isdir(folder):
+        raise InputError(f"not a folder: {limits.printable(folder)}")
+    scan = dicom_read.scan_folder(folder, walk)
+    scan.require_complete()
+    dicom_read.require_series(scan)
+    sources, notes = {}, [scan.summary()]
+    for m in IMAGES:
+        found = [s for s in scan.series if s.modality == m.code]
+        if found:
+            chosen = max(found, key=lambda s: len(s.paths))
+            sources[m.key] = Source(folder, chosen.uid_hash, scan=scan)
+    if "ct" not in sources:
+        raise InputError(f"no CT series in {limits.printable(folder)} ({scan.summary()})")
+    taken = {s.series for s in sources.values()}
+    segs = []
+    for path, kind, ref in scan.segmentations:
+        if not ref or ref in taken:
+            segs.append(path)
+        else:
+            notes.append(f"{kind} {limits.printable(os.path.relpath(path, folder))} is drawn on a series "
+                         "not imported: left out")
+    return sources, segs, notes
+
+
+def import_steps(sources: dict, allow_outside_data: bool = False, fuse_anyway: bool = False):
+    """The one import path (CLI and operator): read each modality of `sources` ({key:
+    Source}, CT first) as a generator that yields the fraction done and returns (grids,
+    notes, warnings); nothing is written, so stopping it (the operator's Esc) leaves
+    everything as it was. A PET or MR that is not in the CT's frame of reference, or of
+    another patient, is refused unless `fuse_anyway` (then it becomes one of the study's
+    warnings, shown for as long as the study exists). allow_outside_data lets a detached
+    NRRD read data outside its header's folder."""
     bundled.ensure_bundled_modules("openvdb")
-    sources = [s for s in (("ct", ct_path, ct_series, ct_spacing_mm), ("pet", pet_path, pet_series, pet_spacing_mm),
-                           ("mr", mr_path, mr_series, mr_spacing_mm)) if s[1]]
-    if any(volume_files.is_tiff_source(path) for _key, path, _s, _sp in sources):
+    keys = [k for k in KEYS if k in sources]
+    if "ct" not in keys:
+        raise InputError("a study needs a CT")
+    if any(volume_files.is_tiff_source(sources[k].path) for k in keys):
         bundled.ensure_bundled_modules("OpenImageIO")
-    grids, notes = [], []
-    for n, (key, path, series, spacing) in enumerate(sources):
-        grid, more = yield from _scaled(loaders.load_volume_steps(path, key, series, spacing, allow_outside_data),
-                                        n / len(sources), 1.0 / len(sources))
+    grids, notes, warnings = [], [], []
+    for n, key in enumerate(keys):
+        src = sources[key]
+        grid, more = yield from _scaled(loaders.load_volume_steps(src.path, key, src.series, src.spacing_mm,
+                                                                  allow_outside_data, src.scan),
+                                        n / len(keys), 1.0 / len(keys))
         notes += more
-        if grids and grid.metadata.get("frame_of_reference_hash") != grids[0].metadata.get("frame_of_reference_hash"):
-            label = BY_KEY[key].label
-            notes.append(f"warning: CT and {label} have different FrameOfReferenceUIDs; "
-                         "they are placed by their own headers - align by the object transform if needed")
+        if grids:
+            problem = frame_mismatch(grids[0], grid, BY_KEY[key].label)
+            if problem and not fuse_anyway:
+                raise InputError(f"{problem}; refused, so that no study is fused with another: tick "
+                                 "Fuse Anyway (--fuse-anyway) to fuse them as their headers place them")
+            if problem:
+                warnings.append(f"{problem}: fused anyway, as their headers place them")
+            elif not grid.metadata.get("frame_of_reference_hash"):
+                notes.append(f"{BY_KEY[key].label}: its file carries no frame of reference: it is placed "
+                             "by its own header, unchecked against the CT's")
         grids.append(grid)
-    return grids, notes
+    return grids, notes, warnings
+
+
+def frame_mismatch(ct, other, label: str) -> str | None:
+    """Why `other` (PET or MR) cannot be fused with the CT as their headers place them, or
+    None: another patient, or another frame of reference (a scan from another session)."""
+    a, b = ct.metadata.get(PATIENT_KEY), other.metadata.get(PATIENT_KEY)
+    if a and b and a != b:
+        return f"the {label} is of another patient than the CT (PatientID or PatientName differ)"
+    a, b = ct.metadata.get("frame_of_reference_hash"), other.metadata.get("frame_of_reference_hash")
+    if a and b and a != b:
+        return (f"the {label} is not in the CT's frame of reference (their FrameOfReferenceUIDs differ: "
+                "scanned in another session, it needs registration)")
+    return None
 
 
 def _scaled(steps, offset: float, scale: float):
@@ -76,16 +148,32 @@ def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
                  ct_series: str | None = None, pet_series: str | None = None,
                  ct_spacing_mm=None, pet_spacing_mm=None, allow_outside_data: bool = False,
                  seg_paths=(), mr_path: str | None = None, mr_series: str | None = None,
-                 mr_spacing_mm=None) -> dict:
-    """Read CT (and PET, and MR) through import_steps and the segmentations (placed on the CT),
-    write the VDB beside out_blend, build the study's own scene and save it. A bad file
-    of any of them writes nothing."""
+                 mr_spacing_mm=None, fuse_anyway: bool = False) -> dict:
+    """import_sources with the sources given modality by modality."""
+    sources = sources_of(ct_path, pet_path, mr_path, ct_series, pet_series, mr_series,
+                         ct_spacing_mm, pet_spacing_mm, mr_spacing_mm)
+    return import_sources(sources, out_blend, log, allow_outside_data, seg_paths, fuse_anyway)
+
+
+def import_folder(folder: str, out_blend: str, log=print, allow_outside_data: bool = False,
+                  fuse_anyway: bool = False) -> dict:
+    """A whole folder: its CT, PET and MR and their segmentations (folder_sources)."""
+    sources, segs, notes = folder_sources(folder)
+    for line in notes:
+        log(line)
+    return import_sources(sources, out_blend, log, allow_outside_data, segs, fuse_anyway)
+
+
+def import_sources(sources: dict, out_blend: str, log=print, allow_outside_data: bool = False,
+                   seg_paths=(), fuse_anyway: bool = False) -> dict:
+    """Read the sources through import_steps and the segmentations (placed on the CT), write
+    the VDB beside out_blend, build the study's own scene and save it. A bad file of any of
+    them writes nothing."""
     bundled.ensure_bundled_modules("openvdb")
-    out_blend, _ = check_study_outputs(out_blend, [p for p in (ct_path, pet_path, mr_path, *seg_paths) if p])
+    out_blend, _ = check_study_outputs(out_blend, [s.path for s in sources.values()] + list(seg_paths))
     from .core import segments
     from .core.dicom_read import drive
-    grids, notes = drive(import_steps(ct_path, pet_path, ct_series, pet_series, ct_spacing_mm, pet_spacing_mm,
-                                      allow_outside_data, mr_path, mr_series, mr_spacing_mm))
+    grids, notes, warnings = drive(import_steps(sources, allow_outside_data, fuse_anyway))
     segs = []
     for path in seg_paths:
         found, more = segments.load_segmentation(path, grids[0], allow_outside_data)
@@ -93,28 +181,30 @@ def import_study(ct_path: str, pet_path: str | None, out_blend: str, log=print,
         notes += more
     for line in notes:
         log(line)
-    obj = build_study(grids, out_blend, segs)
+    for line in warnings:
+        log(f"warning: {line}")
+    obj = build_study(grids, out_blend, segs, warnings)
     record = {"blend": os.path.abspath(out_blend), "vdb": bpy.path.abspath(obj.data.filepath),
               "grids": {g.modality: list(g.shape) for g in grids}, "object": obj.name}
+    if warnings:
+        record["warnings"] = warnings
     if segs:
         record["segments"] = [{"name": i.name, "grid": i.grid, "volume_ml": round(i.volume_ml, 3)}
                               for i in obj.petct.segments]
     return record
 
 
-def build_study(grids, out_blend: str, segs=()):
+def build_study(grids, out_blend: str, segs=(), warnings=()):
     """A new scene with the grids (and segments) as a study object, its camera and render
     settings, saved as out_blend with the VDB beside it; on failure nothing half-written
     stays behind."""
     vdb_path = study.vdb_path_for(out_blend)
     new_files = [p for p in (vdb_path, os.path.abspath(out_blend)) if not os.path.exists(p)]
     try:
-        from . import segmentation
         scene = clear_scene()
-        names = [segments_grid_name(n) for n in range(1, len(segs) + 1)]
-        obj = add_study(scene, grids, vdb_path, {n: s.mask for s, n in zip(segs, names)})
-        segmentation.attach_segments(obj, list(segs), names)
-        study.configure_render(scene, "cycles", size=(256, 256), samples=64)
+        obj = add_study(scene, grids, vdb_path, segs, warnings)
+        engine, _note = engines.resolve(engine_table.AUTO)   # F12 in this Blender shows the study
+        scene_render.configure(scene, engine, size=(256, 256), samples=64)
         study.save_blend(out_blend)
     except BaseException:
         for p in new_files:
@@ -124,17 +214,22 @@ def build_study(grids, out_blend: str, segs=()):
     return obj
 
 
-def add_study(scene, grids, vdb_path: str, masks: dict | None = None):
-    """The grids (and a new study's segment masks by grid name) as a study object in
-    `scene` (the CLI's new scene, or the user's scene for the operator), with a camera
-    framing it when the scene has none, a black world and the Standard view (the look is
-    defined in linear values, SPEC 7)."""
-    obj = study.create_study_object(grids, vdb_path, scene=scene, extra=masks)
-    if scene.camera is None:
-        from .core.slicing import study_box
-        lo, hi = study_box(grids)
-        study.setup_camera(scene, lo, hi)
-    study.setup_world_and_colour(scene)
+def add_study(scene, grids, vdb_path: str, segs=(), warnings=()):
+    """The grids (and their segments: masks beside the images in one VDB, a surface each) as
+    a study object in `scene` (the CLI's new scene, or the user's scene for the operator),
+    with a study camera framing it made the scene's camera (the user's own cameras stay as
+    they are), a black world and the Standard view (the look is defined in linear values,
+    SPEC 7), and the render settings of Blender's own engines from its data
+    (scene_render.sync)."""
+    from . import segmentation
+    from .core.slicing import study_box
+    names = [segments_grid_name(n) for n in range(1, len(segs) + 1)]
+    obj = study.create_study_object(grids, vdb_path, scene=scene, extra={n: s.mask for s, n in zip(segs, names)},
+                                    warnings=warnings)
+    segmentation.attach_segments(obj, list(segs), names)
+    study.setup_camera(scene, *study_box(grids))
+    scene_render.setup_world_and_colour(scene)
+    scene_render.sync(scene)
     return obj
 
 
@@ -148,15 +243,25 @@ def open_blend(path: str):
 
 def render_image(scene, engine: str, size=None, samples=None,
                  quality: str = "full", pixels: str = "point") -> tuple[np.ndarray, float]:
-    """Render the scene's study with one engine; (linear RGB, seconds). `quality` is the
+    """Render the scene's study with one engine; (linear RGB, seconds). `engine` may be
+    "auto" (Cycles where this build renders volume grids, else EEVEE). `quality` is the
     preview's (interactive or full); the other engines ignore it. `pixels`: "point" (each
     pixel the ray through its centre) or "area" (the mean over the pixel's square: Cycles'
     one-pixel box filter, the others camera.AREA_SUPERSAMPLE^2 centres averaged): what a
-    picture of an edge sharper than a pixel (an opaque spike's iso-surface) needs."""
+    picture of an edge sharper than a pixel (an opaque spike's iso-surface) needs. The scene's
+    settings are as they were afterwards (scene_render.kept)."""
+    with scene_render.kept(scene):
+        return render_frame(scene, engines.resolve(engine)[0], size, samples, quality, pixels)
+
+
+def render_frame(scene, engine: str, size=None, samples=None,
+                 quality: str = "full", pixels: str = "point") -> tuple[np.ndarray, float]:
+    """render_image without putting the scene's settings back: the frames of an animation
+    render inside one scene_render.kept, so that Cycles keeps its prepared scene from frame to
+    frame (an assignment of a setting, even unchanged, makes it prepare the volumes again)."""
     from ..nodes.material import sync_clip
     from .core.camera import AREA_SUPERSAMPLE, PIXELS
-    if engine not in ENGINES:
-        raise InputError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    record = engine_table.get(engine)
     if quality not in PREVIEW_QUALITIES:
         raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
     if pixels not in PIXELS:
@@ -167,8 +272,8 @@ def render_image(scene, engine: str, size=None, samples=None,
         for warning in style.spike.warnings():
             print(f"{PROG}: warning: {label} {warning}", file=sys.stderr)
     t = time.perf_counter()
-    full_size = tuple(size or (scene.render.resolution_x, scene.render.resolution_y))
-    n = AREA_SUPERSAMPLE if pixels == "area" and engine != "cycles" else 1
+    full_size = tuple(size or scene_render.render_size(scene))
+    n = AREA_SUPERSAMPLE if pixels == "area" and not record.pixels_by_filter else 1
     fine = (full_size[0] * n, full_size[1] * n)
     if engine == "reference":
         image = study.render_reference(scene, obj, size=fine)
@@ -178,10 +283,7 @@ def render_image(scene, engine: str, size=None, samples=None,
     else:
         study.ensure_vdb_convention(obj)
         sync_clip(obj)   # a cut set where no update reached the material (fcurves written by a script)
-        image = study.render_engine(scene, engine, fine, samples, pixels)
-        if n > 1:   # the scene keeps the size asked for, not its sub-pixels'
-            study.assign(scene.render, "resolution_x", full_size[0])
-            study.assign(scene.render, "resolution_y", full_size[1])
+        image = scene_render.render(scene, engine, fine, samples, pixels)
         check_not_empty(scene, obj, engine, image)
     if n > 1:
         image = image.reshape(full_size[1], n, full_size[0], n, -1).mean(axis=(1, 3))
@@ -233,12 +335,15 @@ def check_study_outputs(out_blend: str, inputs=(), in_place: bool = False) -> tu
     return out_blend, vdb_path
 
 
-def render_file(blend: str, out: str, engine: str = "cycles", size=None, samples=None,
-                quality: str = "full", pixels: str = "point") -> dict:
+def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None, samples=None,
+                quality: str = "full", pixels: str = "point", log=print) -> dict:
     from .core import safe_write
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
     safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(study.find_study(scene)))
+    engine, note = engines.resolve(engine)
+    if note:
+        log(note)
     image, seconds = render_image(scene, engine, size, samples, quality, pixels)
     write_image(image, out)
     record = {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
@@ -262,11 +367,18 @@ def write_phantom_dicom(folder: str, **phantom_kw) -> tuple[str, str, phantom.Ph
     return ct_dir, pet_dir, ph
 
 
+DEMO_ENGINES = ("cycles", "eevee", "preview")
+
+
 def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(1.0, 1.0, 1.0),
-         log=print, engine: str = "cycles") -> dict:
-    """Phantom -> DICOM -> import -> a render with `engine` and the reference -> RMSE record."""
-    if engine not in ("cycles", "eevee", "preview"):
-        raise InputError(f"unknown demo engine {engine!r}; choose cycles, eevee or preview")
+         log=print, engine: str = engine_table.AUTO) -> dict:
+    """Phantom -> DICOM -> import -> a render with `engine` and the reference -> RMSE record.
+    The default engine is "auto": Cycles where this Blender renders volume grids, else EEVEE."""
+    if engine not in engine_table.choices(only=DEMO_ENGINES):
+        raise InputError(f"unknown demo engine {engine!r}; choose {', '.join(engine_table.choices(only=DEMO_ENGINES))}")
+    engine, note = engines.resolve(engine)
+    if note:
+        log(note)
     if min(ct_spacing_mm) < DEMO_MIN_SPACING_MM:
         raise InputError(f"the demo phantom's CT spacing must be >= {DEMO_MIN_SPACING_MM} mm "
                          "(finer would need tens of GB)")

@@ -29,16 +29,16 @@ class PETCT_PT_study(bpy.types.Panel):
         layout = self.layout
         missing = missing_modules()
         if missing:
-            col = layout.column(align=True)
-            col.alert = True
-            for n, line in enumerate(_wrap(missing_message(missing), 44)):
-                col.label(text=line, icon="ERROR" if n == 0 else "BLANK1")
+            _alert(layout, missing_message(missing))
+        _draw_engine_alert(layout, context.scene)
         layout.operator("petct.import_study", icon="IMPORT")
         obj = _study(context)
         if obj is None:
             layout.label(text="Select a PET/CT study object")
             return
         props = obj.petct
+        if props.warning:
+            _alert(layout, props.warning)
         col = layout.column(align=True)
         for m in IMAGES:
             mod = getattr(props, m.key)
@@ -48,14 +48,32 @@ class PETCT_PT_study(bpy.types.Panel):
 
 def _wrap(text: str, width: int) -> list:
     """Words in lines of at most `width` characters (a panel label does not wrap)."""
-    lines, line = [], ""
-    for word in text.split():
-        if line and len(line) + 1 + len(word) > width:
-            lines.append(line)
-            line = word
-        else:
-            line = f"{line} {word}".strip()
-    return lines + ([line] if line else [])
+    import textwrap
+    return textwrap.wrap(text, width)
+
+
+def _alert(layout, text: str, width: int = 40):
+    """A message in the panel's alert colour, wrapped, an error icon on its first line."""
+    col = layout.column(align=True)
+    col.alert = True
+    for n, line in enumerate(_wrap(text, width)):
+        col.label(text=line, icon="ERROR" if n == 0 else "BLANK1")
+    return col
+
+
+def _draw_engine_alert(layout, scene):
+    """The scene renders its studies with a Cycles that renders no volume grids: say so first,
+    with the one-click way out. Drawing never probes: an unknown answer asks for a probe on a
+    timer, and the panel is redrawn when it is known."""
+    from . import engines, scene_render
+    if scene.render.engine != "CYCLES" or not scene_render.studies_of(scene):
+        return
+    known = engines.known_to_render_volumes("cycles")
+    if known is None:
+        engines.probe_later("cycles")
+    elif not known:
+        col = _alert(layout, "Cycles in this Blender renders no volumes: the study renders black")
+        col.operator("petct.use_eevee", icon="SHADING_RENDERED")
 
 
 class _StudySubPanel:
@@ -289,9 +307,12 @@ class PETCT_PT_render(_StudySubPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        row = self.layout.row(align=True)
+        layout = self.layout
+        row = layout.row(align=True)
         row.operator("petct.render_reference", icon="RENDER_STILL")
         row.operator("petct.animate", icon="RENDER_ANIMATION")
+        layout.operator("petct.frame_camera", icon="CAMERA_DATA")
+        layout.prop(context.scene, "petct_render_from_data")
 
 
 class PETCT_UL_lh_regions(bpy.types.UIList):

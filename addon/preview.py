@@ -259,10 +259,10 @@ def _initialise_with_eevee():
     """Render one tiny EEVEE frame of an empty temporary scene (Blender < 5.2)."""
     import os
     import tempfile
-    from .study import engine_id
+    from .engines import blender_id
     scene = bpy.data.scenes.new("petct_gpu_init")
     try:
-        scene.render.engine = engine_id("eevee")
+        scene.render.engine = blender_id("eevee")
         scene.render.resolution_x = scene.render.resolution_y = 4
         cam = bpy.data.objects.new("petct_gpu_init", bpy.data.cameras.new("petct_gpu_init"))
         scene.collection.objects.link(cam)
@@ -611,11 +611,15 @@ def occluder_batches(context, studies) -> list:
         return []
     names = {o.name for o in studies}
     depsgraph = context.evaluated_depsgraph_get()
+    from .study import world_box
+    box = world_box(studies)
     out = []
     for obj in context.visible_objects:
         if obj.type not in OCCLUDER_TYPES or obj.name in names or obj.display_type in ("WIRE", "BOUNDS"):
             continue
         evaluated = obj.evaluated_get(depsgraph)
+        if box is not None and _encloses(evaluated, *box):
+            continue    # a room or a default cube around the study: it must not hide it
         # The data's name and the evaluated bounds: a modifier's output can change with no
         # geometry update reported (a segment surface meshed once its mask grid has loaded).
         signature = (obj.data.name if obj.data is not None else "",
@@ -626,6 +630,13 @@ def occluder_batches(context, studies) -> list:
         if cached[1] is not None:
             out.append((cached[1], np.array(obj.matrix_world)))
     return out
+
+
+def _encloses(obj_eval, lo, hi) -> bool:
+    """Whether the object's bounds (world) hold the whole box [lo, hi]."""
+    m = np.array(obj_eval.matrix_world)
+    pts = np.array([(m @ np.array([*c, 1.0]))[:3] for c in obj_eval.bound_box])
+    return bool(np.all(pts.min(axis=0) <= lo) and np.all(pts.max(axis=0) >= hi))
 
 
 def _mesh_batch(obj_eval):

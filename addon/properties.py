@@ -126,6 +126,10 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
                                     description="Thickness whose opacity the spike gives")
     min_spacing_mm: FloatProperty(name="Smallest Voxel (mm)", default=1.0, min=1e-6,
                                   description="Smallest voxel spacing of the study's grids (set at import)")
+    warning: StringProperty(name="Warning", default="",
+                            description="What the import was told to accept (images fused although "
+                                        "their frames of reference or patients differ); shown for as "
+                                        "long as the study exists")
 
     # The real-time preview (addon/preview.py) and its clipping.
     preview_enabled: BoolProperty(name="Preview", default=True, update=_preview_toggled,
@@ -223,12 +227,23 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
 CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_SegmentProps, PETCT_StudyProps)
 
 
+def _render_from_data_toggled(self, context):
+    if self.petct_render_from_data:
+        from .scene_render import sync
+        sync(self)
+
+
 def register_props():
     bpy.types.Object.petct = PointerProperty(type=PETCT_StudyProps)
+    bpy.types.Scene.petct_render_from_data = BoolProperty(
+        name="Render Settings from the Study", default=True, update=_render_from_data_toggled,
+        description="Keep EEVEE's volume samples, tile and range and Cycles' volume step set from the "
+                    "studies' data, camera and cuts, so that F12 renders what the extension renders")
     # The viewport probe's last reading (JSON, operators/segments.py): for scripts to read.
     bpy.types.WindowManager.petct_probe = StringProperty(name="Probe", default="")
 
 
 def unregister_props():
+    del bpy.types.Scene.petct_render_from_data
     del bpy.types.WindowManager.petct_probe
     del bpy.types.Object.petct

@@ -5,13 +5,15 @@ import sys
 import bpy
 from bpy.app.handlers import persistent
 
-from . import preview, properties
+from . import preview, properties, reports, scene_render
 from ..operators import OPERATOR_CLASSES
 from .histogram_ui import HISTOGRAM_CLASSES
 from .panel import PANEL_CLASSES
 from .presets_ui import PRESET_CLASSES
 
-CLASSES = (*properties.CLASSES, *OPERATOR_CLASSES, *PRESET_CLASSES, *HISTOGRAM_CLASSES, *PANEL_CLASSES)
+CLASSES = (*properties.CLASSES, *reports.CLASSES, *OPERATOR_CLASSES, *PRESET_CLASSES, *HISTOGRAM_CLASSES,
+           *PANEL_CLASSES)
+_ENGINE_OWNER = object()   # the message-bus subscription to the scene's render engine
 _cli_handle = None
 
 
@@ -21,6 +23,9 @@ def register():
         bpy.utils.register_class(cls)
     properties.register_props()
     preview.register()
+    scene_render.register()
+    reports.register()
+    _subscribe_engine()
     if _on_load not in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.append(_on_load)
     if _on_save not in bpy.app.handlers.save_pre:
@@ -46,6 +51,9 @@ def unregister():
         bpy.app.handlers.save_pre.remove(_on_save)
     if _after_save in bpy.app.handlers.save_post:
         bpy.app.handlers.save_post.remove(_after_save)
+    bpy.msgbus.clear_by_owner(_ENGINE_OWNER)
+    reports.unregister()
+    scene_render.unregister()
     preview.unregister()
     from .histogram_ui import clear_cache
     clear_cache()
@@ -77,6 +85,25 @@ def _on_load(_filepath=None):
                   f"(the file was saved by Blender {'.'.join(map(str, bpy.data.version))})",
                   file=sys.stderr)
         sync_viewport_display(obj)
+    _subscribe_engine()
+    scene = bpy.context.scene
+    if scene is not None:
+        scene_render.sync(scene)   # F12 renders what the extension renders (other scenes: when they change)
+        scene_render.warn_if_cycles_renders_no_volumes(scene)
+
+
+def _subscribe_engine():
+    """Switching the render engine to Cycles probes whether it renders volumes (the panel then
+    says so); subscriptions end with a file load, so each load subscribes again."""
+    bpy.msgbus.clear_by_owner(_ENGINE_OWNER)
+    bpy.msgbus.subscribe_rna(key=(bpy.types.RenderSettings, "engine"), owner=_ENGINE_OWNER, args=(),
+                             notify=_engine_changed)
+
+
+def _engine_changed():
+    scene = bpy.context.scene
+    if scene is not None and not bpy.app.background:
+        scene_render.warn_if_cycles_renders_no_volumes(scene)
 
 
 @persistent

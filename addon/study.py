@@ -8,7 +8,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 
 import bpy
 import numpy as np
@@ -23,17 +22,6 @@ from .core.modality import KEYS, of_code
 from .core.presets import study_params
 
 STUDY_NAME = "PET/CT Study"
-
-
-def engine_id(engine: str) -> str:
-    """Blender's engine identifier for 'cycles' / 'eevee' in this Blender version."""
-    if engine == "cycles":
-        return "CYCLES"
-    items = {e.identifier for e in bpy.types.RenderSettings.bl_rna.properties["engine"].enum_items}
-    for ident in ("BLENDER_EEVEE_NEXT", "BLENDER_EEVEE"):
-        if ident in items:
-            return ident
-    raise InputError(f"engine {engine!r} not available in this Blender")
 
 
 def sample_offset_voxels() -> float:
@@ -132,7 +120,7 @@ def find_study(scene=None):
 
 
 def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME, scene=None,
-                        extra: dict | None = None):
+                        extra: dict | None = None, warnings=()):
     """Write grids (and `extra`, more grids by name: a new study's segment masks) to
     vdb_path in one file and load them as one Volume object (linked to `scene`, the current
     one by default) with the fused material."""
@@ -164,6 +152,7 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
         mod.empty_below = float(max(g.empty_below, -1e30))
         mod.units = g.units
     props.min_spacing_mm = float(min(g.spacing_mm.min() for g in grids))
+    props.warning = "; ".join(warnings)
     build_study_material(obj)
     sync_viewport_display(obj)
     return obj
@@ -266,212 +255,50 @@ def setup_camera(scene, lo, hi, elevation_deg=35.0, azimuth_deg=-25.0, lens_mm=5
     return cam
 
 
-def assign(owner, attr: str, value):
-    """Set a property only where it differs from `value` (floats as stored, in float32):
-    any assignment, even of the value already there, tags the scene for an update, and
-    Cycles then evaluates its volume octree again (11 s of a 12 s frame of the IBSI study
-    that persistent data would otherwise keep, measured)."""
-    current = getattr(owner, attr)
-    if isinstance(value, (tuple, list)):
-        same = len(current) == len(value) and all(_close(a, b) for a, b in zip(current, value))
-    elif isinstance(value, float):
-        same = _close(current, value)
-    else:
-        same = current == value
-    if not same:
-        setattr(owner, attr, value)
+def studies_box(scene):
+    """World box (metres) around the voxel-centre boxes of the scene's studies, or None."""
+    return world_box([o for o in scene.objects if is_study(o)])
 
 
-def _close(a, b) -> bool:
-    return abs(float(a) - float(b)) <= 1e-6 * max(1.0, abs(float(b)))
+def world_box(studies):
+    """World box (metres) around the studies' voxel-centre boxes (their objects' transforms
+    included, from their index maps: no VDB read), or None."""
+    from .core import clipping
+    corners = []
+    for obj in studies:
+        box = clipping.object_box(obj.petct.index_maps())
+        if box is None:
+            continue
+        m = np.array(obj.matrix_world)
+        corners += [(m @ np.array([x, y, z, 1.0]))[:3] for x in (box[0][0], box[1][0])
+                    for y in (box[0][1], box[1][1]) for z in (box[0][2], box[1][2])]
+    if not corners:
+        return None
+    corners = np.array(corners)
+    return corners.min(axis=0), corners.max(axis=0)
 
 
-def setup_world_and_colour(scene):
-    """Black background and the Standard view transform: values compare as SPEC 7 says."""
-    world = bpy.data.worlds.get("PETCT World") or bpy.data.worlds.new("PETCT World")
-    assign(world, "color", (0.0, 0.0, 0.0))
-    if world.node_tree is not None:
-        bg = world.node_tree.nodes.get("Background")
-        if bg is not None:
-            assign(bg.inputs["Color"], "default_value", (0.0, 0.0, 0.0, 1.0))
-            assign(bg.inputs["Strength"], "default_value", 0.0)
-    assign(scene, "world", world)
-    view = scene.view_settings
-    for attr, value in (("view_transform", "Standard"), ("look", "None"), ("exposure", 0.0), ("gamma", 1.0)):
-        assign(view, attr, value)
-    assign(scene.display_settings, "display_device", "sRGB")
-    assign(scene.render, "film_transparent", False)
-
-
-def configure_render(scene, engine: str, size=None, samples=None, pixels: str = "point"):
-    r = scene.render
-    assign(r, "engine", engine_id(engine))
-    if size:
-        assign(r, "resolution_x", int(size[0]))
-        assign(r, "resolution_y", int(size[1]))
-    for attr, value in (("resolution_percentage", 100), ("pixel_aspect_x", 1.0), ("pixel_aspect_y", 1.0)):
-        assign(r, attr, value)
-    if engine == "cycles":
-        c = scene.cycles
-        # Point samples at pixel centres, as the reference takes them: a Gaussian of the
-        # smallest width (Blender gives a box filter the width of a pixel whatever its width
-        # setting says), or the pixel's area: the box.
-        area = pixels == "area"
-        settings = {"device": "CPU", "samples": int(samples or 64), "use_adaptive_sampling": False,
-                    "use_denoising": False, "pixel_filter_type": "BOX" if area else "GAUSSIAN",
-                    "filter_width": 1.0 if area else 0.01, "seed": 0,
-                    "volume_step_rate": 0.25, "volume_max_steps": 4096, "volume_bounces": 0}
-        for attr, value in settings.items():
-            if hasattr(c, attr):
-                assign(c, attr, value)
-    elif engine == "eevee":
-        configure_eevee(scene, samples)
-
-
-EEVEE_MAX_DEPTH_SAMPLES = 256     # Blender's hard limit for volumetric_samples
-EEVEE_FROXEL_BUDGET = 1 << 24     # froxels (pixels / tile^2 x depth samples) EEVEE may allocate
-
-
-def eevee_volume_settings(width, height, depth_range_m, min_spacing_mm):
-    """EEVEE's volume grid chosen from the data and the view, no finer than either needs:
-    depth samples one per smallest voxel along the study's depth range (at most 256, spread
-    linearly over that range only), froxel tiles as small as the budget allows."""
-    depth_voxels = depth_range_m / (min_spacing_mm * 1e-3)
-    samples = int(min(EEVEE_MAX_DEPTH_SAMPLES, max(16, np.ceil(depth_voxels))))
-    for tile in (1, 2, 4, 8, 16):
-        if np.ceil(width / tile) * np.ceil(height / tile) * samples <= EEVEE_FROXEL_BUDGET:
-            break
-    return {"volumetric_tile_size": str(tile), "volumetric_samples": samples,
-            "volumetric_sample_distribution": 0.0}
-
-
-def camera_depth_range(scene, obj):
-    """Near and far camera depths (m) of the study's bounding box, within the clip range."""
-    bpy.context.view_layer.update()
-    cam = scene.camera
-    to_cam = cam.matrix_world.inverted() @ obj.matrix_world
-    depths = [-(to_cam @ Vector(c)).z for c in obj.bound_box]
-    clip = clip_of(obj)
-    if clip is not None:   # only the kept part needs depth samples (a thin cut needs many)
-        kept = [-(to_cam @ Vector((x, y, z))).z for x in (clip.box_lo[0], clip.box_hi[0])
-                for y in (clip.box_lo[1], clip.box_hi[1]) for z in (clip.box_lo[2], clip.box_hi[2])]
-        depths = [max(min(depths), min(kept)), min(max(depths), max(kept))]
-    near = max(cam.data.clip_start, min(depths))
-    far = min(cam.data.clip_end, max(depths))
-    return near, max(far, near + 1e-4)
-
-
-def configure_eevee(scene, samples=None):
-    e = scene.eevee
-    assign(e, "taa_render_samples", int(samples or 1))
-    obj = find_study(scene)
-    near, far = camera_depth_range(scene, obj)
-    r = scene.render
-    spacing_mm = obj.petct.min_spacing_mm
-    if obj.petct.lh_active():
-        from .core.slicing import LH_PLANES_FACTOR  # LH regions need finer depth sampling
-        spacing_mm /= LH_PLANES_FACTOR
-    settings = eevee_volume_settings(r.resolution_x, r.resolution_y, far - near, spacing_mm)
-    settings.update(use_volume_custom_range=True, volumetric_start=near, volumetric_end=far,
-                    use_volumetric_shadows=False)   # SPEC 6: no lighting
-    for key, value in settings.items():
-        assign(e, key, value)
-
-
-_volume_support: dict = {}
-
-
-def engine_renders_volumes(engine: str) -> bool:
-    """Whether this Blender's engine shows a VDB volume at all, found once per session by
-    rendering a tiny emitting grid (8x8 pixels, 1 sample) in a scene of its own. Measured:
-    Debian's Blender 5.2 builds Cycles without NanoVDB, and its Cycles renders every
-    volume grid as empty space (black) without a word."""
-    if engine not in _volume_support:
-        _volume_support[engine] = _probe_volume_render(engine)
-    return _volume_support[engine]
-
-
-def _probe_volume_render(engine: str) -> bool:
-    bundled.ensure_bundled_modules("openvdb")
-    import openvdb
-    scene = bpy.data.scenes.new("petct_volume_probe")
-    made = []
-    try:
-        with tempfile.TemporaryDirectory(prefix="petct_probe_") as tmp:
-            grid = openvdb.FloatGrid(0.0)
-            grid.copyFromArray(np.ones((4, 4, 4), np.float32), ijk=(0, 0, 0))
-            grid.name = "density"
-            grid.transform = openvdb.createLinearTransform(voxelSize=0.25)
-            path = os.path.join(tmp, "probe.vdb")
-            openvdb.write(path, grids=[grid])
-            del grid
-            vol = bpy.data.volumes.new("petct_volume_probe")
-            vol.filepath = path
-            mat = bpy.data.materials.new("petct_volume_probe")
-            nt = mat.node_tree if mat.node_tree is not None else (setattr(mat, "use_nodes", True) or mat.node_tree)
-            nt.nodes.clear()
-            attr = nt.nodes.new("ShaderNodeAttribute")
-            attr.attribute_name = "density"
-            emit = nt.nodes.new("ShaderNodeEmission")
-            out = nt.nodes.new("ShaderNodeOutputMaterial")
-            nt.links.new(attr.outputs["Fac"], emit.inputs["Strength"])
-            nt.links.new(emit.outputs[0], out.inputs["Volume"])
-            vol.materials.append(mat)
-            obj = bpy.data.objects.new("petct_volume_probe", vol)
-            cam = bpy.data.objects.new("petct_volume_probe_cam", bpy.data.cameras.new("petct_volume_probe_cam"))
-            made += [obj, cam, vol, mat, cam.data]
-            scene.collection.objects.link(obj)
-            scene.collection.objects.link(cam)
-            cam.data.type, cam.data.ortho_scale = "ORTHO", 1.0
-            cam.location, cam.rotation_euler = (0.5, -3.0, 0.5), (np.pi / 2, 0.0, 0.0)
-            scene.camera = cam
-            if scene.world is not None:
-                scene.world = None
-            scene.render.engine = engine_id(engine)
-            scene.render.resolution_x = scene.render.resolution_y = 8
-            if engine == "cycles":
-                scene.cycles.device, scene.cycles.samples = "CPU", 1
-            else:
-                scene.eevee.taa_render_samples = 1
-            settings = scene.render.image_settings
-            settings.file_format, settings.color_depth = "OPEN_EXR", "32"
-            scene.render.filepath = os.path.join(tmp, "probe.exr")
-            with bundled.quiet_stdout():
-                bpy.ops.render.render(write_still=True, scene=scene.name)
-            image = bundled.read_image_linear(scene.render.filepath)
-        return float(image.max()) > 0.1
-    finally:
-        bpy.data.scenes.remove(scene)
-        for datablock in made:
-            collection = {bpy.types.Object: bpy.data.objects, bpy.types.Volume: bpy.data.volumes,
-                          bpy.types.Material: bpy.data.materials, bpy.types.Camera: bpy.data.cameras}
-            for kind, coll in collection.items():
-                if isinstance(datablock, kind) and datablock.name in coll:
-                    coll.remove(datablock)
-
-
-def require_volume_engine(engine: str):
-    """Refuse, with one line saying why and what to use, a Cycles that renders no volumes
-    (probed; EEVEE's first render compiles shaders for seconds, so EEVEE is checked by
-    its result instead: commands.check_not_empty)."""
-    if engine == "cycles" and not engine_renders_volumes(engine):
-        raise InputError("cycles in this Blender build renders no volume grids (Linux distributions' "
-                         "builds may lack NanoVDB, which Cycles needs); render with --engine eevee or "
-                         "preview, or use an official build from blender.org")
-
-
-def render_engine(scene, engine: str, size=None, samples=None, pixels: str = "point") -> np.ndarray:
-    """Render with Blender's engine; linear RGB (h, w, 3), row 0 on top."""
-    require_volume_engine(engine)
-    setup_world_and_colour(scene)
-    configure_render(scene, engine, size, samples, pixels)
-    assign(scene.render.image_settings, "file_format", "OPEN_EXR")
-    assign(scene.render.image_settings, "color_depth", "32")
-    with tempfile.TemporaryDirectory(prefix="petct_render_") as tmp:
-        scene.render.filepath = os.path.join(tmp, "frame.exr")
-        with bundled.quiet_stdout():
-            bpy.ops.render.render(write_still=True)
-        return bundled.read_image_linear(scene.render.filepath)
+def frame_camera(scene, cam_obj=None):
+    """Move the camera (the scene's by default), keeping its direction, so that the scene's
+    studies fill its frame, with a clip range around them only (core/camera.framed)."""
+    from .core.camera import framed
+    cam_obj = cam_obj or scene.camera
+    if cam_obj is None or cam_obj.type != "CAMERA":
+        raise InputError("the scene has no camera to frame the study with")
+    box = studies_box(scene)
+    if box is None:
+        raise InputError("no PET/CT study in this scene")
+    c = cam_obj.data
+    width, height = (max(1, scene.render.resolution_x), max(1, scene.render.resolution_y))
+    rotation = np.array(cam_obj.matrix_world)[:3, :3]
+    f = framed(rotation, *box, width, height, c.lens, c.sensor_width, c.sensor_height, c.sensor_fit,
+               "ORTHO" if c.type == "ORTHO" else "PERSP")
+    cam_obj.location = Vector(f["location"].tolist()) if cam_obj.parent is None else \
+        cam_obj.parent.matrix_world.inverted() @ Vector(f["location"].tolist())
+    c.clip_start, c.clip_end = f["clip_start"], f["clip_end"]
+    if "ortho_scale" in f:
+        c.ortho_scale = f["ortho_scale"]
+    return cam_obj
 
 
 def camera_model(scene, cam_obj=None, size=None) -> CameraModel:

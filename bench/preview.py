@@ -18,7 +18,7 @@ import bpy
 import numpy as np
 
 import petct_fusion
-from petct_fusion.addon import commands, preview, study
+from petct_fusion.addon import commands, preview, scene_render, study
 from petct_fusion.addon.core import reference, slicing
 from petct_fusion.addon.core.clipping import Clip
 from petct_fusion.addon.core.grid import Grid, scaled_affine
@@ -63,7 +63,7 @@ def synthetic_scene(folder):
     scene = bpy.context.scene
     lo, hi = slicing.study_box([ct, pet])
     study.setup_camera(scene, lo, hi)
-    study.setup_world_and_colour(scene)
+    scene_render.setup_world_and_colour(scene)
     return scene, obj
 
 

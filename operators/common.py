@@ -7,6 +7,14 @@ from ..addon.core.jobs import Cancelled, Job, run_main_thread_calls
 POLL_S = 0.2
 
 
+def report_from_modal(level: str, message: str):
+    """A report of a modal step: Blender shows a modal operator's own reports in a popup but
+    not in the status bar, so they go through the one path that shows them everywhere
+    (addon/reports.py; measured in the application)."""
+    from ..addon import reports
+    reports.post(level, message)
+
+
 def reported(op, work) -> set:
     """Run work(); an input or file error becomes the operator's error report (Cancelled)."""
     try:
@@ -80,13 +88,13 @@ class JobOperator(StudyOperator):
         wm.event_timer_remove(self._timer)
         wm.progress_end()
         if job.cancelled or isinstance(job.error, Cancelled):
-            self.report({"WARNING"}, f"{self.what} cancelled; the study is unchanged")
+            report_from_modal("WARNING", f"{self.what} cancelled; the study is unchanged")
             return {"CANCELLED"}
         if job.error is not None:
-            self.report({"ERROR"}, f"{self.what} failed: {job.error}")
+            report_from_modal("ERROR", f"{self.what} failed: {job.error}")
             return {"CANCELLED"}
         try:
             return self.apply(context, job.result)
         except (InputError, OSError, ValueError) as e:
-            self.report({"ERROR"}, str(e))
+            report_from_modal("ERROR", str(e))
             return {"CANCELLED"}

@@ -115,7 +115,8 @@ def test_a_cycles_turntable_prepares_the_volume_once_and_renders_what_render_ren
     from petct_fusion.addon.bundled import read_image_linear
     from petct_fusion.addon.core.imageio import compare, srgb_encode
     scene = commands.open_blend(study_blend)
-    if not study.engine_renders_volumes("cycles"):
+    from petct_fusion.addon import engines
+    if not engines.renders_volumes("cycles"):
         pytest.skip("this Blender's Cycles renders no volume grids")
     commands.render_image(scene, "cycles", (16, 16), 1)   # kernels loaded, probe done
     prepared, stop = _volume_preparations(blender)

@@ -142,7 +142,7 @@ def b_unreadable(d):
 
 def b_empty_folder(d):
     os.makedirs(d)
-    return d, "no files found", None
+    return d, "holds no files", None
 
 
 def b_nonexistent(d):

@@ -52,7 +52,7 @@ def test_eevee_matches_reference_with_settings_from_the_data(blender, imported):
 
 
 def test_eevee_volume_settings_follow_view_and_data():
-    from petct_fusion.addon.study import eevee_volume_settings
+    from petct_fusion.addon.scene_render import eevee_volume_settings
     small = eevee_volume_settings(128, 128, depth_range_m=0.3, min_spacing_mm=3.0)
     assert small["volumetric_samples"] == 100 and small["volumetric_tile_size"] == "1"
     big = eevee_volume_settings(1920, 1080, depth_range_m=0.5, min_spacing_mm=1.0)

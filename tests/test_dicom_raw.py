@@ -21,7 +21,7 @@ def series(tmp_path_factory):
 
 
 def _load(folder):
-    found, _ = dicom_read.scan_folder(folder)
+    found = dicom_read.scan_folder(folder).series
     return dicom_read.drive(dicom_read.load_series_steps(found[0]))[0]
 
 
@@ -60,7 +60,7 @@ def test_blocks_transposed_on_worker_threads_fill_every_slice(series, monkeypatc
 
 def test_a_cancelled_import_waits_for_its_workers_and_keeps_nothing(series, monkeypatch):
     monkeypatch.setattr(dicom_read, "BLOCK_SLICES", 2)
-    found, _ = dicom_read.scan_folder(series)
+    found = dicom_read.scan_folder(series).series
     steps = dicom_read.load_series_steps(found[0])
     for _ in range(5):
         next(steps)

@@ -137,6 +137,7 @@ def test_panel_draws_for_a_study(study_blend):
 
     class Context:
         active_object = obj
+        scene = bpy.context.scene
 
     for panel in PANEL_CLASSES:
         if issubclass(panel, bpy.types.Panel):

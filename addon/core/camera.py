@@ -77,3 +77,37 @@ class CameraModel:
         if self.sensor_fit == "AUTO":
             return True  # AUTO applies sensor_width to the larger image dimension
         return self.sensor_fit == "HORIZONTAL"
+
+
+def framed(rotation: np.ndarray, lo, hi, width: int, height: int, lens_mm: float = 50.0,
+           sensor_width_mm: float = 36.0, sensor_height_mm: float = 24.0, sensor_fit: str = "AUTO",
+           kind: str = "PERSP", margin: float = 1.05) -> dict:
+    """Where a camera with this orientation (3x3, looking along its -Z) stands to frame the
+    box [lo, hi] (metres) exactly: its location, its clip range (the box's bounding sphere
+    seen from there, so an object of the scene's that encloses the study lies outside it and
+    cannot hide it, and a turn about the centre keeps the study inside it) and, for an
+    orthographic camera, its scale."""
+    rot = np.asarray(rotation, float)
+    rot = rot / np.linalg.norm(rot, axis=0)
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    centre = (lo + hi) / 2
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    local = (corners - centre) @ rot          # x right, y up, z toward the camera
+    radius = float(np.linalg.norm(hi - lo)) / 2 * margin
+    model = CameraModel(np.eye(4), width, height, kind, lens_mm, sensor_width_mm, sensor_height_mm,
+                        sensor_fit)
+    out = {}
+    if kind == "ORTHO":
+        half_w, half_h = model._half_extent(1.0)     # image half-extents per unit of scale
+        scale = margin * max(np.abs(local[:, 0]).max() / half_w, np.abs(local[:, 1]).max() / half_h)
+        distance = radius + 0.01
+        out["ortho_scale"] = float(scale)
+    else:
+        fitted = sensor_width_mm if model._fit_is_width() else sensor_height_mm
+        tan_w, tan_h = model._half_extent(fitted / lens_mm)   # half-extents at unit distance
+        need = local[:, 2] + np.maximum(np.abs(local[:, 0]) / tan_w, np.abs(local[:, 1]) / tan_h) * margin
+        distance = float(need.max())
+    out["location"] = centre + rot[:, 2] * distance
+    out["clip_start"] = float(max(1e-4, distance - radius))
+    out["clip_end"] = float(distance + radius)
+    return out

@@ -47,57 +47,136 @@ def _series_number(ds) -> str:
         return ""
 
 
+# In a grid's metadata while an import compares its series, never written (core/vdb.py skips
+# keys beginning with "_"): a hash of the patient's ID and name, a short one of which would
+# be as good as the ID itself in a file.
+PATIENT_KEY = "_patient"
+
+
+def _patient_hash(ds) -> str:
+    who = "\x00".join(str(getattr(ds, k, "") or "").strip() for k in ("PatientID", "PatientName"))
+    return hashlib.sha256(who.encode()).hexdigest() if who.strip("\x00") else ""
+
+
 def short_hash(uid: str) -> str:
     return hashlib.sha256(uid.encode()).hexdigest()[:12]
 
 
-def scan_folder(path: str) -> tuple[list[SeriesInfo], list[str]]:
-    """Group the DICOM files under path by SeriesInstanceUID. Returns (image series, skipped)."""
+@dataclass
+class FolderScan:
+    """What a folder holds: its image series, the segmentation objects (RTSTRUCT, SEG) with
+    the series each refers to (a hash), the files skipped and why, how far the search went
+    and, where a limit (core/limits.WalkLimits) stopped it, which one."""
+    path: str
+    series: list = field(default_factory=list)
+    segmentations: list = field(default_factory=list)    # (path, "RTSTRUCT" | "SEG", referenced series hash)
+    skipped: list = field(default_factory=list)
+    files: int = 0
+    folders: int = 0
+    hidden: int = 0
+    stopped: str | None = None
+
+    def summary(self) -> str:
+        """One line: what was found and what was skipped (no names, no patient data)."""
+        found = ", ".join(s.summary() for s in self.series) or "no image series"
+        segs = f"; {len(self.segmentations)} segmentation(s)" if self.segmentations else ""
+        skipped = f"; skipped {len(self.skipped)} file(s)" if self.skipped else ""
+        hidden = f" and {self.hidden} hidden entries" if self.hidden else ""
+        stopped = f"; stopped at the limit of {self.stopped}" if self.stopped else ""
+        return (f"searched {self.files} file(s) in {self.folders} folder(s){hidden}: {found}{segs}"
+                f"{skipped}{stopped}")
+
+    def require_complete(self):
+        """Refuse a search a limit stopped: a series may lie half in what was not read."""
+        if self.stopped:
+            raise InputError(f"the search of {limits.printable(self.path)} stopped at the limit of "
+                             f"{self.stopped} ({self.files} files in {self.folders} folders): choose the "
+                             "folder of the study itself")
+
+
+SEGMENTATION_MODALITIES = ("RTSTRUCT", "SEG")
+
+
+def scan_folder(path: str, walk: "limits.WalkLimits | None" = None) -> FolderScan:
+    """Group the DICOM files under path by SeriesInstanceUID, within the walk's limits."""
     import pydicom
     from pydicom.errors import InvalidDicomError
+    scan = FolderScan(path)
     if not os.path.isdir(path):
         limits.require_regular_file(path, "DICOM file")
-    files = [path] if not os.path.isdir(path) else sorted(
-        os.path.join(d, f) for d, _, fs in os.walk(path) for f in fs)
-    if not files:
-        raise InputError(f"no files found in {limits.printable(path)}")
+        files = iter([path])
+    else:
+        files = limits.walk_files(path, walk or limits.IMPORT_WALK)
     series: dict[str, SeriesInfo] = {}
-    skipped = []
-    for f in files:
+    while True:
+        try:
+            f = next(files)
+        except StopIteration as end:
+            scan.folders, scan.hidden, scan.stopped = end.value or (0, 0, None)
+            break
+        scan.files += 1
+        name = limits.printable(os.path.basename(f))
         if not limits.is_regular_file(f):   # a FIFO would block the read forever
             kind = "not a regular file" if os.path.exists(f) else "unreadable (a dangling link)"
-            skipped.append(f"{limits.printable(os.path.basename(f))}: {kind}")
+            scan.skipped.append(f"{name}: {kind}")
             continue
         try:
             ds = pydicom.dcmread(f, stop_before_pixels=True)
         except InvalidDicomError:
-            skipped.append(f"{limits.printable(os.path.basename(f))}: not DICOM")
+            scan.skipped.append(f"{name}: not DICOM")
             continue
         except OSError as e:
-            skipped.append(f"{limits.printable(os.path.basename(f))}: unreadable ({e.strerror or type(e).__name__})")
+            scan.skipped.append(f"{name}: unreadable ({e.strerror or type(e).__name__})")
             continue
         except Exception as e:  # noqa: BLE001 - a truncated or garbled header
-            skipped.append(f"{limits.printable(os.path.basename(f))}: broken DICOM header ({type(e).__name__})")
+            scan.skipped.append(f"{name}: broken DICOM header ({type(e).__name__})")
             continue
         modality = str(getattr(ds, "Modality", "") or "")
+        if modality in SEGMENTATION_MODALITIES:
+            scan.segmentations.append((f, modality, _referenced_series_hash(ds)))
+            continue
         multiframe = "PerFrameFunctionalGroupsSequence" in ds
         if modality in NON_IMAGE_MODALITIES or not (multiframe or all(k in ds for k in IMAGE_KEYWORDS)):
-            skipped.append(f"{limits.printable(os.path.basename(f))}: {modality or 'non-image'} object ignored")
+            scan.skipped.append(f"{name}: {modality or 'non-image'} object ignored")
             continue
         uid = str(getattr(ds, "SeriesInstanceUID", "") or "no-series-uid")
         if uid not in series:
             try:
                 rows, columns = int(ds.Rows), int(ds.Columns)
             except (TypeError, ValueError):
-                skipped.append(f"{limits.printable(os.path.basename(f))}: Rows/Columns are not numbers")
+                scan.skipped.append(f"{name}: Rows/Columns are not numbers")
                 continue
             series[uid] = SeriesInfo(short_hash(uid), uid, modality, _series_number(ds), rows=rows,
                                      columns=columns)
         series[uid].paths.append(f)
         series[uid].headers.append(ds)  # kept: load_series need not parse the file twice
-    if not series:
-        raise InputError(f"no DICOM image series in {limits.printable(path)}")
-    return list(series.values()), skipped
+    scan.series = list(series.values())
+    if os.path.isfile(path):
+        scan.folders = 0
+    return scan
+
+
+def _referenced_series_hash(ds) -> str:
+    """The hash of the series an RTSTRUCT's contours or a SEG's frames were drawn on ("" when
+    the object does not say)."""
+    try:
+        if "ReferencedFrameOfReferenceSequence" in ds:
+            study = ds.ReferencedFrameOfReferenceSequence[0].RTReferencedStudySequence[0]
+            return short_hash(str(study.RTReferencedSeriesSequence[0].SeriesInstanceUID))
+        if "ReferencedSeriesSequence" in ds:
+            return short_hash(str(ds.ReferencedSeriesSequence[0].SeriesInstanceUID))
+    except (AttributeError, IndexError, KeyError, TypeError):
+        pass
+    return ""
+
+
+def require_series(scan: FolderScan) -> list:
+    """The scan's image series, or one line saying the folder holds none and what it holds."""
+    if scan.series:
+        return scan.series
+    if not scan.files:
+        raise InputError(f"{limits.printable(scan.path)} holds no files")
+    raise InputError(f"no DICOM image series in {limits.printable(scan.path)} ({scan.summary()})")
 
 
 def pick_series(series: list[SeriesInfo], modality: str) -> SeriesInfo:
@@ -603,8 +682,9 @@ def load_series_steps(info: SeriesInfo):
         notes.append(f"uneven slice spacing (steps {steps.min():.2f} to {steps.max():.2f} mm along the "
                      f"stack): resampled to {values.shape[2]} slices {new_step:.2f} mm apart by linear "
                      "interpolation between neighbouring slices; first and last slices kept exactly")
-    meta = {"series_uid_hash": info.uid_hash,
-            "frame_of_reference_hash": short_hash(str(getattr(ref, "FrameOfReferenceUID", "")))}
+    frame = str(getattr(ref, "FrameOfReferenceUID", "") or "")
+    meta = {"series_uid_hash": info.uid_hash, "frame_of_reference_hash": short_hash(frame) if frame else "",
+            PATIENT_KEY: _patient_hash(ref)}
     meta.update(_window(ref))
     if info.modality == "CT":
         return Grid(values, affine, "CT", "HU", DEFAULT_BACKGROUND["CT"], DEFAULT_EMPTY_BELOW["CT"], meta), notes

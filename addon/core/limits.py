@@ -106,3 +106,38 @@ def printable(text, limit: int = MAX_NAME_CHARS) -> str:
         half = limit // 2 - 2
         out = f"{out[:half]}...{out[-half:]}"
     return out
+
+
+class WalkLimits:
+    """How far a search of a folder goes: its depth (folders below the one chosen), the
+    files it opens and the seconds it takes. Hidden folders and files ('.' first: a home
+    folder's .config, .cache, .local with its Python packages) are never entered."""
+
+    def __init__(self, depth: int = 8, files: int = 50_000, seconds: float = 60.0):
+        self.depth, self.files, self.seconds = depth, files, seconds
+
+
+IMPORT_WALK = WalkLimits()                                   # an import: a whole study folder
+BROWSE_WALK = WalkLimits(depth=4, files=3_000, seconds=2.0)   # the file browser's series menus
+
+
+def walk_files(top: str, limits: WalkLimits):
+    """Regular and other files under `top`, sorted folder by folder, within the limits.
+    Yields paths; returns (by StopIteration) (folders seen, hidden entries skipped, the limit
+    that stopped the walk or None)."""
+    import time
+    deadline = time.monotonic() + limits.seconds
+    folders, hidden, count = 0, 0, 0
+    for folder, dirs, files in os.walk(top):
+        depth = os.path.relpath(folder, top).count(os.sep) + (folder != top)
+        folders += 1
+        hidden += sum(1 for d in dirs if d.startswith(".")) + sum(1 for f in files if f.startswith("."))
+        dirs[:] = sorted(d for d in dirs if not d.startswith(".")) if depth < limits.depth else []
+        for name in sorted(f for f in files if not f.startswith(".")):
+            if count >= limits.files:
+                return folders, hidden, f"{limits.files} files"
+            if time.monotonic() > deadline:
+                return folders, hidden, f"{limits.seconds:g} s"
+            count += 1
+            yield os.path.join(folder, name)
+    return folders, hidden, None

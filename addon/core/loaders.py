@@ -14,15 +14,43 @@ from .modality import IMAGES
 MODALITY_CODES = {m.key: m.code for m in IMAGES}
 
 
-def list_series(path: str) -> dict:
-    """What a folder holds: image series (modality, series number, slices, size, hash) and
-    the files skipped (non-image objects, non-DICOM files), for the user to choose from."""
+def list_series(path: str, walk: limits.WalkLimits | None = None) -> dict:
+    """What a folder holds: image series (modality, series number, slices, size, hash), the
+    segmentation objects, the files skipped (non-image objects, non-DICOM files) and how far
+    the search went, for the user to choose from."""
     if not os.path.exists(path):
         raise InputError(f"path does not exist: {limits.printable(path)}")
-    series, skipped = dicom_read.scan_folder(path)
+    scan = dicom_read.scan_folder(path, walk)
     return {"series": [{"id": s.uid_hash, "modality": s.modality, "number": s.number,
-                        "slices": len(s.paths), "size": [s.columns, s.rows]} for s in series],
-            "skipped": skipped}
+                        "slices": len(s.paths), "size": [s.columns, s.rows]} for s in scan.series],
+            "segmentations": [{"kind": kind, "file": limits.printable(os.path.relpath(f, path)),
+                               "references": ref} for f, kind, ref in scan.segmentations],
+            "skipped": scan.skipped, "summary": scan.summary(), "stopped": scan.stopped}
+
+
+# Formats people drop or pick by mistake, by their first bytes: (magic, offset, what it is).
+OTHER_FORMATS = ((b"\x89PNG", 0, "a PNG image"), (b"\xff\xd8\xff", 0, "a JPEG image"), (b"GIF8", 0, "a GIF image"),
+                 (b"BM", 0, "a BMP image"), (b"%PDF", 0, "a PDF document"), (b"PK\x03\x04", 0, "a ZIP archive"),
+                 (b"\x1f\x8b", 0, "a gzip file"), (b"BLENDER", 0, "a Blender file"), (b"RIFF", 0, "a RIFF file"))
+VOLUME_FORMATS = "a DICOM, NIfTI, NRRD or TIFF volume"
+
+
+def _refuse_other_formats(path: str):
+    """One line naming what a file is when it is plainly not a volume (an image, a document,
+    an archive), rather than "no DICOM image series in it"."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(132)
+    except OSError:
+        return
+    if head[128:132] == b"DICM":
+        return
+    name = limits.printable(os.path.basename(path))
+    for magic, offset, what in OTHER_FORMATS:
+        if head[offset:offset + len(magic)] == magic:
+            raise InputError(f"{name} is {what}, not {VOLUME_FORMATS}")
+    if not head:
+        raise InputError(f"{name} is empty, not {VOLUME_FORMATS}")
 
 
 def _choose(series, code: str, wanted: str | None, label: str):
@@ -43,9 +71,10 @@ def load_volume(path: str, modality: str, series_id: str | None = None,
 
 
 def load_volume_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None,
-                      allow_outside_data: bool = False):
-    """See _load_steps; a single slice becomes a slab one voxel thick (grid.slab_single_slices)."""
-    grid, notes = yield from _load_steps(path, modality, series_id, spacing_mm, allow_outside_data)
+                      allow_outside_data: bool = False, scan=None):
+    """See _load_steps; a single slice becomes a slab one voxel thick (grid.slab_single_slices).
+    `scan`: the folder's dicom_read.FolderScan when the caller has searched it already."""
+    grid, notes = yield from _load_steps(path, modality, series_id, spacing_mm, allow_outside_data, scan)
     grid, changed = slab_single_slices(grid)
     if changed:
         notes.append(f"{modality.upper()}: one voxel thick: shown as a slab of that thickness")
@@ -53,7 +82,7 @@ def load_volume_steps(path: str, modality: str, series_id: str | None = None, sp
 
 
 def _load_steps(path: str, modality: str, series_id: str | None = None, spacing_mm=None,
-                allow_outside_data: bool = False):
+                allow_outside_data: bool = False, scan=None):
     """The grid of one modality ('ct' or 'pet') found at path, and notes for the user.
 
     series_id (a prefix of the id that list_series shows) picks one DICOM series; without
@@ -69,7 +98,11 @@ def _load_steps(path: str, modality: str, series_id: str | None = None, spacing_
         return volume_files.load_nrrd(path, code, allow_outside_data)
     if volume_files.is_tiff_source(path):
         return volume_files.load_tiff_stack(path, code, spacing_mm)
-    series, skipped = dicom_read.scan_folder(path)
+    if os.path.isfile(path):
+        _refuse_other_formats(path)
+    scan = scan if scan is not None else dicom_read.scan_folder(path)
+    scan.require_complete()
+    series, skipped = dicom_read.require_series(scan), scan.skipped
     chosen = _choose(series, code, series_id, modality.upper())
     notes = [f"{modality.upper()}: {chosen.summary()}"]
     if series_id is None and len([s for s in series if s.modality == code]) > 1:

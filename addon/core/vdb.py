@@ -78,7 +78,7 @@ def to_vdb_grid(grid: Grid, name: str | None = None, sample_offset_voxels: float
         "petct_sample_offset": float(sample_offset_voxels),
     }
     for k, val in grid.metadata.items():
-        if isinstance(val, (str, float, int, bool)):
+        if isinstance(val, (str, float, int, bool)) and not k.startswith("_"):   # "_": in memory only
             meta[f"petct_{k}"] = val
     for k, val in meta.items():
         g[k] = val

@@ -56,7 +56,9 @@ class App:
         cmd = ["blender", *(["-b"] if background else [])]
         if blend:
             cmd.append(blend)
-        cmd += ["--python", os.path.join(SCRIPTS, f"{name}.py"), "--", *args]
+        # A script that fails before its steps start (an error at its top level) ends Blender
+        # at once rather than at the driver's watchdog.
+        cmd += ["--python-exit-code", "1", "--python", os.path.join(SCRIPTS, f"{name}.py"), "--", *args]
         proc = self.run(cmd, timeout=timeout, env={"PETCT_APP_OUT": out, **(env or {})}, screen=screen)
         path = os.path.join(out, "result.json")
         result = json.load(open(path)) if os.path.isfile(path) else {"ok": False, "error": "no result.json"}

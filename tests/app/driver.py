@@ -362,3 +362,42 @@ def preview_case(name: str, redraws: int):
     screenshot(name, redraws=redraws)
     preview_offscreen(name)
     RESULT.setdefault("last_frames", {})[name] = mod.last_frame()
+
+
+def report_log() -> list:
+    """Blender's report log (the Info editor's lines), read as a user could: an area switched
+    to the Info editor, select all, copy, then the clipboard. The area is switched back."""
+    win, area, region, _space = view3d()
+    old = area.type
+    area.type = "INFO"
+    try:
+        info_region = next(r for r in area.regions if r.type == "WINDOW")
+        with bpy.context.temp_override(window=win, area=area, region=info_region):
+            bpy.context.window_manager.clipboard = ""
+            bpy.ops.info.select_all(action="SELECT")
+            bpy.ops.info.report_copy()
+        return [line for line in bpy.context.window_manager.clipboard.splitlines() if line.strip()]
+    finally:
+        area.type = old
+
+
+# Keys by keycode: this X server's keymap gives F12 a CTRL+ALT type, and xdotool's "F12" then
+# presses Alt with it (Alt+F12 is Blender's sequencer render: "No sequencer scene to render").
+KEYCODES = {"F3": 69, "F12": 96}
+
+
+def press(key: str, ctrl: bool = False):
+    """A function key by its keycode (see KEYCODES), with Ctrl held if asked."""
+    code = str(KEYCODES[key])
+    xdotool(*(["keydown", "ctrl", "key", code, "keyup", "ctrl"] if ctrl else ["key", code]))
+
+
+def status_bar_shot(name: str) -> str:
+    """The screen after a redraw of the window, with the status bar's rectangle (the window's
+    bottom 26 px) recorded."""
+    with bpy.context.temp_override(window=bpy.context.window_manager.windows[0]):
+        bpy.ops.wm.redraw_timer(type="DRAW_WIN_SWAP", iterations=1)
+    path = window_shot(name)
+    win = bpy.context.window_manager.windows[0]
+    RESULT["screenshots"][name]["status_bar"] = [0, win.height - 26, win.width, 26]
+    return path

@@ -78,16 +78,21 @@ def test_cycles_without_volume_support_refuses_with_a_reason(renders):
     assert not os.path.exists(os.path.join(OUT, "cli", "cycles.npy"))
 
 
-def test_demo_fails_with_cycles_and_runs_with_eevee(app):
+def test_demo_runs_with_its_default_engine_and_names_the_choice(app):
+    """`demo` is the first thing a user runs: its default engine is "auto" (Cycles where this
+    build renders volume grids, else EEVEE) and it says which; asked for Cycles on a build
+    that cannot, it refuses with the reason."""
     out = os.path.join(OUT, "demo")
     shutil.rmtree(out, ignore_errors=True)
     proc = app.blender_cli("demo", "--out", out, "--size", "32", "32", "--samples", "4", "--ct-spacing", "4")
-    if proc.returncode:
-        assert "renders no volume grids" in _error_line(proc)
-    record = _record(app.blender_cli("demo", "--out", out, "--size", "32", "32", "--engine", "eevee",
-                                     "--ct-spacing", "4"))
-    assert record["engine"] == "eevee" and record["rmse"] <= 0.05   # measured 0.031 (4 mm CT, 32 px)
-    assert read_png(record["files"]["eevee"]).max() > 0.2
+    record = _record(proc)
+    assert f"engine auto: {record['engine']}" in proc.stderr
+    assert record["rmse"] <= 0.05   # measured 0.031 with EEVEE (4 mm CT, 32 px)
+    assert read_png(record["files"][record["engine"]]).max() > 0.2
+    if record["engine"] == "eevee":     # this build's Cycles renders no volumes: asked for, refused
+        proc = app.blender_cli("demo", "--out", out, "--size", "32", "32", "--engine", "cycles",
+                               "--ct-spacing", "4")
+        assert proc.returncode == 1 and "renders no volume grids" in _error_line(proc)
 
 
 def test_classify_denoise_and_animate_run_in_the_application(app, app_study):

@@ -1,0 +1,35 @@
+"""The scene around a study: the render engine that can show it, and a camera framing it."""
+import bpy
+
+from .common import StudyOperator, reported
+
+
+class PETCT_OT_use_eevee(bpy.types.Operator):
+    """Render the scene with EEVEE: this Blender's Cycles renders no volume grids (the study would be black)"""
+    bl_idname = "petct.use_eevee"
+    bl_label = "Use EEVEE"
+    bl_options = {"REGISTER", "UNDO"}
+
+    def execute(self, context):
+        from ..addon import engines, scene_render
+        context.scene.render.engine = engines.blender_id("eevee")
+        scene_render.sync(context.scene)
+        self.report({"INFO"}, "render engine: EEVEE (volume settings from the study's data)")
+        return {"FINISHED"}
+
+
+class PETCT_OT_frame_camera(StudyOperator, bpy.types.Operator):
+    """Move the scene's camera, keeping its direction, so that the studies fill its frame (its clip range around them only)"""
+    bl_idname = "petct.frame_camera"
+    bl_label = "Frame Camera on Study"
+
+    @classmethod
+    def poll(cls, context):
+        return context.scene.camera is not None and super().poll(context)
+
+    def execute(self, context):
+        from ..addon import study
+        return reported(self, lambda: study.frame_camera(context.scene))
+
+
+SCENE_OPERATORS = (PETCT_OT_use_eevee, PETCT_OT_frame_camera)
