@@ -46,15 +46,7 @@ def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, sam
                                     modality, axis, fps)
     out_dir = os.path.abspath(out_dir)
     render_frames(scene, settings, out_dir, todo, progress)
-    size = tuple(settings["size"])
-    paths = [os.path.join(out_dir, animation.frame_name(i)) for i in range(1, frames + 1)]
-    record = {"frames": os.path.join(out_dir, "frame_####.png"), "count": frames, "rendered": len(todo),
-              "resumed_from": frames - len(todo), "kind": kind, "engine": settings["engine"], "size": list(size)}
-    if mp4:
-        movie = os.path.join(out_dir, f"{kind}.mp4")
-        encode_mp4(paths, movie, fps, size)
-        record.update(mp4=movie, fps=fps, duration_s=round(mp4_duration_s(movie), 3))
-    return record
+    return finish(settings, out_dir, len(todo), fps, mp4)
 
 
 def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, samples=None, start=None,
@@ -81,30 +73,46 @@ def render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
     """Render the given 1-based frames of a planned animation into out_dir (each a verified
     PNG renamed into place); the study, camera and every render setting are restored
     afterwards, whatever the outcome."""
+    for fraction in frame_steps(scene, settings, out_dir, indices):
+        if progress is not None:
+            progress(fraction)
+
+
+def frame_steps(scene, settings: dict, out_dir: str, indices):
+    """render_frames one frame per step: a generator that renders the next frame and yields
+    the fraction done. Closing it early (Esc in the panel's Render Animation) keeps the frames
+    done (a run again resumes) and restores the study, camera and settings as at its end."""
     with scene_render.kept(scene):
-        _render_frames(scene, settings, out_dir, indices, progress)
+        obj = study.find_study(scene)
+        kind, modality, axis = settings["kind"], settings["modality"], settings["axis"]
+        values = animation.schedule(kind, settings["frames"], settings["start"], settings["end"])
+        saved = _save_state(scene, obj, modality)
+        # Cycles keeps its scene, volume images and majorant octree from frame to frame, so a
+        # frame that moves only the camera (a turntable) skips that preparation; a frame that
+        # changes the transfer function or the fusion builds the octree again (its density changed).
+        scene.render.use_persistent_data = settings["engine"] == "cycles" or scene.render.use_persistent_data
+        try:
+            for n, index in enumerate(indices):
+                _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
+                image, _ = commands.render_frame(scene, settings["engine"], tuple(settings["size"]),
+                                                 settings["samples"])
+                _write_frame(image, out_dir, index)
+                yield (n + 1) / len(indices)
+        finally:
+            _restore_state(scene, obj, modality, saved)
 
 
-def _render_frames(scene, settings: dict, out_dir: str, indices, progress=None):
-    obj = study.find_study(scene)
-    kind, modality, axis = settings["kind"], settings["modality"], settings["axis"]
-    values = animation.schedule(kind, settings["frames"], settings["start"], settings["end"])
-    saved = _save_state(scene, obj, modality)
-    persistent = scene.render.use_persistent_data
-    # Cycles keeps its scene, volume images and majorant octree from frame to frame, so a
-    # frame that moves only the camera (a turntable) skips that preparation; a frame that
-    # changes the transfer function or the fusion builds the octree again (its density changed).
-    scene.render.use_persistent_data = settings["engine"] == "cycles" or persistent
-    try:
-        for n, index in enumerate(indices):
-            _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
-            image, _ = commands.render_frame(scene, settings["engine"], tuple(settings["size"]), settings["samples"])
-            _write_frame(image, out_dir, index)
-            if progress is not None:
-                progress((n + 1) / len(indices))
-    finally:
-        scene.render.use_persistent_data = persistent
-        _restore_state(scene, obj, modality, saved)
+def finish(settings: dict, out_dir: str, rendered: int, fps: int = 24, mp4: bool = True) -> dict:
+    """The animation's record once its frames exist, and its MP4 (encode_mp4)."""
+    frames, size, kind = settings["frames"], tuple(settings["size"]), settings["kind"]
+    paths = [os.path.join(out_dir, animation.frame_name(i)) for i in range(1, frames + 1)]
+    record = {"frames": os.path.join(out_dir, "frame_####.png"), "count": frames, "rendered": rendered,
+              "resumed_from": frames - rendered, "kind": kind, "engine": settings["engine"], "size": list(size)}
+    if mp4:
+        movie = os.path.join(out_dir, f"{kind}.mp4")
+        encode_mp4(paths, movie, fps, size)
+        record.update(mp4=movie, fps=fps, duration_s=round(mp4_duration_s(movie), 3))
+    return record
 
 
 def _save_state(scene, obj, modality):

@@ -17,7 +17,7 @@ def _study(context):
 
 
 class PETCT_PT_study(bpy.types.Panel):
-    """Import, and what the extension needs from this Blender"""
+    """Import, the studies of the scene, and what the extension needs from this Blender"""
     bl_label = "PET/CT Fusion"
     bl_idname = "PETCT_PT_study"
     bl_space_type = "VIEW_3D"
@@ -25,58 +25,76 @@ class PETCT_PT_study(bpy.types.Panel):
     bl_category = CATEGORY
 
     def draw(self, context):
+        from . import scene_render
         from .bundled import missing_message, missing_modules
         layout = self.layout
         missing = missing_modules()
         if missing:
-            _alert(layout, missing_message(missing))
-        _draw_engine_alert(layout, context.scene)
-        layout.operator("petct.import_study", icon="IMPORT")
+            _alert(layout, context, missing_message(missing))
+        _draw_engine_alert(layout, context)
         obj = _study(context)
+        if obj is not None and obj.petct.warning:
+            _alert(layout, context, obj.petct.warning)
+        layout.operator("petct.import_study", text="Import Study", icon="IMPORT")
         if obj is None:
-            layout.label(text="Select a PET/CT study object")
-            return
-        props = obj.petct
-        if props.warning:
-            _alert(layout, props.warning)
-        col = layout.column(align=True)
-        for m in IMAGES:
-            mod = getattr(props, m.key)
-            if mod.units:
-                col.label(text=f"{m.label}: {mod.units}", icon="INFO")
+            others = scene_render.studies_of(context.scene)
+            if others:   # studies, none of them active: pick one (the panels follow the active object)
+                col = layout.column(align=True)
+                for other in others:
+                    col.operator("petct.select_study", text=other.name, icon="VOLUME_DATA").name = other.name
 
 
-def _wrap(text: str, width: int) -> list:
-    """Words in lines of at most `width` characters (a panel label does not wrap)."""
-    import textwrap
-    return textwrap.wrap(text, width)
+def wrap(text: str, context, indent_units: float = 3.0) -> list:
+    """Words in lines that fit the region (a label does not wrap, Blender cuts it): measured
+    with Blender's own font at the UI's scale, less `indent_units` for margins and an icon."""
+    import blf
+    scale = context.preferences.system.ui_scale
+    blf.size(0, context.preferences.ui_styles[0].widget.points * scale)
+    room = (context.region.width if context.region else 300) - indent_units * 20 * scale
+    lines, line = [], ""
+    for word in str(text).split():
+        candidate = f"{line} {word}".strip()
+        if line and blf.dimensions(0, candidate)[0] > room:
+            lines.append(line)
+            line = word
+        else:
+            line = candidate
+    return lines + ([line] if line else [])
 
 
-def _alert(layout, text: str, width: int = 40):
-    """A message in the panel's alert colour, wrapped, an error icon on its first line."""
+def labels(layout, context, text: str, icon: str = "NONE"):
+    """A long text as wrapped labels (the icon on the first line only)."""
     col = layout.column(align=True)
-    col.alert = True
-    for n, line in enumerate(_wrap(text, width)):
-        col.label(text=line, icon="ERROR" if n == 0 else "BLANK1")
+    for n, line in enumerate(wrap(text, context)):
+        col.label(text=line, icon=icon if n == 0 else ("BLANK1" if icon != "NONE" else "NONE"))
     return col
 
 
-def _draw_engine_alert(layout, scene):
+def _alert(layout, context, text: str):
+    """A message in the panel's alert colour, wrapped, an error icon on its first line."""
+    col = labels(layout, context, text, icon="ERROR")
+    col.alert = True
+    return col
+
+
+def _draw_engine_alert(layout, context):
     """The scene renders its studies with a Cycles that renders no volume grids: say so first,
     with the one-click way out. Drawing never probes: an unknown answer asks for a probe on a
     timer, and the panel is redrawn when it is known."""
     from . import engines, scene_render
+    scene = context.scene
     if scene.render.engine != "CYCLES" or not scene_render.studies_of(scene):
         return
     known = engines.known_to_render_volumes("cycles")
     if known is None:
         engines.probe_later("cycles")
     elif not known:
-        col = _alert(layout, "Cycles in this Blender renders no volumes: the study renders black")
+        col = _alert(layout, context, "Cycles in this Blender renders no volumes: the study renders black")
         col.operator("petct.use_eevee", icon="SHADING_RENDERED")
 
 
 class _StudySubPanel:
+    """A sub-panel of the active study (bl_options DEFAULT_CLOSED where the task is rarer)."""
     bl_space_type = "VIEW_3D"
     bl_region_type = "UI"
     bl_category = CATEGORY
@@ -87,27 +105,32 @@ class _StudySubPanel:
         return _study(context) is not None
 
 
-def _draw_modality(layout, obj, key: str):
+def _draw_modality(layout, context, obj, key: str):
+    """A modality's look as a user reaches for it: its preset, its lookup table and window,
+    the histogram; the raw spike parameters are in its Advanced sub-panel."""
     from .presets_ui import draw_preset_row
     mod = getattr(obj.petct, key)
-    row = layout.row()
-    row.label(text=f"Units: {mod.units or '?'}")
+    row = layout.row(align=True)
+    draw_preset_row(row, key)
     row.operator("petct.show_histogram", text="", icon="IMAGE_DATA").modality = key
-    draw_preset_row(layout, key)
+    for warning in mod.to_style().spike.warnings():
+        _alert(layout, context, warning)
+    col = layout.column(align=True)
+    col.use_property_split = True
+    col.use_property_decorate = False
+    col.prop(mod, "lut", text="Colours")
+    col.prop(mod, "window_lo", text="Window Low")
+    col.prop(mod, "window_hi", text="High")
+    _draw_image(layout, bpy.data.images.get(f"PETCT {key.upper()} Histogram"))
+
+
+def _draw_spike(layout, obj, key: str):
+    mod = getattr(obj.petct, key)
     col = layout.column(align=True)
     col.use_property_split = True
     col.use_property_decorate = False
     for name in ("centre", "left_width", "right_width", "alpha_min", "alpha_max"):
         col.prop(mod, name)
-    for warning in mod.to_style().spike.warnings():
-        layout.label(text=warning, icon="ERROR")
-    col = layout.column(align=True)
-    col.use_property_split = True
-    col.use_property_decorate = False
-    col.prop(mod, "lut", text="Lookup Table")
-    col.prop(mod, "window_lo", text="Window Low")
-    col.prop(mod, "window_hi", text="High")
-    _draw_image(layout, bpy.data.images.get(f"PETCT {key.upper()} Histogram"))
 
 
 def _draw_image(layout, image):
@@ -119,21 +142,50 @@ def _draw_image(layout, image):
         layout.template_icon(icon_value=preview.icon_id, scale=6.0)
 
 
-def _modality_panel(m):
-    """The sub-panel of one image modality (core/modality.py): its TF, LUT and window. The
-    MR's shows only for a study that has an MR grid."""
+def _has(key: str):
+    """A poll: the active study holds that modality's grid (sub-panels only for what it has)."""
     def poll(cls, context):
         obj = _study(context)
-        return obj is not None and (m.key != "mr" or obj.petct.has_mr())
+        return obj is not None and obj.petct.has(key)
+    return classmethod(poll)
+
+
+def _modality_panels(m):
+    """The sub-panel of one image modality (core/modality.py), its label with its units, and
+    its Advanced sub-panel (closed) with the spike's parameters; only for a study that has it."""
+    def draw_header(self, context):
+        units = getattr(_study(context).petct, m.key).units
+        self.layout.label(text=f"{m.label} ({units})" if units else m.label)
 
     def draw(self, context):
-        _draw_modality(self.layout, _study(context), m.key)
+        _draw_modality(self.layout, context, _study(context), m.key)
+
+    def draw_advanced(self, context):
+        _draw_spike(self.layout, _study(context), m.key)
     name = f"PETCT_PT_{m.key}"
-    return type(name, (_StudySubPanel, bpy.types.Panel), {
-        "bl_label": m.label, "bl_idname": name, "poll": classmethod(poll), "draw": draw})
+    main = type(name, (_StudySubPanel, bpy.types.Panel), {
+        "bl_label": "", "bl_idname": name, "poll": _has(m.key), "draw_header": draw_header, "draw": draw})
+    advanced = type(f"{name}_advanced", (_StudySubPanel, bpy.types.Panel), {
+        "bl_label": "Spike", "bl_idname": f"{name}_advanced", "bl_parent_id": name,
+        "bl_options": {"DEFAULT_CLOSED"}, "poll": _has(m.key), "draw": draw_advanced})
+    return main, advanced
 
 
-MODALITY_PANELS = tuple(_modality_panel(m) for m in IMAGES)
+class PETCT_PT_render(_StudySubPanel, bpy.types.Panel):
+    """The main task first: a picture or a film of the study."""
+    bl_label = "Render"
+    bl_idname = "PETCT_PT_render"
+
+    def draw(self, context):
+        layout = self.layout
+        row = layout.row(align=True)
+        row.operator("petct.render_reference", text="Reference", icon="RENDER_STILL")
+        row.operator("petct.animate", text="Animation", icon="RENDER_ANIMATION")
+        layout.operator("petct.frame_camera", text="Frame Camera", icon="CAMERA_DATA")
+        layout.prop(context.scene, "petct_render_from_data", text="Settings from Study")
+
+
+MODALITY_PANELS = tuple(p for m in IMAGES for p in _modality_panels(m))
 
 
 class PETCT_PT_fusion(_StudySubPanel, bpy.types.Panel):
@@ -150,45 +202,47 @@ class PETCT_PT_fusion(_StudySubPanel, bpy.types.Panel):
 
 
 class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):
-    bl_label = "Preview and Clipping"
+    bl_label = "Viewport and Clipping"
     bl_idname = "PETCT_PT_preview"
+    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         layout, props = self.layout, _study(context).petct
-        layout.prop(props, "preview_enabled")
         row = layout.row(align=True)
+        row.prop(props, "preview_enabled", text="Preview")
         row.prop(props, "preview_quality", text="")
+        row = layout.row(align=True)
         row.prop(props, "preview_bits", text="")
-        layout.prop(props, "preview_preintegrated")
-        col = layout.column(align=True)
-        col.prop(props, "clip_min")
-        col.prop(props, "clip_max")
-        layout.prop(props, "use_clip_plane")
-        if props.use_clip_plane:
-            layout.prop(props, "clip_plane_normal")
-            layout.prop(props, "clip_plane_offset", slider=True)
+        row.prop(props, "preview_preintegrated", text="Pre-integrate", toggle=True)
         row = layout.row(align=True)
         for view in ("axial", "coronal", "sagittal"):
             row.operator("petct.orthogonal_view", text=view.title()).view = view
+        layout.prop(props, "clip_handles", text="Clip Handles in Viewport", icon="ARROW_LEFTRIGHT")
+        col = layout.column(align=True)
+        col.prop(props, "clip_min", text="Clip Min")
+        col.prop(props, "clip_max", text="Clip Max")
+        layout.prop(props, "use_clip_plane")
+        if props.use_clip_plane:
+            layout.prop(props, "clip_plane_normal", text="")
+            layout.prop(props, "clip_plane_offset", slider=True)
         layout.operator("petct.clear_clip", icon="X")
-        from .preview import last_frame, texture_summary
+        from .preview import texture_summary
         summary = texture_summary(_study(context))
         if summary:
-            for n, line in enumerate(summary.split("; ")):
-                layout.label(text=line, icon="INFO" if n else "NONE")
-        frame = last_frame()
-        if frame:
-            layout.label(text=f"Last frame: {frame['quality']}, {frame['planes']} planes, "
-                              f"{frame['size'][0]}x{frame['size'][1]}, {1000 * frame['seconds']:.0f} ms")
+            for part in summary.split("; "):
+                labels(layout, context, part)
 
 
 class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
     bl_label = "Classification"
     bl_idname = "PETCT_PT_classification"
+    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         layout, props = self.layout, _study(context).petct
-        _operator_row(layout, (("petct.denoise", "MOD_SMOOTH"), ("petct.classify_lh", "MOD_EDGESPLIT")))
+        row = layout.row(align=True)
+        row.operator("petct.denoise", text="Denoise", icon="MOD_SMOOTH")
+        row.operator("petct.classify_lh", text="Classify", icon="MOD_EDGESPLIT")
         if not len(props.lh_regions):
             return
         layout.prop(props, "lh_enabled")
@@ -202,13 +256,6 @@ class PETCT_PT_classification(_StudySubPanel, bpy.types.Panel):
                 row.prop(r, hi)
             _colour_and_opacity(layout, r)
         _draw_image(layout, props.lh_image)
-
-
-def _operator_row(layout, buttons):
-    """Operator buttons side by side: (operator, icon) pairs."""
-    row = layout.row(align=True)
-    for idname, icon in buttons:
-        row.operator(idname, icon=icon)
 
 
 def _list_with_buttons(layout, props, collection: str, ui_list: str, active: str, buttons):
@@ -243,22 +290,25 @@ def _measure_lines(r: dict) -> list:
         if f"mtv_{kind}_ml" in r:
             add(f"MTV ≥ SUV {r[f'mtv_{kind}_threshold_suv']:.2f}", (f"mtv_{kind}_ml",), "{:.2f} ml")
             add(f"TLG ({kind})", (f"tlg_{kind}",), "{:.1f}")
-    add("HU mean (min..max)", ("hu_mean", "hu_min", "hu_max"), "{:.0f} ({:.0f}..{:.0f})")
+    add("HU mean (range)", ("hu_mean", "hu_min", "hu_max"), "{:.0f} ({:.0f}..{:.0f})")
     add("Volume", ("volume_ml",), "{:.2f} ml")
     return rows
 
 
 class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
-    bl_label = "Segments and Measurements"
+    bl_label = "Segments"
     bl_idname = "PETCT_PT_segments"
+    bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
         from .segmentation import stored_record
         layout, props = self.layout, _study(context).petct
-        _operator_row(layout, (("petct.add_segmentation", "ADD"), ("petct.probe", "EYEDROPPER")))
-        layout.operator("petct.add_sphere_voi", icon="SPHERE")
+        row = layout.row(align=True)
+        row.operator("petct.add_segmentation", text="Add", icon="ADD")
+        row.operator("petct.add_sphere_voi", text="Sphere", icon="SPHERE")
+        row.operator("petct.probe", text="Probe", icon="EYEDROPPER")
         if not len(props.segments):
-            layout.label(text="No segments: add an RTSTRUCT, SEG or label map")
+            labels(layout, context, "No segments yet: add an RTSTRUCT, SEG or label map, or a sphere at the 3D cursor")
             return
         item = _list_with_buttons(layout, props, "segments", "PETCT_UL_segments", "active_segment",
                                   (("petct.remove_segment", "REMOVE"),))
@@ -268,8 +318,9 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
         layout.label(text=f"{item.source}, {item.volume_ml:.2f} ml")
         col = layout.column(align=True)
         col.use_property_split = True
-        col.prop(props, "mtv_suv")
-        col.prop(props, "mtv_percent")
+        col.use_property_decorate = False
+        col.prop(props, "mtv_suv", text="MTV SUV")
+        col.prop(props, "mtv_percent", text="MTV %max")
         layout.operator("petct.measure_segments", icon="FILE_REFRESH")
         record = stored_record(item)
         if not record:
@@ -282,13 +333,13 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
             split.label(text=value)
         if record.get("pet_note"):
             box.label(text=record["pet_note"], icon="INFO")
-        # What the numbers rest on (issue 16, item 5): the SUV factor, its rule, the VOI rules.
+        # What the numbers rest on: the SUV factor, its rule, the VOI rules.
         col = layout.column(align=True)
         factor = record.get("suv_factor")
         col.label(text=f"SUV factor: {factor:.6g}" if isinstance(factor, (int, float)) else "SUV factor: as stored",
                   icon="INFO")
-        for line in _wrap(str(record.get("suv_rule", "")), 44) + _wrap(str(record.get("rules", "")), 44):
-            col.label(text=line)
+        labels(col, context, str(record.get("suv_rule", "")))
+        labels(col, context, str(record.get("rules", "")))
 
 
 class PETCT_UL_segments(bpy.types.UIList):
@@ -301,20 +352,6 @@ class PETCT_UL_segments(bpy.types.UIList):
         row.label(text=item.name)
 
 
-class PETCT_PT_render(_StudySubPanel, bpy.types.Panel):
-    bl_label = "Render and Animate"
-    bl_idname = "PETCT_PT_render"
-    bl_options = {"DEFAULT_CLOSED"}
-
-    def draw(self, context):
-        layout = self.layout
-        row = layout.row(align=True)
-        row.operator("petct.render_reference", icon="RENDER_STILL")
-        row.operator("petct.animate", icon="RENDER_ANIMATION")
-        layout.operator("petct.frame_camera", icon="CAMERA_DATA")
-        layout.prop(context.scene, "petct_render_from_data")
-
-
 class PETCT_UL_lh_regions(bpy.types.UIList):
     """One row per LH region: its colour, kind and FL/FH rectangle."""
 
@@ -325,6 +362,7 @@ class PETCT_UL_lh_regions(bpy.types.UIList):
         row.prop(item, "opacity", text="", slider=True)
 
 
-PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_UL_segments, PETCT_PT_study, *MODALITY_PANELS,
-                 PETCT_PT_fusion, PETCT_PT_preview, PETCT_PT_classification, PETCT_PT_segments,
-                 PETCT_PT_render)
+# Registration order is the order on screen: the main task (Render) right below the study,
+# then its look (each modality, the fusion), then the viewport, segments and classification.
+PANEL_CLASSES = (PETCT_UL_lh_regions, PETCT_UL_segments, PETCT_PT_study, PETCT_PT_render, *MODALITY_PANELS,
+                 PETCT_PT_fusion, PETCT_PT_preview, PETCT_PT_segments, PETCT_PT_classification)

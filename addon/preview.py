@@ -476,81 +476,103 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip=None
     the occluders' depth (drawn first: (batch, 4x4 world matrix) pairs, see
     occluder_batches). `q` is used as given (see frame_quality). Returns the slicing plan
     (plane count and spacing) for reports."""
-    grids = list(textures.grids.values())
-    q = slicing.quality(q)
-    styles = params.styles()
-    lh_key = lh_key_of(textures, params)
-    visible = textures.visible_box(params)
-    if visible is None:            # no transfer function can show anything
-        return slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
-                            visible=(np.zeros(3), np.zeros(3)))
-    pixels = None
-    if q.max_fragments:
-        fb = gpu.state.active_framebuffer_get()
-        w, h = fb.viewport_get()[2:]
-        lo, hi = slicing.frame_box(grids, clip, visible)
-        pixels = slicing.covered_pixels(lo, hi, view.projection @ view.view_matrix, w, h)
-    plan = slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
-                        clip, spacing_m, pixels, visible)
-    if not len(plan.triangles):
-        return plan
-    view_projection = view.projection @ view.view_matrix
-    if occluders:
-        _draw_occluder_depth(occluders, view_projection)
-    lh_slot = LH_SLOTS.get(lh_key, 0)
-    preintegrate = preintegrate and not lh_slot   # LH regions are not pre-integrated
-    shader = _shader(preintegrate, lh_slot)
-    batch = batch_for_shader(shader, "TRIS", {"pos": plan.triangles})
-    shader.bind()
-    shader.uniform_float("ViewProjectionMatrix", _matrix(view_projection))
-    u = {}
-    if lh_slot:
-        _set_lh_regions(shader, u, textures.lh(lh_key), styles[lh_key].regions)
-    for key in KEYS:
-        tex = textures.modalities.get(key) if key in styles else None
-        style = styles.get(key, params.ct)   # an image the study lacks: its slot draws nothing
-        prefix = key
-        if tex is None:
-            _set(u, f"{prefix}Size", (1.0, 1.0, 1.0, 0.0))
-            _set(u, f"{prefix}IndexFromWorld", np.eye(4))
-            shader.uniform_sampler(f"{prefix}Volume", textures._dummy3d)
-        else:
-            _set(u, f"{prefix}Size", (*map(float, tex.size), 1.0))
-            _set(u, f"{prefix}IndexFromWorld", tex.index_from_world)
-            shader.uniform_sampler(f"{prefix}Volume", tex.texture)
-        s = style.spike
-        empty = tex.empty_below if tex is not None else -3.0e38
-        _set(u, f"{prefix}Spike", (s.centre, max(s.left_width, 0.0),
-                                                max(s.right_width, 0.0), empty))
-        _set(u, f"{prefix}AmpWindow", (float(np.clip(s.alpha_min, 0, 1)),
-                                                    float(np.clip(s.alpha_max, 0, 1)),
-                                                    style.window_lo, style.window_hi))
-        decode = tex.decode if tex is not None else (0.0, 1.0)
-        _set(u, f"{prefix}Decode", (decode[0], decode[1], 0.0, 0.0))
-        shader.uniform_sampler(f"{prefix}Lut", textures.lut(style.lut).texture)
-        if preintegrate and tex is not None:
-            table_tex, (lo, hi) = textures.preintegrated(key, style)
-            shader.uniform_sampler(f"{prefix}PreTable", table_tex)
-            _set(u, f"{prefix}Pre", (lo, hi, 1.0, 0.0))
-        else:
-            if preintegrate:
-                shader.uniform_sampler(f"{prefix}PreTable", textures._dummy2d)
-            _set(u, f"{prefix}Pre", (0.0, 1.0, 0.0, 0.0))
-    _set(u, "camPos", (*map(float, view.cam_pos), 1.0 if view.is_ortho else 0.0))
-    _set(u, "viewDir", (*map(float, view.view_dir), plan.spacing_m))
-    shares = params.shares()
-    _set(u, "fusion", (0.0, params.unit_distance_mm * 1e-3, 0.0, 0.0))
-    _set(u, "shares", (*(shares[k] for k in KEYS), 0.0))
-    _set_clip(u, clip)
-    ubo = gpu.types.GPUUniformBuf(_ubo_buffer(u))
-    shader.uniform_block("P", ubo)
-    gpu.state.blend_set("ALPHA_PREMULT")
-    gpu.state.depth_test_set("LESS_EQUAL" if occluders else "NONE")
-    gpu.state.depth_mask_set(False)
-    batch.draw(shader)
-    gpu.state.blend_set("NONE")
-    gpu.state.depth_test_set("NONE")
-    return plan
+    frame = SliceFrame(textures, params, view, q, clip, spacing_m, preintegrate, occluders)
+    frame.draw(0, frame.plan.planes)
+    return frame.plan
+
+
+class SliceFrame:
+    """One frame's planes, shader and uniforms, drawn into the bound framebuffer all at once
+    or a few planes at a time (the viewport's refinement): parts drawn in order blend
+    exactly as the whole frame does, since every plane is blended over the ones behind it."""
+
+    def __init__(self, textures: StudyTextures, params, view: View, q="full", clip=None, spacing_m=None,
+                 preintegrate=False, occluders=()):
+        grids = list(textures.grids.values())
+        q = slicing.quality(q)
+        self.occluders = occluders
+        self.view_projection = view.projection @ view.view_matrix
+        visible = textures.visible_box(params)
+        if visible is None:            # no transfer function can show anything
+            self.plan = slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
+                                     visible=(np.zeros(3), np.zeros(3)))
+            return
+        pixels = None
+        if q.max_fragments:
+            fb = gpu.state.active_framebuffer_get()
+            w, h = fb.viewport_get()[2:]
+            lo, hi = slicing.frame_box(grids, clip, visible)
+            pixels = slicing.covered_pixels(lo, hi, self.view_projection, w, h)
+        self.plan = slicing.plan(grids, view.cam_pos, view.view_dir, view.near_m, view.far_m, q,
+                                 clip, spacing_m, pixels, visible)
+        if len(self.plan.triangles):
+            self._uniforms(textures, params, view, clip, preintegrate)
+
+    def _uniforms(self, textures, params, view, clip, preintegrate):
+        styles = params.styles()
+        lh_key = lh_key_of(textures, params)
+        lh_slot = LH_SLOTS.get(lh_key, 0)
+        preintegrate = preintegrate and not lh_slot   # LH regions are not pre-integrated
+        self.shader = _shader(preintegrate, lh_slot)
+        self.samplers = samplers = []
+        u = {}
+        if lh_slot:
+            _set_lh_regions(samplers, u, textures.lh(lh_key), styles[lh_key].regions)
+        for key in KEYS:
+            tex = textures.modalities.get(key) if key in styles else None
+            style = styles.get(key, params.ct)   # an image the study lacks: its slot draws nothing
+            if tex is None:
+                _set(u, f"{key}Size", (1.0, 1.0, 1.0, 0.0))
+                _set(u, f"{key}IndexFromWorld", np.eye(4))
+                samplers.append((f"{key}Volume", textures._dummy3d))
+            else:
+                _set(u, f"{key}Size", (*map(float, tex.size), 1.0))
+                _set(u, f"{key}IndexFromWorld", tex.index_from_world)
+                samplers.append((f"{key}Volume", tex.texture))
+            s = style.spike
+            empty = tex.empty_below if tex is not None else -3.0e38
+            _set(u, f"{key}Spike", (s.centre, max(s.left_width, 0.0), max(s.right_width, 0.0), empty))
+            _set(u, f"{key}AmpWindow", (float(np.clip(s.alpha_min, 0, 1)), float(np.clip(s.alpha_max, 0, 1)),
+                                        style.window_lo, style.window_hi))
+            decode = tex.decode if tex is not None else (0.0, 1.0)
+            _set(u, f"{key}Decode", (decode[0], decode[1], 0.0, 0.0))
+            samplers.append((f"{key}Lut", textures.lut(style.lut).texture))
+            if preintegrate and tex is not None:
+                table_tex, (lo, hi) = textures.preintegrated(key, style)
+                samplers.append((f"{key}PreTable", table_tex))
+                _set(u, f"{key}Pre", (lo, hi, 1.0, 0.0))
+            else:
+                if preintegrate:
+                    samplers.append((f"{key}PreTable", textures._dummy2d))
+                _set(u, f"{key}Pre", (0.0, 1.0, 0.0, 0.0))
+        _set(u, "camPos", (*map(float, view.cam_pos), 1.0 if view.is_ortho else 0.0))
+        _set(u, "viewDir", (*map(float, view.view_dir), self.plan.spacing_m))
+        shares = params.shares()
+        _set(u, "fusion", (0.0, params.unit_distance_mm * 1e-3, 0.0, 0.0))
+        _set(u, "shares", (*(shares[k] for k in KEYS), 0.0))
+        _set_clip(u, clip)
+        self.ubo = gpu.types.GPUUniformBuf(_ubo_buffer(u))
+
+    def draw(self, first: int, stop: int):
+        """Planes first..stop-1 (back to front); the occluders' depth with the first part."""
+        vertices = self.plan.vertices_of(first, stop)
+        if not len(vertices):
+            return
+        if self.occluders and first == 0:
+            _draw_occluder_depth(self.occluders, self.view_projection)
+        shader = self.shader
+        batch = batch_for_shader(shader, "TRIS", {"pos": vertices})
+        shader.bind()
+        shader.uniform_float("ViewProjectionMatrix", _matrix(self.view_projection))
+        for name, texture in self.samplers:
+            shader.uniform_sampler(name, texture)
+        shader.uniform_block("P", self.ubo)
+        gpu.state.blend_set("ALPHA_PREMULT")
+        gpu.state.depth_test_set("LESS_EQUAL" if self.occluders else "NONE")
+        gpu.state.depth_mask_set(False)
+        batch.draw(shader)
+        gpu.state.blend_set("NONE")
+        gpu.state.depth_test_set("NONE")
 
 
 # ---------------------------------------------------------------- occluders
@@ -666,10 +688,9 @@ def _forget_changed_geometry(scene, depsgraph):
             _occluder_cache.pop(update.id.name, None)
 
 
-def _set_lh_regions(shader, u, fl_fh, regions):
+def _set_lh_regions(samplers: list, u, fl_fh, regions):
     fl_tex, fh_tex = fl_fh
-    shader.uniform_sampler("flVolume", fl_tex.texture)
-    shader.uniform_sampler("fhVolume", fh_tex.texture)
+    samplers += [("flVolume", fl_tex.texture), ("fhVolume", fh_tex.texture)]
     box = np.zeros((MAX_LH_REGIONS, 4))
     colour = np.zeros((MAX_LH_REGIONS, 4))
     for n, r in enumerate(tuple(regions)[:MAX_LH_REGIONS]):
@@ -773,6 +794,8 @@ def clear_cache():
     _study_cache.clear()
     _shader_cache.clear()
     _occluder_cache.clear()
+    _state["interactive"].clear()   # their frames hold the textures and shaders dropped here
+    _state["refined"].clear()
 
 
 def render_object(scene, obj, size=None, q="full", bits="16"):
@@ -814,7 +837,11 @@ _handle = None
 # one study each refine on their own); the viewport targets; the measured fragment rate.
 # One fragment rate per quality: a small interactive frame's fixed costs would make a full
 # frame look dearer than it is.
-_state = {"views": {}, "timer": False, "targets": {}, "last_frame": {},
+# The frames drawn per slot: "interactive" (key, target) and "refined" (_Refinement);
+# "last_frame" is the last frame finished, "last_redraw" what the last redraw did.
+_state = {"views": {}, "timer": False, "step_timer": False, "steps_in_timer": True, "targets": {},
+          "interactive": {}, "refined": {},
+          "last_frame": {}, "last_redraw": {},
           "rates": {name: slicing.FragmentRate() for name in slicing.QUALITIES}}
 
 
@@ -855,49 +882,152 @@ def _draw_viewport():
             continue
 
 
-def viewport_quality(setting: str, moving: bool) -> str:
-    """The quality name for the study's preview_quality setting and the view's state."""
-    if setting == "INTERACTIVE" or (setting == "ADAPTIVE" and moving):
-        return "interactive"
-    return "full"
-
-
 def _draw_study(context, region, rv3d, obj, viewport_fb, occluders=()):
+    """One study in one viewport: while the view or a setting changes, the interactive frame;
+    once still, the full frame refined a step per redraw (the last frame shown meanwhile),
+    then only composited until something changes."""
     p = obj.petct
-    key = _view_key(context, obj)
+    textures = study_textures(obj, p.preview_bits)
+    key = (_view_key(context, obj), id(textures), _occluder_key(occluders))
     now = time.monotonic()
     slot = (region.as_pointer(), obj.name)
     last = _state["views"].get(slot)
     if last is None or key != last[0]:
         last = _state["views"][slot] = (key, now)
+        _state["refined"].pop(slot, None)    # a refinement under way is abandoned
         _schedule_refine()
     moving = now - last[1] < INTERACTION_SETTLE_S
     space = context.space_data
     view = View(np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
                 space.clip_start, space.clip_end, not rv3d.is_perspective)
-    textures = study_textures(obj, p.preview_bits)
-    params = p.to_params()
-    options = _draw_options(obj)
-    quality_name = viewport_quality(p.preview_quality, moving)
-    rate = _state["rates"][quality_name]
-    q = frame_quality(textures, params, quality_name)
-    if p.preview_quality == "ADAPTIVE":   # Interactive and Full are drawn as they say
-        q = _fit_to_time(textures, params, view, q, region.width, region.height, options, rate)
-    w = max(1, int(region.width * q.resolution_scale))
-    h = max(1, int(region.height * q.resolution_scale))
-    target = _viewport_target(slot, w, h)
-    t = time.perf_counter()
-    plan = target.draw(textures, params, view, q, occluders=occluders, **options)
-    target.sync()   # the composite needs the frame anyway; timing it feeds the budget
-    seconds = time.perf_counter() - t
-    pixels, _ = _frame_cost(textures, params, view, q, w, h, options)
-    rate.add(seconds, pixels * plan.planes)
-    _state["last_frame"] = {"quality": q.name, "planes": plan.planes, "size": (w, h),
-                            "planes_per_voxel": q.planes_per_voxel, "seconds": seconds,
-                            "seconds_per_fragment": rate.seconds_per_fragment,
-                            "done_at": time.monotonic()}
+    job = _FrameJob(slot, key, textures, p.to_params(), view, _draw_options(obj), occluders,
+                    region.width, region.height)
+    setting = p.preview_quality
+    if setting == "INTERACTIVE" or (setting == "ADAPTIVE" and moving):
+        target = _interactive_frame(job, fitted=setting == "ADAPTIVE")
+    else:   # Full draws the whole frame at once; Adaptive a step per redraw
+        target = _refined_frame(job, step_s=None if setting == "FULL" else REFINE_STEP_S)
+        if target is None:   # refining: the last frame meanwhile (this redraw's record: the step)
+            step = _state["last_redraw"]
+            target = _interactive_frame(job, fitted=True)
+            _state["last_redraw"] = step
     with viewport_fb.bind():
         composite(target.offscreen.texture_color, region.width, region.height)
+
+
+# A refinement step's GPU time: a still view being refined answers input within it (plus
+# Blender's own redraw), and the full frame arrives after a few steps.
+REFINE_STEP_S = 0.1
+
+
+class _FrameJob:
+    """What one viewport frame of a study is drawn from (a key that changes with any of it)."""
+
+    def __init__(self, slot, key, textures, params, view, options, occluders, width, height):
+        self.slot, self.key, self.textures, self.params, self.view = slot, key, textures, params, view
+        self.options, self.occluders, self.width, self.height = options, occluders, width, height
+
+
+class _Refinement:
+    """A still view's full frame at the region's full resolution, drawn a few planes per
+    redraw into its own target; once done, only composited."""
+
+    def __init__(self, key, target, frame, quality):
+        self.key, self.target, self.frame, self.quality = key, target, frame, quality
+        self.next_plane, self.seconds, self.steps, self.started = 0, 0.0, 0, time.monotonic()
+
+    @property
+    def done(self) -> bool:
+        return self.next_plane >= self.frame.plan.planes
+
+
+def _occluder_key(occluders) -> tuple:
+    return tuple((id(batch), np.asarray(m).tobytes()) for batch, m in occluders)
+
+
+def _interactive_frame(job: _FrameJob, fitted: bool) -> "Target":
+    """The interactive frame (fitted to its time budget where `fitted`), drawn once per key."""
+    drawn = _state["interactive"].get(job.slot)
+    if drawn is not None and drawn[0] == job.key:
+        _state["last_redraw"] = {"kind": "composite", "quality": _state["last_frame"].get("quality")}
+        return drawn[1]
+    rate = _state["rates"]["interactive"]
+    q = frame_quality(job.textures, job.params, "interactive")
+    if fitted:
+        q = _fit_to_time(job.textures, job.params, job.view, q, job.width, job.height, job.options, rate)
+    w = max(1, int(job.width * q.resolution_scale))
+    h = max(1, int(job.height * q.resolution_scale))
+    target = _viewport_target(job.slot, w, h)
+    t = time.perf_counter()
+    plan = target.draw(job.textures, job.params, job.view, q, occluders=job.occluders, **job.options)
+    target.sync()   # the composite needs the frame anyway; timing it feeds the budget
+    seconds = time.perf_counter() - t
+    pixels, _ = _frame_cost(job.textures, job.params, job.view, q, w, h, job.options)
+    rate.add(seconds, pixels * plan.planes)
+    _state["interactive"][job.slot] = (job.key, target)
+    _record_frame(q.name, plan.planes, (w, h), seconds, steps=1)
+    return target
+
+
+def _refined_frame(job: _FrameJob, step_s: float | None) -> "Target | None":
+    """The full frame at full resolution: composited once done. step_s None draws all of it
+    now; otherwise it is drawn a step of about step_s at a time from a timer (between steps
+    Blender handles input; no redraw of the region is needed for a step), and None is
+    returned until the last step has been drawn."""
+    r = _state["refined"].get(job.slot)
+    if r is not None and r.key == job.key and r.done:
+        _state["last_redraw"] = {"kind": "composite", "quality": r.quality.name}
+        return r.target
+    if r is None or r.key != job.key:
+        r = _state["refined"][job.slot] = _start_refinement(job)
+    if step_s is None:
+        _refine_step(r, None)
+        return r.target
+    if not _state["steps_in_timer"]:     # no GPU context in timers here: a step per redraw
+        _refine_step(r, step_s)
+        if r.done:
+            return r.target
+    _schedule_step()
+    return None
+
+
+def _refine_step(r: "_Refinement", step_s: float | None):
+    """Planes for about step_s (None: all that are left) drawn into the refinement's target."""
+    rate = _state["rates"]["full"]
+    plan = r.frame.plan
+    pixels = slicing.covered_pixels(plan.box_lo, plan.box_hi, r.frame.view_projection, r.target.width,
+                                    r.target.height)
+    count = plan.planes if step_s is None else slicing.planes_per_step(step_s, pixels, rate.seconds_per_fragment)
+    t = time.perf_counter()
+    with r.target.offscreen.bind():
+        r.frame.draw(r.next_plane, r.next_plane + count)
+    r.target.sync()
+    seconds = time.perf_counter() - t
+    count = min(count, plan.planes - r.next_plane)
+    rate.add(seconds, pixels * count)
+    r.next_plane += count
+    r.seconds += seconds
+    r.steps += 1
+    _state["last_redraw"] = {"kind": "refine", "quality": r.quality.name, "seconds": seconds}
+    if r.done:
+        _record_frame(r.quality.name, plan.planes, (r.target.width, r.target.height), r.seconds, steps=r.steps)
+
+
+def _start_refinement(job: _FrameJob) -> _Refinement:
+    q = frame_quality(job.textures, job.params, "full")
+    target = _viewport_target((job.slot, "refined"), job.width, job.height)
+    with target.offscreen.bind():
+        gpu.state.active_framebuffer_get().clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+        frame = SliceFrame(job.textures, job.params, job.view, q, occluders=job.occluders, **job.options)
+    return _Refinement(job.key, target, frame, q)
+
+
+def _record_frame(quality: str, planes: int, size, seconds: float, steps: int):
+    rates = _state["rates"]
+    _state["last_frame"] = {"quality": quality, "planes": planes, "size": size, "seconds": seconds,
+                            "steps": steps, "seconds_per_fragment": rates["full"].seconds_per_fragment,
+                            "done_at": time.monotonic()}
+    _state["last_redraw"] = {"kind": "draw", "quality": quality, "seconds": seconds}
 
 
 _COMPOSITE_VERTEX = """
@@ -968,8 +1098,15 @@ def _fit_to_time(textures, params, view, q, width, height, options, rate=None):
 
 
 def last_frame() -> dict:
-    """What the viewport drew last (quality, planes, size, seconds): for tests and the panel."""
+    """The last frame the viewport finished (quality, planes, size, seconds, steps, done_at):
+    for tests and benchmarks."""
     return dict(_state["last_frame"])
+
+
+def last_redraw() -> dict:
+    """What the last redraw did: "draw" (a frame finished), "refine" (a step of the still
+    frame) or "composite" (a finished frame shown again, nothing drawn)."""
+    return dict(_state["last_redraw"])
 
 
 def _viewport_target(slot, w: int, h: int) -> Target:
@@ -979,6 +1116,37 @@ def _viewport_target(slot, w: int, h: int) -> Target:
             target.free()
         target = _state["targets"][slot] = Target(w, h)
     return target
+
+
+def _schedule_step():
+    """The refinement's next steps from a timer, one per call, input handled between them;
+    each finished frame redraws the viewports (which composite it). Where a timer cannot
+    draw (no GPU context), the viewports are redrawn instead and each redraw draws a step."""
+    if _state["step_timer"]:
+        return
+    _state["step_timer"] = True
+
+    def step():
+        pending = [r for r in _state["refined"].values() if not r.done]
+        if pending and _state["steps_in_timer"]:
+            try:
+                _refine_step(pending[0], REFINE_STEP_S)
+            except (RuntimeError, SystemError):
+                _state["steps_in_timer"] = False
+        if pending and (not _state["steps_in_timer"] or pending[0].done):
+            _tag_viewports()
+        if _state["steps_in_timer"] and any(not r.done for r in _state["refined"].values()):
+            return 0.0
+        _state["step_timer"] = False
+        return None
+    bpy.app.timers.register(step, first_interval=0.0)
+
+
+def _tag_viewports():
+    for window in getattr(bpy.context.window_manager, "windows", []):
+        for area in window.screen.areas:
+            if area.type == "VIEW_3D":
+                area.tag_redraw()
 
 
 def _schedule_refine():
@@ -992,10 +1160,7 @@ def _schedule_refine():
         if time.monotonic() - latest < INTERACTION_SETTLE_S:
             return INTERACTION_SETTLE_S
         _state["timer"] = False
-        for window in getattr(bpy.context.window_manager, "windows", []):
-            for area in window.screen.areas:
-                if area.type == "VIEW_3D":
-                    area.tag_redraw()
+        _tag_viewports()
         return None
     bpy.app.timers.register(refine, first_interval=INTERACTION_SETTLE_S)
 
@@ -1020,7 +1185,7 @@ def unregister():
         target.free()
     _state["targets"].clear()
     _state["views"].clear()
-    _state.update(timer=False, last_frame={})
+    _state.update(timer=False, step_timer=False, last_frame={}, last_redraw={})
 
 
 def is_registered() -> bool:

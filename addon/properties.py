@@ -97,7 +97,7 @@ def _segment_changed(self, context):
 
 
 class PETCT_SegmentProps(bpy.types.PropertyGroup):
-    """One segment of the study (issue 16): its mask grid in the study's VDB, its surface
+    """One segment of the study: its mask grid in the study's VDB, its surface
     mesh and its measurements. `name` is the segment's name from its file."""
     grid: StringProperty(name="Grid", description="The mask grid in the study's VDB (seg_1, seg_2, ...)")
     source: StringProperty(name="Source", description="RTSTRUCT, SEG or label map")
@@ -153,13 +153,15 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     clip_max: FloatVectorProperty(update=_clip_changed, name="Clip Max", size=3, min=0.0, max=1.0,
                                   default=(1.0, 1.0, 1.0), subtype="XYZ",
                                   description="Box clip: upper bound, fraction of each axis")
+    clip_handles: BoolProperty(name="Handles", default=True,
+                               description="Drag the clip box's faces in the viewport (arrows on the active study)")
     use_clip_plane: BoolProperty(update=_clip_changed, name="Clip Plane", default=False,
                                  description="Cut the study with a free plane (keeps the side behind its normal)")
     clip_plane_normal: FloatVectorProperty(name="Normal", size=3, default=(0.0, 0.0, 1.0), subtype="DIRECTION")
     clip_plane_offset: FloatProperty(name="Offset", min=-1.0, max=1.0, default=0.0,
                                      description="Plane position from the study's centre, -1 to 1 across it")
 
-    # The LH classification (issue 6): regions over the classified modality's FL and FH.
+    # The LH classification: regions over the classified modality's FL and FH.
     lh_enabled: BoolProperty(update=_driven_changed, name="Use LH Regions", default=False,
                              description="Colour the classified modality by its (FL, FH) regions "
                                          "instead of its spike and lookup table")
@@ -187,13 +189,13 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
         """Whether the study holds FL/FH grids from a classification (lh_record is set)."""
         return bool(self.lh_record)
 
-    # Segments and their measurements (issue 16).
+    # Segments and their measurements.
     segments: CollectionProperty(type=PETCT_SegmentProps)
     active_segment: IntProperty(name="Active Segment", default=0)
     mtv_suv: FloatProperty(name="MTV SUV", min=0.0, default=2.5,
                            description="Metabolic tumour volume: voxels at or above this SUV")
-    mtv_percent: FloatProperty(name="MTV % of SUVmax", min=0.0, max=100.0, default=41.0,
-                               description="Metabolic tumour volume: voxels at or above this share of SUVmax")
+    mtv_percent: FloatProperty(name="MTV %max", min=0.0, max=100.0, default=41.0,
+                               description="Metabolic tumour volume: voxels at or above this percentage of SUVmax")
 
     def lh_active(self) -> bool:
         """The classified modality is drawn by its LH regions (switched on, and there are some)."""
@@ -202,9 +204,12 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     def lh_tfs(self) -> tuple:
         return tuple(r.to_tf() for r in self.lh_regions[:MAX_LH_REGIONS])
 
+    def has(self, key: str) -> bool:
+        """Whether the study holds that image modality's grid (its key: ct, pet, mr)."""
+        return key in self.index_maps()
+
     def has_mr(self) -> bool:
-        """Whether the study holds an MR grid (a third image, issue 15)."""
-        return "mr" in self.index_maps()
+        return self.has("mr")
 
     def to_params(self) -> FusionParams:
         mr = self.mr.to_style() if self.has_mr() else None

@@ -7,18 +7,29 @@ from bpy.app.handlers import persistent
 
 from . import preview, properties, reports, scene_render
 from ..operators import OPERATOR_CLASSES
+from .clip_gizmo import GIZMO_CLASSES
 from .histogram_ui import HISTOGRAM_CLASSES
 from .panel import PANEL_CLASSES
 from .presets_ui import PRESET_CLASSES
 
 CLASSES = (*properties.CLASSES, *reports.CLASSES, *OPERATOR_CLASSES, *PRESET_CLASSES, *HISTOGRAM_CLASSES,
-           *PANEL_CLASSES)
+           *PANEL_CLASSES, *GIZMO_CLASSES)
 _ENGINE_OWNER = object()   # the message-bus subscription to the scene's render engine
 _cli_handle = None
 
 
-def register():
-    global _cli_handle
+_registered = False
+
+
+def is_registered() -> bool:
+    return _registered
+
+
+def register(cli_command=None):
+    """Every class, property and handler; `cli_command` (the package's entry point gives
+    cli.blender_cli_command, so that this module needs nothing above it) becomes
+    `blender -c petct` where this Blender has command-line commands."""
+    global _cli_handle, _registered
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     properties.register_props()
@@ -34,13 +45,29 @@ def register():
         bpy.app.handlers.save_post.append(_after_save)
     bpy.types.TOPBAR_MT_file_import.append(_import_menu_entry)
     register_cli = getattr(bpy.utils, "register_cli_command", None)
-    if register_cli is not None:
-        from .cli import blender_cli_command
-        _cli_handle = register_cli("petct", blender_cli_command)
+    if register_cli is not None and cli_command is not None and _cli_handle is None:
+        _cli_handle = register_cli("petct", cli_command)
+    _registered = True
+    _unregister_at_exit_in_module_mode()
+
+
+def _unregister_at_exit_in_module_mode():
+    """With bpy as a Python module, Blender 4.5 crashes at exit if property groups are
+    still registered; the application unregisters add-ons itself."""
+    import atexit
+    if getattr(bpy.app, "module", False):
+        atexit.unregister(_unregister_if_registered)
+        atexit.register(_unregister_if_registered)
+
+
+def _unregister_if_registered():
+    if _registered:
+        unregister()
 
 
 def unregister():
-    global _cli_handle
+    global _cli_handle, _registered
+    _registered = False
     if _cli_handle is not None:
         bpy.utils.unregister_cli_command(_cli_handle)
         _cli_handle = None
@@ -73,6 +100,7 @@ def _on_load(_filepath=None):
     of its material or drivers; rebuild them from the study's own properties (the single
     source of truth) and say so once. Then make the viewport show the preview."""
     from ..nodes.material import build_study_material, material_is_intact
+    from .segmentation import sync_surface_cuts
     from .study import migrate_id_properties, note_session_vdbs, sync_viewport_display
     note_session_vdbs()
     for obj in bpy.data.objects:
@@ -85,6 +113,7 @@ def _on_load(_filepath=None):
                   f"(the file was saved by Blender {'.'.join(map(str, bpy.data.version))})",
                   file=sys.stderr)
         sync_viewport_display(obj)
+        sync_surface_cuts(obj)
     _subscribe_engine()
     scene = bpy.context.scene
     if scene is not None:

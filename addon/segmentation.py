@@ -58,7 +58,7 @@ def add_segments(obj, segs: list, vdb_out: str) -> list[str]:
     """The segments as mask grids in vdb_out (with every grid the study has; a segment of
     the same name as one the study has replaces it) and as items and meshes of the study.
     Returns the grid names given."""
-    from .commands import add_grids
+    from .study import add_grids
     names = grid_names(obj.petct, segs)
     add_grids(obj, {n: s.mask for s, n in zip(segs, names)}, vdb_out)
     attach_segments(obj, segs, names)
@@ -119,12 +119,36 @@ def ensure_mesh(obj, item):
     to_mesh.use_smooth_shade = True
     smooth = mods.get("Smooth") or mods.new("Smooth", "SMOOTH")
     smooth.factor, smooth.iterations = SMOOTH_FACTOR, SMOOTH_REPEAT
+    sync_surface_cut(obj, mesh_obj)
     mesh_obj.data.materials.clear()
     mesh_obj.data.materials.append(segment_material(item))
     sync_segment(item)
     source.update_tag()
     mesh_obj.update_tag()
     return mesh_obj
+
+
+def sync_surface_cut(obj, mesh_obj):
+    """The study's clip on the surface (nodes/surface_clip.py), in the study's object space
+    where the surface is meshed; the modifier stays last, after the smoothing."""
+    from ..nodes.surface_clip import SURFACE_CLIP_MODIFIER, sync_surface_clip
+    from .core.clipping import object_box
+    box = object_box(obj.petct.index_maps())
+    if box is None:
+        return
+    sync_surface_clip(mesh_obj, obj, box[0], box[1] - box[0])
+    mods = mesh_obj.modifiers
+    if mods[-1].name != SURFACE_CLIP_MODIFIER:
+        mods.move(mods.find(SURFACE_CLIP_MODIFIER), len(mods) - 1)
+
+
+def sync_surface_cuts(obj):
+    """Every segment surface of the study cut by its clip (a file saved before surfaces had it)."""
+    from ..nodes.surface_clip import SURFACE_CLIP_MODIFIER
+    for item in obj.petct.segments:
+        mesh_obj = item.mesh
+        if mesh_obj is not None and mesh_obj.modifiers.get(SURFACE_CLIP_MODIFIER) is None:
+            sync_surface_cut(obj, mesh_obj)
 
 
 MASK_SOURCE_SUFFIX = " Masks"
@@ -196,7 +220,7 @@ def sync_segment(item):
 
 def remove_segment(obj, index: int, vdb_out: str):
     """Drop a segment: its grid from the VDB (written anew), its mesh and its item."""
-    from .commands import add_grids
+    from .study import add_grids
     props = obj.petct
     item = props.segments[index]
     add_grids(obj, {}, vdb_out, drop=(item.grid,))
@@ -250,8 +274,9 @@ class ProbeScene:
 
     def __init__(self, obj):
         from . import study
+        from .core.modality import KEYS
         grids = study.study_grids(obj)
-        self.ct, self.pet = grids.get("ct"), grids.get("pet")
+        self.images = {k: grids[k] for k in KEYS if k in grids}
         names = {i.grid: i.name for i in obj.petct.segments}
         self.masks = {names.get(k, k): g for k, g in grids.items() if core_segments.is_mask(g)}
         self.params = obj.petct.to_params()
@@ -259,13 +284,12 @@ class ProbeScene:
 
     def ray(self, origin_m, direction, near=0.0, far=np.inf) -> dict:
         from .core import probe
-        return probe.probe_ray(origin_m, direction, self.ct, self.pet, self.params, near, far, self.masks,
-                               self.clip)
+        return probe.probe_ray(origin_m, direction, self.images, self.params, near, far, self.masks, self.clip)
 
     def pixel(self, camera, x: int, y: int) -> dict:
         from .core import probe
         try:
-            return probe.probe_pixel(camera, x, y, self.ct, self.pet, self.params, self.masks, self.clip)
+            return probe.probe_pixel(camera, x, y, self.images, self.params, self.masks, self.clip)
         except ValueError as e:
             raise InputError(str(e)) from None
 

@@ -20,6 +20,7 @@ from .core.errors import InputError
 from .core.grid import Grid
 from .core.modality import KEYS, of_code
 from .core.presets import study_params
+from .state import clip_of  # noqa: F401 - the study's cut, where callers look for it
 
 STUDY_NAME = "PET/CT Study"
 
@@ -328,20 +329,6 @@ def study_grids(obj) -> dict[str, Grid]:
     return grids
 
 
-def clip_of(obj):
-    """The study's cutaway (core/clipping.Clip, None when nothing is cut) from its
-    properties, the box of its voxel centres in object space (from its index maps, as the
-    material has it) and the object's matrix."""
-    from .core import clipping
-    p = obj.petct
-    box = clipping.object_box(p.index_maps())
-    if box is None:
-        return None
-    return clipping.study_clip(box[0], box[1], np.array(obj.matrix_world), tuple(p.clip_min),
-                               tuple(p.clip_max), p.use_clip_plane, tuple(p.clip_plane_normal),
-                               p.clip_plane_offset)
-
-
 def lh_grids(grids: dict) -> dict:
     """Modality key -> (FL, FH) grids, for each modality the study has classified."""
     return {k: (grids[f"{k}_fl"], grids[f"{k}_fh"]) for k in KEYS
@@ -351,14 +338,25 @@ def lh_grids(grids: dict) -> dict:
 def render_reference(scene, obj, size=None, step_m=None, coarse=False) -> np.ndarray:
     """The reference ray marcher from the scene camera; `coarse` marches at a voxel per
     step (a quick look, not SPEC 7's quarter voxel)."""
+    return reference_job(scene, obj, size, step_m, coarse)()
+
+
+def reference_job(scene, obj, size=None, step_m=None, coarse=False):
+    """The reference render of the study from the scene camera as work(progress=None): what
+    it needs of Blender is read here (on the main thread), the work touches no bpy (a worker
+    thread may run it; progress(fraction) may raise to cancel it)."""
     bpy.context.view_layer.update()  # object and camera matrices as the engines see them
     grids = study_grids(obj)
     cam = camera_model(scene, size=size)
     if coarse:
         step_m = 4.0 * reference.default_step_m([g for k, g in grids.items() if k in KEYS])
     lh = {grids[k].modality: pair for k, pair in lh_grids(grids).items() if k in grids}
-    return reference.render(grids.get("ct"), grids.get("pet"), obj.petct.to_params(), cam, step_m, lh=lh,
-                            clip=clip_of(obj), mr=grids.get("mr"))
+    params, clip = obj.petct.to_params(), clip_of(obj)
+
+    def work(progress=None):
+        return reference.render(grids.get("ct"), grids.get("pet"), params, cam, step_m, lh=lh, clip=clip,
+                                mr=grids.get("mr"), progress=progress)
+    return work
 
 
 def save_blend(path: str):
@@ -390,3 +388,19 @@ def save_blend(path: str):
         if obj.type == "VOLUME":
             obj.update_tag()
     prune_vdb_versions(path)
+
+
+def add_grids(obj, new: dict, vdb_out: str, drop=()):
+    """The one path that adds grids to a study (denoised, FL/FH, segment masks): every grid
+    it stores, less `drop`, plus `new` (replacing grids of the same name), written to
+    vdb_out (temporary name, then rename); then the object reads the new file. A failed
+    write changes nothing."""
+    from .core import safe_write, vdb
+    current = bpy.path.abspath(obj.data.filepath)
+    stored = {k: g for k, g in vdb.read_vdb(current).items() if k not in drop}
+    stored.update(new)
+    if safe_write.same_file(vdb_out, current) or read_this_session(vdb_out):
+        vdb_out = fresh_vdb_path(vdb_out)
+    vdb.write_vdb(vdb_out, list(stored.values()), sample_offset_voxels(), list(stored))
+    reload_volume(obj, vdb_out)
+    return vdb_out

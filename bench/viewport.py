@@ -1,4 +1,4 @@
-"""Real interaction speed in the Blender application's live viewport (issue 13, item 4).
+"""Real interaction speed in the Blender application's live viewport.
 
 For the phantom (CT 1 mm), IBSI STS-001 and the synthetic 256x256x100 pair, at the default
 viewport of a 1600x1000 window and at a 500x500 viewport: frames per second of real
@@ -56,6 +56,8 @@ def main():
     app = appkit.install(os.path.join(OUT, "profile"), os.path.join(OUT, "dist"))
     for screen_name, (screen, full_area) in SCREENS.items():
         for study_name, blend in blends.items():
+            if os.environ.get("PETCT_BENCH_STUDY", "") not in study_name:   # one study: a quicker run
+                continue
             result = app.script("interaction", blend=blend, out=os.path.join(OUT, "run"), screen=screen,
                                 env={"PETCT_FULL_AREA": "1" if full_area else "0"}, timeout=1200)
             if not result["ok"]:
@@ -74,6 +76,9 @@ def main():
                       "full_after_last_change_seconds": rec["full_after_s"],
                       "full_frame_seconds": round(rec["full_frame_s"], 3), "full_quality": rec["full_quality"],
                       "full_planes": rec["full_planes"], "full_target": rec["full_target"],
+                      "full_refinement_steps": rec["full_steps"],
+                      "still_redraw_ms_after_refinement": round(1000 * rec["still_redraw_s"], 1),
+                      "still_redraw_kind": rec["still_redraw_kind"],
                       "offscreen_full_seconds_baseline": round(rec["baseline_offscreen_full_s"], 3),
                       "ratio_viewport_to_offscreen_full": round(rec["full_frame_s"] / rec["baseline_offscreen_full_s"], 2)},
                      os.path.join(ROOT, "out", "bench", "viewport.jsonl"))

@@ -6,7 +6,6 @@ fused with a new CT). The reading is commands.import_steps, the CLI's own path, 
 slices per timer tick with progress in the status bar; Esc cancels. The study then goes into
 the user's scene (commands.add_study), the viewports and a study camera frame it."""
 import os
-import textwrap
 import time
 
 import bpy
@@ -19,6 +18,9 @@ from .common import report_from_modal
 DICOM_SUFFIXES = (".dcm", ".ima")
 AUTO, NONE = "AUTO", "NONE"
 _listing: dict = {}      # the folder last listed -> loaders.list_series's record (or an error line)
+# Where each study of this session was imported from (object name -> folder): Add Segmentation
+# opens its file browser there. Never saved: a folder's path can hold a patient's name.
+source_folders: dict = {}
 
 
 def browsed_folder(op, context) -> str:
@@ -118,9 +120,8 @@ class PETCT_OT_import_study(bpy.types.Operator):
         row.enabled = bool(segs)
         row.prop(self, "use_segmentations", text=f"Segmentations ({len(segs)})")
         layout.prop(self, "fuse_anyway")
-        box = layout.box().column(align=True)
-        for line in textwrap.wrap(listing.get("error") or listing.get("summary") or "", 34)[:6]:
-            box.label(text=line)
+        from ..addon.panel import labels
+        labels(layout.box(), context, listing.get("error") or listing.get("summary") or "")
 
     def invoke(self, context, event):
         if self._ct_path():          # a file dropped on the viewport (the FileHandler)
@@ -170,6 +171,8 @@ class PETCT_OT_import_study(bpy.types.Operator):
             segs += found
             notes = notes + more
         obj = commands.add_study(context.scene, grids, study.new_vdb_path(bpy.data.filepath), segs, warnings)
+        path = self._ct_path()
+        source_folders[obj.name] = path if os.path.isdir(path) else os.path.dirname(path)
         for line in [*self._notes, *notes]:
             self.report({"INFO"}, line)
         for other in context.view_layer.objects:

@@ -32,4 +32,24 @@ class PETCT_OT_frame_camera(StudyOperator, bpy.types.Operator):
         return reported(self, lambda: study.frame_camera(context.scene))
 
 
-SCENE_OPERATORS = (PETCT_OT_use_eevee, PETCT_OT_frame_camera)
+class PETCT_OT_select_study(bpy.types.Operator):
+    """Make this study the active object: the panel shows what it holds"""
+    bl_idname = "petct.select_study"
+    bl_label = "Select Study"
+    bl_options = {"REGISTER", "UNDO"}
+
+    name: bpy.props.StringProperty(options={"SKIP_SAVE"})
+
+    def execute(self, context):
+        obj = context.scene.objects.get(self.name)
+        if obj is None:
+            self.report({"ERROR"}, f"no object {self.name!r} in this scene")
+            return {"CANCELLED"}
+        for other in context.view_layer.objects:
+            other.select_set(False)
+        context.view_layer.objects.active = obj
+        obj.select_set(True)
+        return {"FINISHED"}
+
+
+SCENE_OPERATORS = (PETCT_OT_use_eevee, PETCT_OT_frame_camera, PETCT_OT_select_study)

@@ -1,6 +1,7 @@
 """Segments in the UI: add a segmentation file, remove a segment, measure, and the value
 probe (a modal operator that shows HU and SUV under the cursor in the viewport header)."""
 import json
+import os
 
 import bpy
 from bpy.props import StringProperty
@@ -20,6 +21,11 @@ class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
     filter_glob: StringProperty(default="*.dcm;*.nii;*.nii.gz;*.nrrd;*.nhdr;*", options={"HIDDEN"})
 
     def invoke(self, context, event):
+        from .import_study import source_folders
+        folder = source_folders.get(context.active_object.name) or \
+            (os.path.dirname(bpy.data.filepath) if bpy.data.filepath else "")
+        if folder and not self.filepath:       # where the study came from (this session), else its .blend
+            self.filepath = os.path.join(folder, "")
         context.window_manager.fileselect_add(self)
         return {"RUNNING_MODAL"}
 

@@ -1,6 +1,5 @@
 """The user's side in Blender: presets through the preset system, the TF histogram, the
-panel's operators and properties (issue 8)."""
-import os
+panel's operators and properties."""
 import textwrap
 
 import numpy as np
@@ -138,12 +137,18 @@ def test_panel_draws_for_a_study(study_blend):
     class Context:
         active_object = obj
         scene = bpy.context.scene
+        preferences = bpy.context.preferences
+        region = None
 
     for panel in PANEL_CLASSES:
         if issubclass(panel, bpy.types.Panel):
             shown = getattr(panel, "poll", lambda c: True)(Context())
-            assert shown == (panel.bl_idname != "PETCT_PT_mr")   # the MR panel only for a study with an MR
-            panel.draw(type("Panel", (), {"layout": Layout()})(), Context())
+            # the MR panels (and its Spike sub-panel) only for a study with an MR
+            assert shown == (not panel.bl_idname.startswith("PETCT_PT_mr"))
+            stand_in = type("Panel", (), {"layout": Layout()})()
+            if hasattr(panel, "draw_header"):
+                panel.draw_header(stand_in, Context())
+            panel.draw(stand_in, Context())
     operators = {a[0] for name, a, kw in calls if name == "operator"}
     for op in ("petct.import_study", "petct.show_histogram", "petct.classify_lh", "petct.denoise",
                "petct.render_reference", "petct.animate", "petct.orthogonal_view", "petct.ct_preset_add"):

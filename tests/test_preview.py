@@ -184,7 +184,6 @@ def test_preintegration_shows_a_spike_thinner_than_the_value_step(blender):
 
 
 def thin_spike_case(n=32, size=96):
-    from conftest import front_ortho_camera
     from petct_fusion.addon.core.grid import Grid, scaled_affine
     from petct_fusion.addon.core.presets import default_params
     i, j, k = np.meshgrid(*[np.arange(n)] * 3, indexing="ij")
@@ -274,3 +273,28 @@ def test_views_close_to_a_grid_axis_show_no_bands(ibsi_textures, axis):
         image, _plan = preview.render_array(textures, params, cam, "full", **preview._draw_options(obj))
         assert ref.max() > 0.1
         assert compare(image, ref)["rmse"] <= 0.003, (axis, tilt)
+
+
+def test_a_frame_drawn_a_few_planes_at_a_time_equals_the_whole_frame(ibsi_textures):
+    """The viewport refines a still view a step per redraw: the frame drawn in parts of 7
+    planes (bound again between parts, as across redraws) is the frame drawn at once."""
+    import gpu
+    from petct_fusion.addon import preview
+    obj, textures = ibsi_textures
+    params = obj.petct.to_params()
+    cam = _tilted_camera(textures.grids.values(), 1, 20.0, size=(64, 48))
+    whole, plan = preview.render_array(textures, params, cam, "full", **preview._draw_options(obj))
+    offscreen = gpu.types.GPUOffScreen(64, 48, format="RGBA32F")
+    try:
+        with offscreen.bind():
+            gpu.state.active_framebuffer_get().clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
+            frame = preview.SliceFrame(textures, params, preview.View.from_camera(cam),
+                                       preview.frame_quality(textures, params, "full"), **preview._draw_options(obj))
+        for first in range(0, frame.plan.planes, 7):
+            with offscreen.bind():
+                frame.draw(first, first + 7)
+        parts = preview.buffer_array(offscreen.texture_color.read()).reshape(48, 64, 4)[::-1, :, :3]
+    finally:
+        offscreen.free()
+    assert frame.plan.planes == plan.planes > 14 and whole.max() > 0.1
+    assert np.abs(parts - whole).max() <= 1e-6

@@ -1,4 +1,4 @@
-"""Segments in Blender (issue 16): mask grids in the study's VDB, surface meshes by Blender's
+"""Segments in Blender: mask grids in the study's VDB, surface meshes by Blender's
 own Volume to Mesh, the `import --seg`, `segment` and `stats` commands, and bad input that
 leaves the study as it was."""
 import csv
@@ -87,6 +87,60 @@ def test_show_colour_and_opacity_reach_the_surface(segmented, blender):
     assert tuple(bsdf.inputs["Base Color"].default_value)[:3] == pytest.approx((0.9, 0.1, 0.3))
     assert bsdf.inputs["Alpha"].default_value == pytest.approx(0.4)
     assert item.mesh.hide_render and item.mesh.hide_viewport
+
+
+def test_the_clip_cuts_the_surfaces_where_it_cuts_the_volume(segmented, blender):
+    """The study's box clip through the GTV's middle: what is left of its surface is what
+    core/clipping keeps (every vertex), less than the whole; clearing the cut gives it back;
+    a clip plane cuts it too."""
+    from petct_fusion.addon import commands, study
+    scene = commands.open_blend(segmented[0])
+    obj = study.find_study(scene)
+    obj.data.grids.load()
+    mesh_obj = obj.petct.segments[0].mesh
+    blender.context.view_layer.update()
+    whole = surface(blender, mesh_obj)
+    from petct_fusion.addon.core.clipping import object_box
+    m = np.linalg.inv(np.array(obj.matrix_world))
+    centre = m[:3, :3] @ whole.reshape(-1, 3).mean(axis=0) + m[:3, 3]      # in the study's object space
+    lo, hi = object_box(obj.petct.index_maps())
+    obj.petct.clip_max[0] = float((centre[0] - lo[0]) / (hi[0] - lo[0]))    # the half beyond its centre goes
+    blender.context.view_layer.update()
+    cut = surface(blender, mesh_obj)
+    clip = study.clip_of(obj)
+    assert 0.2 * len(whole) < len(cut) < 0.8 * len(whole)
+    assert clip.keep_world(cut.reshape(-1, 3)).all()
+    obj.petct.clip_max[0] = 1.0
+    obj.petct.use_clip_plane = True
+    obj.petct.clip_plane_normal = (0.0, 0.0, 1.0)
+    blender.context.view_layer.update()
+    plane_cut = surface(blender, mesh_obj)
+    assert len(plane_cut) < len(whole) and study.clip_of(obj).keep_world(plane_cut.reshape(-1, 3)).all()
+    obj.petct.use_clip_plane = False
+    blender.context.view_layer.update()
+    assert len(surface(blender, mesh_obj)) == len(whole)
+
+
+def test_clip_handles_sit_on_the_faces_and_move_them(segmented, blender):
+    """Each handle's arrow starts at the kept box's face (its base plus its offset) and
+    setting its offset moves that face, never past the opposite one."""
+    from petct_fusion.addon import clip_gizmo, commands, study
+    scene = commands.open_blend(segmented[0])
+    obj = study.find_study(scene)
+    obj.petct.clip_min = (0.1, 0.2, 0.0)
+    obj.petct.clip_max = (0.9, 1.0, 0.5)
+    clip = study.clip_of(obj)
+    world_lo = clip.object_to_world[:3, :3] @ clip.box_lo + clip.object_to_world[:3, 3]
+    world_hi = clip.object_to_world[:3, :3] @ clip.box_hi + clip.object_to_world[:3, 3]
+    for axis, side, base, direction, extent in clip_gizmo.handle_frames(obj):
+        get = clip_gizmo._getter(obj.name, axis, side)
+        face = base + direction * get()
+        expected = (world_hi if side == "max" else world_lo)[axis]
+        assert face[axis] == pytest.approx(expected, abs=1e-6), (axis, side)   # float32 fractions
+    clip_gizmo._setter(obj.name, 2, "max")(0.25 * clip_gizmo._frame(obj, 2, "max")[4])
+    assert obj.petct.clip_max[2] == pytest.approx(0.25)
+    clip_gizmo._setter(obj.name, 0, "min")(0.0)               # dragged past the max face: stops short
+    assert obj.petct.clip_min[0] == pytest.approx(0.9 - clip_gizmo.MIN_GAP)
 
 
 def test_stats_command_writes_json_and_csv(segmented, tmp_path):

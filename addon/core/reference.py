@@ -105,12 +105,13 @@ def default_step_m(grids: list[Grid]) -> float:
 
 def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: CameraModel,
            step_m: float | None = None, background=(0.0, 0.0, 0.0), lh: dict | None = None,
-           clip=None, mr: Grid | None = None) -> np.ndarray:
+           clip=None, mr: Grid | None = None, progress=None) -> np.ndarray:
     """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top.
     `lh` maps a modality ("CT", "PT" or "MR") to its (FL, FH) grids: where that modality's
     style has LH regions, they give its opacity and colour (region_alpha_colour). `clip`
     (core/clipping.Clip) cuts each ray's interval to what the cutaway keeps, exactly. An
-    `mr` grid is fused with params.mr at share params.mr_weight (transfer.fusion_shares)."""
+    `mr` grid is fused with params.mr at share params.mr_weight (transfer.fusion_shares).
+    progress(fraction) is told before each step along the rays (it may raise to cancel)."""
     styles = params.styles()
     keyed = [(key, g, styles[key]) for key, g in (("ct", ct), ("pet", pet), ("mr", mr))
              if g is not None and key in styles]
@@ -140,6 +141,8 @@ def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: Came
     live = np.nonzero(t1 > t0)[0]
     n_steps = int(np.ceil(np.max(t1[live] - t0[live]) / step)) if len(live) else 0
     for k in range(n_steps):
+        if progress is not None:
+            progress(k / n_steps)
         t = t0[live] + (k + 0.5) * step
         inside = t < t1[live]
         live, t = live[inside], t[inside]

@@ -104,6 +104,12 @@ class FragmentRate:
             self.seconds_per_fragment += self.weight * (seconds / fragments - self.seconds_per_fragment)
 
 
+def planes_per_step(step_s: float, pixels: float, seconds_per_fragment: float) -> int:
+    """Planes a refinement step of about step_s draws over `pixels` covered pixels at the
+    measured fragment rate: at least one, so a refinement always ends."""
+    return max(1, int(step_s / max(seconds_per_fragment * max(pixels, 1.0), 1e-15)))
+
+
 # LH regions select FL/FH intervals; FL and FH jump by the whole contrast from one voxel to
 # the next (an inner voxel's FL is its value, its boundary neighbour's is the lower
 # material's), so a region's membership changes within a voxel and needs more samples than
@@ -225,13 +231,20 @@ def plane_triangles(lo, hi, cam_pos, view_dir, depths) -> np.ndarray:
     """Triangle fans of every plane's polygon in drawing order, (3 * triangles, 3) float32,
     with no Python loop over planes (a frame's planes are rebuilt whenever the view moves).
     A plane through a corner repeats a vertex: its zero-area triangles draw nothing."""
+    return _plane_fans(lo, hi, cam_pos, view_dir, depths)[0]
+
+
+def _plane_fans(lo, hi, cam_pos, view_dir, depths) -> tuple[np.ndarray, np.ndarray]:
+    """plane_triangles and, per plane, the index of its first vertex (planes + 1 entries:
+    plane p is vertices starts[p]:starts[p + 1]), so a frame can be drawn a few planes at a time."""
     points, count = _plane_hits(lo, hi, cam_pos, view_dir, depths)
     fan = np.arange(1, 11)                                         # triangle (0, i, i + 1)
     valid = fan[None, :] + 1 < count[:, None]                      # (planes, 10)
     k, col = np.nonzero(valid)                                     # plane-major: back to front
     i = fan[col]
     tris = np.stack([points[k, 0], points[k, i], points[k, i + 1]], axis=1)
-    return tris.reshape(-1, 3).astype(np.float32)
+    starts = 3 * np.searchsorted(k, np.arange(len(count) + 1))
+    return tris.reshape(-1, 3).astype(np.float32), starts
 
 
 def view_matrix(camera: CameraModel) -> np.ndarray:
@@ -308,12 +321,22 @@ def orthogonal_camera(lo, hi, view: str, width: int, height: int, margin: float 
 
 @dataclass
 class SlicePlan:
-    """What one preview frame draws: triangles (world metres), plane spacing and count."""
+    """What one preview frame draws: triangles (world metres), plane spacing and count, and
+    where each plane's vertices start (plane p: triangles[plane_starts[p]:plane_starts[p + 1]],
+    back to front)."""
     triangles: np.ndarray
     spacing_m: float
     planes: int
     box_lo: np.ndarray
     box_hi: np.ndarray
+    plane_starts: np.ndarray | None = None
+
+    def vertices_of(self, first: int, stop: int) -> np.ndarray:
+        """The triangles of planes first..stop-1 (drawn in this order, a frame drawn in
+        parts blends as the whole frame does)."""
+        if self.plane_starts is None:
+            return self.triangles if (first, stop) == (0, self.planes) else self.triangles[:0]
+        return self.triangles[self.plane_starts[first]:self.plane_starts[min(stop, self.planes)]]
 
 
 def covered_pixels(lo, hi, view_projection, width: int, height: int) -> float:
@@ -376,5 +399,5 @@ def plan(grids: list[Grid], cam_pos, view_dir, near_m: float, far_m: float, q="f
             budget_planes = max(8, int(q.max_fragments / max(pixels, 1.0)))
             spacing_m = max(spacing_m, depth_range / budget_planes)
     depths = plane_depths(lo, hi, cam_pos, view_dir, spacing_m, near_m, far_m)
-    tris = plane_triangles(lo, hi, cam_pos, view_dir, depths)
-    return SlicePlan(tris, float(spacing_m), len(depths), lo, hi)
+    tris, starts = _plane_fans(lo, hi, cam_pos, view_dir, depths)
+    return SlicePlan(tris, float(spacing_m), len(depths), lo, hi, starts)

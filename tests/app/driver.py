@@ -346,6 +346,8 @@ def drop_viewport_targets():
     for target in state["targets"].values():
         target.free()
     state["targets"].clear()
+    state["interactive"].clear()
+    state["refined"].clear()
 
 
 def preview_case(name: str, redraws: int):
@@ -401,3 +403,15 @@ def status_bar_shot(name: str) -> str:
     win = bpy.context.window_manager.windows[0]
     RESULT["screenshots"][name]["status_bar"] = [0, win.height - 26, win.width, 26]
     return path
+
+
+def open_all_panels():
+    """Every sub-panel of the extension drawn open: those closed by default are registered
+    again without DEFAULT_CLOSED, before the sidebar first draws, so that the controls a test
+    drives are on screen. (The defaults themselves: tests/app/test_layout.py.)"""
+    panel = extension_module("addon.panel")
+    for cls in panel.PANEL_CLASSES:
+        if issubclass(cls, bpy.types.Panel) and "DEFAULT_CLOSED" in getattr(cls, "bl_options", set()):
+            bpy.utils.unregister_class(cls)
+            cls.bl_options = set(cls.bl_options) - {"DEFAULT_CLOSED"}
+            bpy.utils.register_class(cls)

@@ -1,5 +1,5 @@
-"""`blender -b -c petct <command>` run for real in the application (issue 13, items 1, 2
-and 6): every command, each engine against the reference, Cycles' refusal in a build that
+"""`blender -b -c petct <command>` run for real in the application:
+every command, each engine against the reference, Cycles' refusal in a build that
 cannot render volumes, and a Blender without the openvdb / OpenImageIO modules."""
 import json
 import os

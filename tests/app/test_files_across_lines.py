@@ -1,4 +1,4 @@
-"""Files across Blender lines (issue 13, item 7): studies saved by the bpy module of Blender
+"""Files across Blender lines: studies saved by the bpy module of Blender
 5.3 and of 4.5 LTS, and one whose material lost its drivers, opened in the application
 (Debian's 5.2): the look is kept (the load handler rebuilds what is missing and says so
 once), the viewport shows the fused preview, and EEVEE renders what the reference does."""

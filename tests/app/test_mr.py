@@ -1,4 +1,4 @@
-"""A third image in the real application (issue 15): the IBSI CT, PET and MR T1 imported
+"""A third image in the real application: the IBSI CT, PET and MR T1 imported
 with `blender -b -c petct import --mr` and opened in its window; see scripts/mr.py."""
 import os
 

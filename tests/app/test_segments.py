@@ -1,4 +1,4 @@
-"""Segments in the real application (issue 16): a study imported there with `blender -b -c
+"""Segments in the real application: a study imported there with `blender -b -c
 petct import --seg` (the IBSI CT's RTSTRUCT and the PET's NIfTI mask), opened in its
 window: see tests/app/scripts/segments.py for the steps."""
 import os
@@ -70,3 +70,13 @@ def test_the_probe_reads_under_the_cursor_and_stops_on_escape(seg):
     assert abs(reading["region_xy"][0] - seg["region_size"][0] // 2) <= 1
     assert reading["max_suv"] == again["max_suv"] and reading["first_visible"] == again["first_visible"]
     assert not seg["probe_after_escape"]
+
+
+def test_dragging_a_clip_handle_cuts_the_study_and_its_surface(seg):
+    """The +x face's arrow dragged with the mouse (xdotool) moves that face of the clip
+    box in, and the GTV's surface is cut with the volume (fewer vertices)."""
+    handles = seg["handles"]
+    assert handles["clip_max_before"][0] == 1.0
+    assert handles["clip_max_after"][0] < 0.95, handles
+    assert handles["clip_max_after"][1:] == handles["clip_max_before"][1:]
+    assert handles["vertices_after"] < handles["vertices_before"]

@@ -1,5 +1,5 @@
-"""The whole UI in the application, driven with real mouse and keyboard events (issue 13,
-item 5): see tests/app/scripts/ui.py for what each step does."""
+"""The whole UI in the application, driven with real mouse and keyboard events: see
+tests/app/scripts/ui.py for what each step does."""
 import numpy as np
 import pytest
 

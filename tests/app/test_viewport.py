@@ -1,4 +1,4 @@
-"""The fused preview in the real application's live viewport (issue 13, item 3).
+"""The fused preview in the real application's live viewport.
 
 Screenshots are decoded to linear RGB with the calibration ramp the script drew through
 the preview's own composite (this viewport encodes with gamma 2.2, not the piecewise sRGB
@@ -31,7 +31,7 @@ def _rmse(a, b):
 
 
 @pytest.mark.parametrize("case", ["solid_persp", "first_frame", "material_persp", "solid_ortho", "camera",
-                                  "lh_classified"])
+                                  "lh_classified", "adaptive"])
 def test_viewport_shows_what_the_offscreen_render_shows(viewport, case):
     """Measured: RMSE 0.0002-0.0005 (Solid perspective, orthographic, camera view;
     Material Preview); the bound leaves room for 8-bit screen quantisation."""
@@ -106,3 +106,17 @@ def test_a_study_beyond_the_gpu_limits_is_reduced_shown_and_said(viewport):
     expected = np.clip(rgba[..., :3] + (1.0 - rgba[..., 3:4]) * background, 0.0, 1.0)
     assert expected.max() > 0.3
     assert _rmse(shot, expected) <= 0.003
+
+
+def test_a_still_view_refines_to_full_resolution_then_costs_a_composite(viewport):
+    """Adaptive: once the view stops, the full frame is drawn a step per redraw at the
+    region's full resolution (a move abandons it: the next redraw is interactive); once
+    done, a redraw only composites the finished frame, which is the offscreen render."""
+    adaptive = viewport["adaptive"]
+    last = adaptive["last_frame"]
+    assert last["quality"] == "full" and list(last["size"]) == adaptive["region"]
+    assert last["steps"] > 1 and "refine" in adaptive["kinds"]
+    assert adaptive["after_refined"]["kind"] == "composite"
+    moved = viewport["adaptive_moved"]
+    assert moved["before"]["kind"] == "refine"
+    assert moved["after"]["kind"] == "draw" and moved["after"]["quality"].startswith("interactive")

@@ -86,5 +86,18 @@ def test_import_errors_are_reported_where_the_user_looks(workflows, case, messag
 
 def test_render_animation_leaves_every_render_setting_as_it_was(workflows):
     animation = workflows["animation"]
-    assert animation["result"] == ["FINISHED"] and len(animation["frames"]) == 2
+    assert animation["result"] == ["RUNNING_MODAL"] and animation["modal"]   # the UI stays live
+    assert len(animation["frames"]) == 2 and animation["mp4"]
     assert animation["changed"] == {}
+
+
+def test_render_reference_runs_as_a_job_is_shown_and_written_beside_the_blend(workflows):
+    done = workflows["reference"]
+    assert done["result"] == ["RUNNING_MODAL"] and done["modal"]      # the UI stays live
+    assert done["png"] and "PET/CT Reference" in done["shown"]
+    cancelled = workflows["reference_cancelled"]
+    assert not cancelled["png"] and any("cancelled" in line for line in cancelled["reports"])
+
+
+def test_add_segmentation_opens_at_the_study_s_folder(workflows):
+    assert os.path.normpath(workflows["segmentation_browser"]) == os.path.normpath(shared("ibsi_sts001_petct_mr", "dicom"))

@@ -53,7 +53,7 @@ def _change(kind, f):
     if kind == "orbit":
         space.region_3d.view_rotation.rotate(Euler((0.0, 0.0, 0.05)))
     elif kind == "tf_drag":
-        p.ct.centre += 10.0 if f % 2 == 0 else -10.0
+        p.ct.centre += 10.0 if f % 2 == 0 else -9.0     # drifts: the last state is new, not one refined before
     elif kind == "fusion_drag":
         p.fusion_ratio = 0.2 + 0.6 * (f % 12) / 11
     elif kind == "clip_plane":
@@ -91,6 +91,10 @@ def wait_full():
     rec = state["record"]
     rec["full_after_s"] = round(last["done_at"] - state["changed_at"], 3)
     rec["full_frame_s"] = last["seconds"]
+    rec["full_steps"] = last.get("steps", 1)
+    still = [d.redraw(1) for _ in range(6)]
+    rec["still_redraw_s"] = statistics.median(still)
+    rec["still_redraw_kind"] = mod.last_redraw().get("kind")
     rec["full_quality"] = last["quality"]
     rec["full_planes"] = last["planes"]
     rec["full_target"] = last["size"]
@@ -103,7 +107,7 @@ def wait_full():
 
 
 def offscreen_seconds(last) -> float:
-    """The same view drawn offscreen at the same quality and size (median of 3)."""
+    """The same view drawn offscreen at full quality at the refined frame's size, at once (median of 3)."""
     _win, _area, region, space = d.view3d()
     rv3d = space.region_3d
     obj = d.study()
@@ -112,7 +116,6 @@ def offscreen_seconds(last) -> float:
     textures = mod.study_textures(obj, obj.petct.preview_bits)
     params = obj.petct.to_params()
     q = mod.frame_quality(textures, params, "full")
-    q = mod._fit_to_time(textures, params, view, q, region.width, region.height, mod._draw_options(obj))
     w, h = last["size"]
     target = mod.Target(w, h)
     times = []

@@ -1,4 +1,4 @@
-"""A CT+PET+MR study in the application (issue 15): the live viewport shows the three
+"""A CT+PET+MR study in the application: the live viewport shows the three
 fused as the offscreen preview does, the MR's share changes what it shows, and the
 sidebar draws the MR panel and the MR weight (only for a study that has an MR)."""
 import os

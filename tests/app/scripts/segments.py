@@ -1,4 +1,4 @@
-"""Segments in the application (issue 16): the GTV's surface in the live viewport with the
+"""Segments in the application: the GTV's surface in the live viewport with the
 fused preview (shown and hidden), the Segments and Measurements panel drawn with its
 table, and the value probe: the modal operator started in the viewport, the mouse moved
 there with xdotool, its reading in the header and in the window manager, Esc ends it."""
@@ -25,6 +25,7 @@ def setup():
     obj.select_set(False)
     d.plain_viewport("SOLID")
     counts = d.RESULT.setdefault("panel_draws", {})
+    d.open_all_panels()
     bpy.types.PETCT_PT_segments.append(lambda self, context: counts.__setitem__("segments", counts.get("segments", 0) + 1))
     d.RESULT["segments"] = [{"name": i.name, "grid": i.grid, "mesh": i.mesh.name if i.mesh else None}
                             for i in obj.petct.segments]
@@ -143,4 +144,68 @@ def probe_end():
     return 0.2
 
 
-d.run([setup, warm_up, surfaces, hidden, sidebar, panel, scroll, panel_shot, probe_start, probe_move, probe_read, probe_end])
+# ---------------------------------------------------------------- the clip box's handles
+
+def _surface_vertices():
+    item = d.study().petct.segments[0]
+    evaluated = item.mesh.evaluated_get(bpy.context.evaluated_depsgraph_get())
+    return len(evaluated.data.vertices)
+
+
+def handles_shown():
+    """The viewport's gizmos on and the study active and selected: its six clip handles."""
+    _win, _area, region, space = d.view3d()
+    space.show_gizmo = True
+    obj = d.study()
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    d.RESULT["handles"] = {"clip_max_before": list(obj.petct.clip_max), "vertices_before": _surface_vertices()}
+    return 0.5
+
+
+def handle_grab():
+    """The mouse on the +x face's arrow (a little way along it from the face, where the arrow
+    is drawn), then pressed; the drag follows in steps, as a hand moves."""
+    clip_gizmo = d.extension_module("addon.clip_gizmo")
+    win, _area, region, space = d.view3d()
+    rv3d = space.region_3d
+    obj = d.study()
+    frame = clip_gizmo._frame(obj, 0, "max")
+    _axis, _side, base, direction, extent = frame
+    face = base + direction * obj.petct.clip_max[0] * extent
+    a = view3d_utils.location_3d_to_region_2d(region, rv3d, tuple(face))
+    b = view3d_utils.location_3d_to_region_2d(region, rv3d, tuple(face + direction * 0.05 * extent))
+    along = (b - a).normalized()
+    start = a + along * 25
+    S["drag"] = {"start": d.to_screen(region, win, start.x, start.y), "along": (along.x, -along.y), "step": 0}
+    d.screenshot("handles", redraws=2)
+    d.xdotool("mousemove", *S["drag"]["start"])
+    return 0.4
+
+
+def handle_drag():
+    drag = S["drag"]
+    step = drag["step"]
+    drag["step"] += 1
+    if step == 0:
+        d.xdotool("mousedown", "1")
+        return d.Again(0.2)
+    if step <= 8:   # 8 moves of 15 px back along the arrow: the face moves into the study
+        x = int(drag["start"][0] - drag["along"][0] * 15 * step)
+        y = int(drag["start"][1] - drag["along"][1] * 15 * step)
+        d.xdotool("mousemove", x, y)
+        return d.Again(0.15)
+    d.xdotool("mouseup", "1")
+    return 0.8
+
+
+def handle_dropped():
+    obj = d.study()
+    bpy.context.view_layer.update()
+    d.RESULT["handles"].update(clip_max_after=list(obj.petct.clip_max), vertices_after=_surface_vertices())
+    d.screenshot("handles_dragged", redraws=3)
+    return 0.2
+
+
+d.run([setup, warm_up, surfaces, hidden, sidebar, panel, scroll, panel_shot, probe_start, probe_move, probe_read,
+       probe_end, handles_shown, handle_grab, handle_drag, handle_dropped])

@@ -151,6 +151,7 @@ def record(name: str, value):
 # ---------------------------------------------------------------- setup and map
 
 def setup():
+    d.open_all_panels()
     bpy.utils.register_class(TEST_OT_which_button)
     km = bpy.context.window_manager.keyconfigs.addon.keymaps.new(name="User Interface")
     km.keymap_items.new("test.which_button", "X", "PRESS", ctrl=True, shift=True, alt=True)

@@ -5,6 +5,7 @@ changing the image. Each case: a screenshot of the background (study hidden), on
 the study, and the offscreen RGBA; the test composites the offscreen over the background."""
 import os
 import sys
+import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import bpy  # noqa: E402
@@ -13,6 +14,7 @@ from mathutils import Vector  # noqa: E402
 import driver as d  # noqa: E402
 
 mod = d.preview_module()
+S = {}
 REDRAWS = 20     # Material Preview accumulates its samples over redraws
 
 
@@ -62,7 +64,19 @@ def material_preview():
     _win, _area, _region, space = d.view3d()
     space.shading.type = "MATERIAL"
     space.shading.use_scene_world = True
+    S["material_since"] = time.monotonic()
     return 2.0
+
+
+def material_compiled():
+    """EEVEE compiles its shaders in the background and draws a grey placeholder meanwhile:
+    wait for it (a redraw no longer takes the time a compile needs, now that still frames are
+    only composited)."""
+    d.redraw(1)
+    if bpy.app.is_job_running("SHADER_COMPILATION") and time.monotonic() - S["material_since"] < 120:
+        return d.Again(0.5)
+    d.RESULT["material_compile_s"] = round(time.monotonic() - S["material_since"], 1)
+    return 1.0
 
 
 def material_shot():
@@ -206,6 +220,55 @@ def classified_shot():
     case("lh_classified")
 
 
-d.run([setup, calibrate, solid_perspective, first_frame, material_preview, material_shot, ortho, ortho_shot,
+# ---------------------------------------------------------------- Adaptive: a still view refined
+
+
+def _orbit(angle=0.03):
+    from mathutils import Euler
+    _win, _area, _region, space = d.view3d()
+    space.region_3d.view_rotation.rotate(Euler((0.0, 0.0, angle)))
+
+
+def adaptive_start():
+    """Adaptive quality, the view orbited a little: interactive frames, then refinement."""
+    d.study().petct.preview_quality = "ADAPTIVE"
+    _orbit()
+    S.update(changed=time.monotonic(), kinds=[], moved=False)
+    d.redraw(1)
+    return 0.0
+
+
+def adaptive_refining():
+    """Polled from the event loop (the refinement's steps are redraws it asks for): once a
+    step has run, the view moves again: the next redraw is interactive, the step abandoned."""
+    last = d.preview_module().last_redraw()
+    S["kinds"].append(last.get("kind"))
+    if last.get("kind") != "refine" and time.monotonic() - S["changed"] < 20:
+        return d.Again(0.02)
+    _orbit()
+    S["changed"] = time.monotonic()
+    d.redraw(1)
+    after = d.preview_module().last_redraw()
+    d.RESULT["adaptive_moved"] = {"before": last, "after": after}
+    return 0.0
+
+
+def adaptive_full():
+    last = mod.last_frame()
+    if not (last.get("done_at", 0) > S["changed"] and last["quality"].startswith("full")) \
+            and time.monotonic() - S["changed"] < 30:
+        S["kinds"].append(mod.last_redraw().get("kind"))
+        return d.Again(0.02)
+    _win, _area, region, _space = d.view3d()
+    d.redraw(1)
+    d.RESULT["adaptive"] = {"last_frame": last, "region": [region.width, region.height],
+                            "after_refined": mod.last_redraw(), "kinds": S["kinds"]}
+    case("adaptive")
+    d.study().petct.preview_quality = "FULL"
+    return 0.3
+
+
+d.run([setup, calibrate, solid_perspective, first_frame, material_preview, material_compiled, material_shot, ortho, ortho_shot,
        camera_view, camera_shot, mesh_in_front, mesh_in_front_shot, opaque_with_plane_behind,
-       plane_shot, controls_change_image, reduced_textures, classify, classified_shot])
+       plane_shot, controls_change_image, reduced_textures, adaptive_start, adaptive_refining, adaptive_full,
+       classify, classified_shot])

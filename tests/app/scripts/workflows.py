@@ -85,6 +85,10 @@ def close_render_window():
     for win in list(wm.windows)[1:]:
         with bpy.context.temp_override(window=win):
             bpy.ops.wm.window_close()
+    # No window manager here: the keyboard focus went with the closed window. A click on the
+    # top bar's empty stretch gives it back to the main window, as a user's click would.
+    d.xdotool("mousemove", 1250, 13)
+    d.xdotool("click", "1")
 
 
 def import_module():
@@ -248,6 +252,82 @@ def save_render():
     return 1.0
 
 
+# ---------------------------------------------------------------- Render Reference, Add Segmentation
+
+def reference_start():
+    S["reference_png"] = os.path.join(os.path.dirname(bpy.data.filepath), "study_reference.png")
+    if os.path.exists(S["reference_png"]):
+        os.remove(S["reference_png"])
+    with d.override():
+        S["reference_result"] = sorted(bpy.ops.petct.render_reference("INVOKE_DEFAULT"))
+    S["reference_modal"] = "PETCT_OT_render_reference" in d.modal_operators()
+    return 0.3
+
+
+def reference_done():
+    shown = [a.spaces.active.image.name for w in bpy.context.window_manager.windows for a in w.screen.areas
+             if a.type == "IMAGE_EDITOR" and a.spaces.active.image is not None]
+    d.window_shot("reference_shown")
+    d.RESULT["reference"] = {"result": S["reference_result"], "modal": S["reference_modal"],
+                             "png": os.path.isfile(S["reference_png"]), "shown": shown}
+    close_render_window()
+    if os.path.isfile(S["reference_png"]):
+        os.remove(S["reference_png"])
+    return 0.5
+
+
+def reference_cancel():
+    S["log_before"] = len(d.report_log())
+    with d.override():
+        bpy.ops.petct.render_reference("INVOKE_DEFAULT")
+    win, _area, region, _space = d.view3d()
+    d.xdotool("mousemove", *d.to_screen(region, win, 300, 300))
+    return 0.3
+
+
+def press_escape():
+    d.xdotool("key", "Escape")
+    return 0.5
+
+
+def reference_cancelled():
+    d.RESULT["reference_cancelled"] = {"png": os.path.isfile(S["reference_png"]),
+                                       "reports": d.report_log()[S["log_before"]:]}
+    return 0.3
+
+
+def add_segmentation_browser():
+    with d.override():
+        bpy.ops.petct.add_segmentation("INVOKE_DEFAULT")
+    return 1.0
+
+
+def segmentation_browser_folder():
+    win, area = file_browser()
+    folder = area.spaces.active.params.directory if area else b""
+    d.RESULT["segmentation_browser"] = (folder.decode() if isinstance(folder, bytes) else folder)
+    d.RESULT["windows_with_browser"] = [[a.type for a in w.screen.areas] for w in bpy.context.window_manager.windows]
+    if area is not None:   # Escape reaches the window under the mouse (no window manager here)
+        d.xdotool("mousemove", win.x + win.width // 2, 1000 - (win.y + win.height // 2))
+    return 0.3
+
+
+def close_browser():
+    d.xdotool("key", "Escape")
+    return 0.5
+
+
+def browser_closed():
+    """The browser gone after Escape; if the key went elsewhere, closed by its Cancel."""
+    win, area = file_browser()
+    d.RESULT["browser_closed_by_escape"] = area is None
+    if area is not None:
+        region = next(r for r in area.regions if r.type == "WINDOW")
+        with bpy.context.temp_override(window=win, area=area, region=region):
+            bpy.ops.file.cancel()
+    return 0.5
+
+
 # ---------------------------------------------------------------- Cycles on this build
 
 def switch_to_cycles():
@@ -350,17 +430,28 @@ def browser_import(name: str, folder: str, filename: str = ""):
 # ---------------------------------------------------------------- Render Animation
 
 def render_animation():
+    """The panel's Render Animation, as its dialog's OK runs it: a modal job, one frame a step."""
     scene_render = d.extension_module("addon.scene_render")
     scene = bpy.context.scene
-    before = scene_render.snapshot(scene)
-    folder = os.path.join(d.OUT, "animation")
+    S["before"] = scene_render.snapshot(scene)
+    S["folder"] = os.path.join(d.OUT, "animation")
     with d.override():
-        result = bpy.ops.petct.animate(kind="turntable", frames=2, engine="eevee", directory=folder)
-    after = scene_render.snapshot(scene)
+        S["animation_result"] = sorted(bpy.ops.petct.animate(kind="turntable", frames=2, engine="eevee",
+                                                             use_scene_size=False, width=32, height=32,
+                                                             directory=S["folder"]))
+    S["modal_seen"] = "PETCT_OT_animate" in d.modal_operators()
+    return 0.5
+
+
+def animation_done():
+    scene_render = d.extension_module("addon.scene_render")
+    after = scene_render.snapshot(bpy.context.scene)
+    before = S["before"]
     changed = {f"{struct}.{k}": [str(before[struct][k]), str(after[struct].get(k))]
                for struct in before for k in before[struct] if before[struct][k] != after[struct].get(k)}
-    d.RESULT["animation"] = {"result": sorted(result), "changed": changed,
-                             "frames": sorted(f for f in os.listdir(folder) if f.endswith(".png"))}
+    d.RESULT["animation"] = {"result": S["animation_result"], "modal": S["modal_seen"], "changed": changed,
+                             "frames": sorted(f for f in os.listdir(S["folder"]) if f.endswith(".png")),
+                             "mp4": os.path.isfile(os.path.join(S["folder"], "turntable.mp4"))}
     return 0.5
 
 
@@ -376,10 +467,19 @@ STEPS = [
     until(lambda: len(studies()) > S["before_import"] and not d.modal_operators(), "imported", 120), imported,
     # F12 with EEVEE
     f12_eevee, press_f12, until(lambda: "complete" in S["renders"], "f12_eevee", 300), save_render,
+    # Render Reference as a job with progress, shown in an Image Editor, beside the .blend; Esc
+    reference_start, until(lambda: "PETCT_OT_render_reference" not in d.modal_operators(), "reference", 120),
+    reference_done, reference_cancel, press_escape,
+    until(lambda: "PETCT_OT_render_reference" not in d.modal_operators(), "reference_cancel", 30),
+    reference_cancelled,
+    # Add Segmentation's browser at the folder the study came from
+    add_segmentation_browser, segmentation_browser_folder, close_browser,
+    until(lambda: file_browser()[1] is None, "segmentation_browser_closed", 3), browser_closed,
     # the scene switched to Cycles
     switch_to_cycles, petct_tab, map_sidebar, probe_buttons, cycles_f12, press_f12, cycles_f12_shown,
     until(lambda: S["renders"], "f12_cycles", 120), after_cycles_f12,
     use_eevee_button, click, after_use_eevee,
-    render_animation,
+    render_animation, until(lambda: "PETCT_OT_animate" not in d.modal_operators(), "animation", 300),
+    animation_done,
 ]
 d.run(STEPS)
