@@ -153,10 +153,10 @@ def _size(row) -> tuple[int, int]:
 def _blender():
     """bpy with the extension registered, once per worker process."""
     import bpy  # noqa: F401 - starts Blender in this worker
-    import petct_fusion
+    from . import registration
     from .bundled import ensure_bundled_modules
-    if not petct_fusion.is_registered():
-        petct_fusion.register()
+    if not registration.is_registered():
+        registration.register()
     ensure_bundled_modules("openvdb")
 
 

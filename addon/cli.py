@@ -11,7 +11,7 @@ import json
 import os
 import sys
 
-PROG = "petct_fusion"
+from .core import PROG
 
 
 class _Parser(argparse.ArgumentParser):

@@ -18,7 +18,7 @@ from .core import dicom_write, imageio, loaders, phantom, volume_files
 from .core import engines as engine_table
 from .core.dicom_read import PATIENT_KEY
 from .core.segments import grid_name as segments_grid_name
-from .cli import PROG
+from .core import PROG
 from .core.errors import InputError
 from .core.modality import BY_KEY, IMAGES, KEYS
 
@@ -440,8 +440,8 @@ def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, 
 
 
 def lh_source_grid(grids: dict, modality: str):
-    """What classification reads: the denoised grid when the study has one (issue 7:
-    denoising comes before classification), else the modality's own."""
+    """What classification reads: the denoised grid when the study has one
+    (denoising comes before classification), else the modality's own."""
     return grids.get(modality + DENOISED_SUFFIX, grids[modality])
 
 
@@ -487,7 +487,7 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
                                              src.empty_below, {"lh_method": method, "lh_of": modality})
            for suffix, values in (("fl", result.fl), ("fh", result.fh))}
     imageio_write_histogram(hist, regions, image_path)
-    vdb_out = add_grids(obj, new, vdb_out)
+    vdb_out = study.add_grids(obj, new, vdb_out)
     obj.petct.lh_record = json.dumps({"modality": modality, "method": method,
                                   "thresholds": result.thresholds, "tracked_on": result.tracked_on,
                                   "regions": [r.__dict__ for r in regions]})
@@ -498,22 +498,6 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
             "tracked_on": result.tracked_on,
             "regions": [{"kind": r.kind, "fl": [round(v, 2) for v in r.fl], "fh": [round(v, 2) for v in r.fh],
                          "voxels": r.voxels} for r in regions]}
-
-
-def add_grids(obj, new: dict, vdb_out: str, drop=()):
-    """The one path that adds grids to a study (denoised, FL/FH, segment masks): every grid
-    it stores, less `drop`, plus `new` (replacing grids of the same name), written to
-    vdb_out (temporary name, then rename); then the object reads the new file. A failed
-    write changes nothing."""
-    from .core import safe_write, vdb
-    current = bpy.path.abspath(obj.data.filepath)
-    stored = {k: g for k, g in vdb.read_vdb(current).items() if k not in drop}
-    stored.update(new)
-    if safe_write.same_file(vdb_out, current) or study.read_this_session(vdb_out):
-        vdb_out = study.fresh_vdb_path(vdb_out)
-    vdb.write_vdb(vdb_out, list(stored.values()), study.sample_offset_voxels(), list(stored))
-    study.reload_volume(obj, vdb_out)
-    return vdb_out
 
 
 def set_lh_regions(obj, modality: str, regions, enabled: bool = True):
@@ -659,7 +643,7 @@ def apply_denoised(obj, modality: str, method: str, values, noise_sd: float, vdb
     from .core import vdb
     src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath), [modality])[modality]
     name = modality + DENOISED_SUFFIX
-    vdb_out = add_grids(obj, {name: type(src)(values, src.affine, src.modality, src.units, src.background, src.empty_below,
+    vdb_out = study.add_grids(obj, {name: type(src)(values, src.affine, src.modality, src.units, src.background, src.empty_below,
                                     {"denoised_by": method, "noise_sd": float(noise_sd), "denoised_of": modality})},
               vdb_out)
     return {"vdb": vdb_out, "grid": name, "method": method, "modality": modality,

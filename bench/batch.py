@@ -1,4 +1,4 @@
-"""Cohort throughput on Dask (issue 18): studies per minute and frames per second of
+"""Cohort throughput on Dask: studies per minute and frames per second of
 `batch` with 1 and 2 local workers, and the one-process loop over the same manifest (the
 same task functions called in turn in this process) as the baseline, in the same run.
 

@@ -1,4 +1,4 @@
-"""Speed against error with a cutaway (issue 19): each engine against the reference ray
+"""Speed against error with a cutaway: each engine against the reference ray
 marcher on the same camera, for the same study unclipped and clipped (the front 40% cut by
 the box, and an oblique plane), the reference timed in the same run. Records carry
 `bench: "shading"` (Cycles, EEVEE) or `bench: "preview"` (the preview's qualities)."""

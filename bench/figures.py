@@ -30,7 +30,7 @@ SIZE = (420, 420)
 
 
 def _render(scene, obj, name, out_dir, camera=None, **options):
-    from petct_fusion.addon import commands, preview, study
+    from petct_fusion.addon import commands, preview
     from petct_fusion.addon.core.records import emit
     t = time.perf_counter()
     if camera is None:

@@ -40,7 +40,6 @@ def worker(kind: str, path: str, warm: bool = False):
     """One read in this fresh process. Cold: the reader's library import counts (a user's
     first study in a session); warm: pydicom or SimpleITK imported before the clock (every
     study after that)."""
-    import numpy as np
     if warm:
         import pydicom  # noqa: F401
         import SimpleITK  # noqa: F401

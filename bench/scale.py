@@ -1,4 +1,4 @@
-"""Whole-body scale: the cost of every stage as the volume grows (issue 17).
+"""Whole-body scale: the cost of every stage as the volume grows.
 
 A torso phantom (core/phantom.torso_phantom: body, lungs, liver, kidneys, aorta, spine,
 lesions, CT noise 15 HU; its PET at 4 mm) is written as DICOM series at each size; then every

@@ -1,4 +1,4 @@
-"""VOI measurements (issue 16) against SimpleITK's LabelStatisticsImageFilter on the same
+"""VOI measurements against SimpleITK's LabelStatisticsImageFilter on the same
 voxels, timed side by side in one run: the IBSI GTV (PET and CT, from their NIfTI images
 and masks), and spheres of growing radius in a synthetic PET (the cost curve as the VOI
 grows). `ours_seconds` is the whole record (SUVpeak, MTV, TLG included); `ours_basic_seconds`

@@ -218,7 +218,7 @@ def needs_clip(obj) -> bool:
     every renderer has it), or the study is animated (a keyframed cut may lie elsewhere on
     the timeline). Without a cut the group only costs time: Cycles evaluates the whole
     shader 33 million times a frame to bound the volume (README, Cutaways: 10-11%)."""
-    from ..addon.study import clip_of
+    from ..addon.state import clip_of
     anim = obj.animation_data
     return clip_of(obj) is not None or (anim is not None and anim.action is not None)
 

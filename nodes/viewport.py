@@ -7,7 +7,6 @@ Blender's smoke (Solid) nor EEVEE's render of the material (Material Preview, wh
 ignores a volume's display type) draws over or under the fused image. Final renders
 (F12, the CLI, animations) evaluate the modifier off and see the volume itself.
 """
-import bpy
 
 from .groups import PREFIX, versioned_group
 

@@ -108,6 +108,39 @@ def uncovered(wheel_paths) -> list[str]:
     return out
 
 
+# What the zip may hold (an allow-list over what the manifest's exclusions let through): the
+# package's own code rooms, their data files by kind, the manifest's wheels and the README.
+ALLOWED_FILES = {"__init__.py", "__main__.py", "blender_manifest.toml", "README.md"}
+ALLOWED_ROOMS = {"addon": (".py", ".glsl", ".npz"), "operators": (".py",), "nodes": (".py",)}
+
+
+def unexpected_entries(names, wheels) -> list[str]:
+    """The zip entries outside the allow-list (a stray file, a test, a wheel the manifest
+    does not list)."""
+    listed = {w.removeprefix("./") for w in wheels}
+    bad = []
+    for name in names:
+        if name.endswith("/") or name in ALLOWED_FILES or name in listed:
+            continue
+        room, _, rest = name.partition("/")
+        if not (rest and room in ALLOWED_ROOMS and name.endswith(ALLOWED_ROOMS[room])):
+            bad.append(name)
+    return bad
+
+
+def check_zip(zip_path: str):
+    import tomllib
+    import zipfile
+    with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as f:
+        wheels = tomllib.load(f).get("wheels", [])
+    with zipfile.ZipFile(zip_path) as z:
+        bad = unexpected_entries(z.namelist(), wheels)
+    if bad:
+        os.remove(zip_path)
+        sys.exit(f"build: {os.path.basename(zip_path)} would ship what the extension does not need: "
+                 f"{', '.join(bad[:10])}")
+
+
 def build(out_dir: str) -> list[str]:
     check_manifest(fetch_wheels())
     out_dir = os.path.abspath(out_dir)
@@ -116,6 +149,8 @@ def build(out_dir: str) -> list[str]:
     subprocess.run([sys.executable, blender_ext_tool(), "build", "--source-dir", ROOT,
                     "--output-dir", out_dir], check=True)
     zips = sorted(set(glob.glob(os.path.join(out_dir, "*.zip"))) | before)
+    for zip_path in zips:
+        check_zip(zip_path)
     return zips
 
 

@@ -47,14 +47,14 @@ def edit(path, **changes):
 # Each builder makes a study under `d` and returns (ct path, expected message fragment or
 # None for "imports, with this note fragment", note fragment).
 def b_truncated(d):
-    fs = copy_series(d)
+    copy_series(d)
     with open(fs[3], "r+b") as fh:
         fh.truncate(os.path.getsize(fs[3]) // 2)
     return d, "pixel data unreadable", None
 
 
 def b_zero_length(d):
-    fs = copy_series(d)
+    copy_series(d)
     open(os.path.join(d, "empty.dcm"), "w").close()
     return d, None, "skipped"
 
@@ -74,14 +74,14 @@ def b_missing_slice(d):
 
 
 def b_duplicated_slice(d):
-    fs = copy_series(d)
+    copy_series(d)
     shutil.copy(fs[2], os.path.join(d, "copy_of_slice.dcm"))
     return d, None, "duplicated"
 
 
 def b_same_position_two_instances(d):
     import pydicom
-    fs = copy_series(d)
+    copy_series(d)
     other = pydicom.dcmread(fs[1]).ImagePositionPatient
     edit(fs[2], ImagePositionPatient=other)
     return d, "two different slices at one position", None
@@ -98,13 +98,13 @@ def b_two_series(d):
 
 
 def b_mixed_orientation(d):
-    fs = copy_series(d)
+    copy_series(d)
     edit(fs[5], ImageOrientationPatient=[0, 1, 0, 0, 0, -1])
     return d, "different orientations", None
 
 
 def b_inconsistent_spacing(d):
-    fs = copy_series(d)
+    copy_series(d)
     edit(fs[2], PixelSpacing=[0.5, 0.5])
     return d, "inconsistent PixelSpacing", None
 
@@ -115,20 +115,20 @@ def b_single_slice(d):
 
 
 def b_huge_dimensions(d):
-    fs = copy_series(d)
+    copy_series(d)
     for f in fs:
         edit(f, Rows=60000, Columns=60000)
     return d, "implausible image size", None
 
 
 def b_rows_mismatch(d):
-    fs = copy_series(d)
+    copy_series(d)
     edit(fs[0], Rows=100)
     return d, "differ in size", None
 
 
 def b_traversal_description(d):
-    fs = copy_series(d)
+    copy_series(d)
     for f in fs:
         edit(f, SeriesDescription="../../x\x07")
     return d, None, "CT"
@@ -165,39 +165,39 @@ def b_pet_as_ct(d):
 
 
 def b_no_pixel_data(d):
-    fs = copy_series(d)
+    copy_series(d)
     edit(fs[3], PixelData=None)
     return d, "no pixel data", None
 
 
 def b_no_position(d):
-    fs = copy_series(d)
+    copy_series(d)
     edit(fs[3], ImagePositionPatient=None)
     return d, None, "skipped"
 
 
 def b_no_pixel_spacing(d):
-    fs = copy_series(d)
+    copy_series(d)
     for f in fs:
         edit(f, PixelSpacing=None)
     return d, "PixelSpacing is missing", None
 
 
 def b_bad_rescale(d):
-    fs = copy_series(d)
+    copy_series(d)
     edit(fs[1], RescaleSlope="0")
     return d, "RescaleSlope", None
 
 
 def b_degenerate_orientation(d):
-    fs = copy_series(d)
+    copy_series(d)
     for f in fs:
         edit(f, ImageOrientationPatient=[0, 0, 0, 0, 0, 0])
     return d, "ImageOrientationPatient", None
 
 
 def b_garbled_orientation(d):
-    fs = copy_series(d)
+    copy_series(d)
     for f in fs:
         edit(f, ImageOrientationPatient=[1, 0, 0])
     return d, "ImageOrientationPatient", None
@@ -363,7 +363,6 @@ def test_fuzzed_headers_never_raise_anything_but_input_errors(tmp_path):
 
 
 def test_operator_imports_a_chosen_series_and_a_load_can_be_cancelled(blender, empty_scene, tmp_path):
-    import pydicom
     from petct_fusion.addon.core import loaders
     bpy = blender
     folder = tmp_path / "ct"

@@ -1,4 +1,4 @@
-"""The batch command on a real Dask cluster (issue 18): a scheduler and two workers started
+"""The batch command on a real Dask cluster: a scheduler and two workers started
 from this environment on 127.0.0.1, a manifest of three studies (two good, one corrupt) with
 a 12-frame turntable (reference engine, slow enough to kill a worker mid-animation) split over
 the workers; one worker is killed mid-run; a rerun
@@ -150,7 +150,7 @@ def test_without_a_scheduler_a_local_cluster_runs_the_cohort(tmp_path):
 
 def test_stats_of_a_segmented_cohort_land_in_the_summary(tmp_path):
     """A row with a segmentation column and the stats output: stats.csv beside the study and
-    each segment's SUVmax, SUVpeak, MTV and TLG in the summary (issue 18's stats output)."""
+    each segment's SUVmax, SUVpeak, MTV and TLG in the summary (the stats output)."""
     from conftest import shared_data_path
     root = shared_data_path("ibsi_sts001_petct_mr")
     manifest = tmp_path / "seg.json"

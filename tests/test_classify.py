@@ -24,7 +24,7 @@ def test_classify_adds_fl_fh_grids_histogram_and_proposal(study_blend, tmp_path)
     from petct_fusion.addon.core import vdb
     grids = vdb.read_vdb(record["vdb"])
     assert {"ct", "pet", "ct_fl", "ct_fh"} <= set(grids)
-    fl, fh, ct = grids["ct_fl"].values, grids["ct_fh"].values, grids["ct"].values
+    fl, fh = grids["ct_fl"].values, grids["ct_fh"].values
     assert np.all(fl <= fh + 1e-3) and np.allclose(grids["ct_fl"].affine, grids["ct"].affine)
     scene = commands.open_blend(str(out))
     obj = study.find_study(scene)

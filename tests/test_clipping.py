@@ -1,4 +1,4 @@
-"""Cutaways in every renderer (issue 19): the box clip and the clip plane (core/clipping.py)
+"""Cutaways in every renderer: the box clip and the clip plane (core/clipping.py)
 in the reference, the preview, EEVEE and Cycles, on the hard-case study, against the same
 bounds as the unclipped renders; the hard cases of a plane through a voxel centre, a box
 thinner than a voxel and a clip that removes everything."""

@@ -1,4 +1,4 @@
-"""Uncompressed slices are read as raw bytes from the end of their files (issue 17, item 3):
+"""Uncompressed slices are read as raw bytes from the end of their files:
 the values must be pydicom's to the bit (12 stored bits with garbage above them included),
 and a file that does not end in its pixel data (trailing elements, a compressed syntax)
 must still read, through pydicom."""

@@ -1,4 +1,4 @@
-"""Hostile and unlucky input (issue 14): a full disk, outputs that name inputs or foreign
+"""Hostile and unlucky input: a full disk, outputs that name inputs or foreign
 files, reads outside a header's folder, FIFOs, size bombs, implausible headers, patient data
 in names. Each case asserts the exit code, the message, and that every file that was there
 before is byte-identical afterwards (and no temporary file is left)."""
@@ -13,7 +13,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import ROOT, shared_data_path
+from conftest import ROOT
 from test_bad_input import copy_series, edit
 
 PROG = "petct_fusion"

@@ -1,4 +1,4 @@
-"""Import of the real scans in ../shared/data: geometry, units and formats (issue 3, part)."""
+"""Import of the real scans in ../shared/data: geometry, units and formats."""
 import glob
 import os
 
@@ -160,7 +160,6 @@ def test_totalsegmentator_jpeg2000_dicom_decodes_with_the_bundled_decoder():
 def test_compressed_syntax_without_decoder_is_refused_by_name(tmp_path, monkeypatch):
     """Without the decoder (its plugin not installed), the message names the transfer syntax."""
     import shutil
-    import pydicom.config
     from petct_fusion.addon.core.errors import InputError
     src = shared_data_path("totalsegmentator_ct", "example_ct_dicom")
     for f in sorted(f for f in glob.glob(os.path.join(src, "*")) if os.path.isfile(f))[:3]:

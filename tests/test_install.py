@@ -38,3 +38,23 @@ def test_built_zip_installs_enables_and_disables_cleanly(tmp_path, extension_zip
     proc = run_python([str(script), zips[0]], env={"BLENDER_USER_RESOURCES": str(profile)})
     assert "INSTALL-OK" in proc.stdout, proc.stdout + proc.stderr
     assert os.path.isdir(profile / "extensions" / "user_default" / "petct_fusion")
+
+
+def test_the_zip_holds_only_what_the_extension_needs(extension_zip):
+    """The build's allow-list: the code rooms (their .py files and data), the manifest's wheels,
+    the manifest and the README; no tests, benchmarks, docs, requirements or stray wheels."""
+    import sys
+    import tomllib
+    import zipfile
+    from conftest import ROOT
+    sys.path.insert(0, os.path.join(ROOT, "scripts"))
+    import build
+    with zipfile.ZipFile(extension_zip) as z:
+        names = z.namelist()
+    with open(os.path.join(ROOT, "blender_manifest.toml"), "rb") as f:
+        wheels = tomllib.load(f)["wheels"]
+    assert build.unexpected_entries(names, wheels) == []
+    assert build.unexpected_entries(["pyflakes-4.1.0-py2.py3-none-any.whl", "tests/conftest.py", "docs/spec.md"],
+                                    wheels) == ["pyflakes-4.1.0-py2.py3-none-any.whl", "tests/conftest.py",
+                                                "docs/spec.md"]
+    assert {"addon/panel.py", "operators/__init__.py", "nodes/groups.py"} <= set(names)

@@ -1,7 +1,6 @@
 """The LH 2D transfer function (regions over FL, FH) in the core: its math, the reference
 renderer with FL/FH grids, cancel, and depth groups that separate overlapping boundaries."""
 import numpy as np
-import pytest
 
 from conftest import front_ortho_camera
 from petct_fusion.addon.core import lh, phantom, reference

@@ -1,5 +1,5 @@
-"""Segmentations (RTSTRUCT, DICOM SEG, label maps) as mask grids, and VOI measurements
-(issue 16): checked on the IBSI study's real GTV (RTSTRUCT against its NIfTI mask, SEGs
+"""Segmentations (RTSTRUCT, DICOM SEG, label maps) as mask grids, and VOI measurements:
+checked on the IBSI study's real GTV (RTSTRUCT against its NIfTI mask, SEGs
 written with highdicom from that mask), against SimpleITK on the same voxels, and on
 synthetic shapes of known volume."""
 import json
@@ -397,7 +397,7 @@ def test_probe_reports_the_first_visible_sample_and_the_suv_maximum():
     params.ct.spike.alpha_max = 0.5
     cam = front_ortho_camera(33, 33, 0.1)          # looks along +y (anterior to posterior)
     scene_masks = {"line": Grid((pet_values > 0).astype(np.float32), pet.affine, "SEG", "fraction", 0.0, 1e-6)}
-    record = probe.probe_pixel(cam, 16, 16, ct, pet, params, masks=scene_masks)
+    record = probe.probe_pixel(cam, 16, 16, {"ct": ct, "pet": pet}, params, masks=scene_masks)
     first, hottest = record["first_visible"], record["max_suv"]
     # The cube's front face (voxel centres y = -20 mm, trilinear edge half a voxel before).
     assert -23.0 < first["position_mm"][1] < -19.0 and first["hu"] > 0
@@ -405,9 +405,38 @@ def test_probe_reports_the_first_visible_sample_and_the_suv_maximum():
     assert 8.0 < hottest["suv"] <= 9.0
     assert hottest["position_mm"][1] == pytest.approx(8.0, abs=0.5)      # voxel 12 of the PET: -40 + 48 mm
     assert hottest["segments"] == ["line"] and first["segments"] == []
-    assert probe.probe_pixel(cam, 0, 0, ct, pet, params) == {"hit": False}   # 50 mm off: beside both grids
+    assert probe.probe_pixel(cam, 0, 0, {"ct": ct, "pet": pet}, params) == {"hit": False}   # 50 mm off
     with pytest.raises(ValueError, match="outside"):
-        probe.probe_pixel(cam, 40, 0, ct, pet, params)
+        probe.probe_pixel(cam, 40, 0, {"ct": ct, "pet": pet}, params)
+
+
+def test_probe_finds_the_first_visible_sample_by_the_shares_every_renderer_draws():
+    """With an MR weighted in, the fused opacity is each modality's opacity times its share
+    (SPEC 5 over three modalities). An MR slab in front of a CT cube, made visible by its
+    spike: the first visible sample is the MR's front face where the MR has a share, the CT's
+    where it has none. The old two-modality fusion ignored the MR and always found the CT."""
+    from conftest import front_ortho_camera
+    from petct_fusion.addon.core import probe
+    from petct_fusion.addon.core.presets import default_params
+    from petct_fusion.addon.core.transfer import ModalityStyle, SpikeTF
+    ct_values = np.full((40, 40, 40), -1000.0, np.float32)
+    ct_values[10:30, 10:30, 10:30] = 400.0                     # y from -20 mm
+    ct = Grid(ct_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "CT", "HU", -1000.0, -975.0)
+    mr_values = np.zeros((40, 40, 40), np.float32)
+    mr_values[:, 4:8, :] = 500.0                                # y from -32 to -26 mm
+    mr = Grid(mr_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "MR", "a.u.", 0.0, 1.0)
+    params = default_params()
+    params.ct.spike.centre, params.ct.spike.left_width, params.ct.spike.right_width = 400.0, 50.0, 50.0
+    params.ct.spike.alpha_max = 0.5
+    params.mr = ModalityStyle(SpikeTF(500.0, 50.0, 50.0, 0.0, 0.5), "grayscale", 0.0, 1000.0)
+    cam = front_ortho_camera(33, 33, 0.1)
+    grids = {"ct": ct, "mr": mr}
+    params.mr_weight = 0.5
+    with_mr = probe.probe_pixel(cam, 16, 16, grids, params)["first_visible"]
+    params.mr_weight = 0.0
+    without_mr = probe.probe_pixel(cam, 16, 16, grids, params)["first_visible"]
+    assert -34.0 < with_mr["position_mm"][1] < -30.0 and with_mr["mr"] > 0
+    assert -23.0 < without_mr["position_mm"][1] < -19.0
 
 
 def test_placed_sphere_and_box_vois_have_their_volumes():

@@ -1,4 +1,4 @@
-"""Snapshots where there is no oracle (issue 15, item 6): the node groups' topology, the LH
+"""Snapshots where there is no oracle: the node groups' topology, the LH
 proposal on the nested-spheres phantom, and the keys of the `stats` record. A change shows a
 reviewer exactly what moved; PETCT_UPDATE_SNAPSHOTS=1 rewrites them (then review the diff)."""
 import json

@@ -1,4 +1,4 @@
-"""A third image (issue 15): the IBSI MR T1 imported beside the CT and PET as the study's
+"""A third image: the IBSI MR T1 imported beside the CT and PET as the study's
 "mr" grid, fused by transfer.fusion_shares (SPEC 5 when its share is 0) in the reference,
 the preview and the node groups alike; CT+PET+MR or any two."""
 import os

@@ -1,4 +1,4 @@
-"""Denoising before classification (issue 7), numpy only at run time.
+"""Denoising before classification, numpy only at run time.
 
 Methods (METHODS):
 - "mlp": the patch MLP of Burger et al. (2012), made small (core/data/denoise_mlp.npz, trained

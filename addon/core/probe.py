@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .grid import Grid
 from .reference import GridSampler, default_step_m, modality_alpha_colour
 from .segments import INSIDE_FRACTION
-from .transfer import FusionParams, fuse
+from .transfer import FusionParams, fuse_shares
 
 PROBE_MIN_ALPHA = 0.01     # fused opacity per unit distance: where the view turns visible
+# What each modality's value is called in a probe record (its units: HU, SUVbw, the MR's own).
+VALUE_NAMES = {"ct": "hu", "pet": "suv", "mr": "mr"}
 
 
 def _segments_at(points_m: np.ndarray, masks: dict) -> list[list[str]]:
@@ -31,18 +32,21 @@ def _segments_at(points_m: np.ndarray, masks: dict) -> list[list[str]]:
     return out
 
 
-def probe_ray(origin_m, direction, ct: Grid | None, pet: Grid | None, params: FusionParams,
-              near: float = 0.0, far: float = np.inf, masks: dict | None = None, clip=None,
-              step_m: float | None = None) -> dict:
-    """HU and SUV at the first visible sample and at the SUV maximum along one ray (world
-    metres; the grids' affines in the same world). Keys are absent where the ray misses."""
-    grids = [(g, s) for g, s in ((ct, params.ct), (pet, params.pet)) if g is not None]
-    if not grids:
-        raise ValueError("nothing to probe: no CT and no PET grid")
+def probe_ray(origin_m, direction, grids: dict, params: FusionParams, near: float = 0.0,
+              far: float = np.inf, masks: dict | None = None, clip=None, step_m: float | None = None) -> dict:
+    """HU, SUV (and the MR's value) at the first visible sample and at the SUV maximum along
+    one ray (world metres; `grids` maps modality keys to grids, their affines in the same
+    world). The first visible sample is found by the fused opacity every renderer draws:
+    each modality's opacity weighted by its share (transfer.fuse_shares, with the MR's
+    weight). Keys are absent where the ray misses."""
+    styles = params.styles()
+    keyed = {key: (g, styles[key]) for key, g in grids.items() if g is not None and key in styles}
+    if not keyed:
+        raise ValueError("nothing to probe: no image grid")
     origin = np.asarray(origin_m, float).reshape(1, 3)
     d = np.asarray(direction, float).reshape(1, 3)
     d = d / np.linalg.norm(d)
-    samplers = {g.modality: GridSampler(g) for g, _ in grids}
+    samplers = {key: GridSampler(g) for key, (g, _style) in keyed.items()}
     t0, t1 = np.inf, -np.inf
     for s in samplers.values():
         a, b = s.ray_interval(origin, d)
@@ -54,44 +58,40 @@ def probe_ray(origin_m, direction, ct: Grid | None, pet: Grid | None, params: Fu
     record = {"hit": False}
     if not t1 > t0:
         return record
-    step = step_m or default_step_m([g for g, _ in grids])
+    step = step_m or default_step_m([g for g, _ in keyed.values()])
     t = t0 + (np.arange(int(np.ceil((t1 - t0) / step))) + 0.5) * step
     t = t[t < t1]
     pts = origin + d * t[:, None]
-    values, alphas = {}, {}
-    for g, style in grids:
-        sampler = samplers[g.modality]
-        v = sampler.sample(pts)
-        inside = sampler.inside(pts)
+    values, samples = {}, {}
+    for key, (g, style) in keyed.items():
+        v = samplers[key].sample(pts)
+        inside = samplers[key].inside(pts)
         alpha, colour = modality_alpha_colour(v, g, style)
-        values[g.modality] = np.where(inside, v, np.nan)
-        alphas[g.modality] = (np.where(inside, alpha, 0.0), colour)
-    zero = (np.zeros(len(t)), np.zeros((len(t), 3)))
-    alpha_f, _ = fuse(*alphas.get("CT", zero), *alphas.get("PT", zero), params.ratio)
+        values[key] = np.where(inside, v, np.nan)
+        samples[key] = (np.where(inside, alpha, 0.0), colour)
+    alpha_f, _ = fuse_shares(samples, params.shares())
     masks = masks or {}
 
     def point(n: int) -> dict:
         where = {"depth_m": round(float(t[n]), 5), "position_mm": [round(float(c), 2) for c in pts[n] * 1e3]}
-        if "CT" in values:
-            where["hu"] = round(float(values["CT"][n]), 2)
-        if "PT" in values:
-            where["suv"] = round(float(values["PT"][n]), 4)
+        for key, v in values.items():
+            where[VALUE_NAMES.get(key, key)] = round(float(v[n]), 4 if key == "pet" else 2)
         where["segments"] = _segments_at(pts[n:n + 1], masks)[0]
         return where
     visible = np.nonzero(alpha_f > PROBE_MIN_ALPHA)[0]
     if len(visible):
         record["hit"] = True
         record["first_visible"] = point(int(visible[0]))
-    if "PT" in values and np.isfinite(values["PT"]).any():
+    if "pet" in values and np.isfinite(values["pet"]).any():
         record["hit"] = True
-        record["max_suv"] = point(int(np.nanargmax(values["PT"])))
+        record["max_suv"] = point(int(np.nanargmax(values["pet"])))
     return record
 
 
-def probe_pixel(camera, x: int, y: int, ct, pet, params, masks=None, clip=None) -> dict:
+def probe_pixel(camera, x: int, y: int, grids: dict, params, masks=None, clip=None) -> dict:
     """probe_ray through pixel (x, y) of the camera's image, y from the top row."""
     if not (0 <= x < camera.width and 0 <= y < camera.height):
         raise ValueError(f"pixel ({x}, {y}) is outside the {camera.width}x{camera.height} image")
     origins, dirs, near, far = camera.rays()
     n = y * camera.width + x
-    return probe_ray(origins[n], dirs[n], ct, pet, params, float(near[n]), float(far[n]), masks, clip)
+    return probe_ray(origins[n], dirs[n], grids, params, float(near[n]), float(far[n]), masks, clip)

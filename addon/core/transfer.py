@@ -5,7 +5,7 @@ this module is the executable form of the contract and the reference uses it dir
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, asdict
 
 import numpy as np
 
