@@ -7,11 +7,12 @@ from bpy.props import EnumProperty
 
 from .core.modality import enum_items as _modality_items
 
+from . import caches
 from .core import histogram
 from .core.errors import InputError
 
 HEIGHT = 96
-_counts: dict = {}
+_counts = caches.cache("histogram counts")   # (grid, file) -> the log value histogram
 
 
 def image_name(modality: str) -> str:
@@ -58,10 +59,6 @@ def redraw_if_shown(obj, modality: str):
         draw(obj, modality)
     except (InputError, OSError):
         pass
-
-
-def clear_cache():
-    _counts.clear()
 
 
 class PETCT_OT_show_histogram(bpy.types.Operator):

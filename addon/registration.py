@@ -5,7 +5,7 @@ import sys
 import bpy
 from bpy.app.handlers import persistent
 
-from . import preview, properties, reports, scene_render
+from . import caches, preview, properties, reports, scene_render
 from ..operators import OPERATOR_CLASSES
 from .clip_gizmo import GIZMO_CLASSES
 from .histogram_ui import HISTOGRAM_CLASSES
@@ -82,8 +82,7 @@ def unregister():
     reports.unregister()
     scene_render.unregister()
     preview.unregister()
-    from .histogram_ui import clear_cache
-    clear_cache()
+    caches.clear_all()
     properties.unregister_props()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)
@@ -102,6 +101,7 @@ def _on_load(_filepath=None):
     from ..nodes.material import build_study_material, material_is_intact
     from .segmentation import sync_surface_cuts
     from .study import migrate_id_properties, note_session_vdbs, sync_viewport_display
+    caches.clear_all()   # derived data of the file before: nothing of it may show in this one
     note_session_vdbs()
     for obj in bpy.data.objects:
         if obj.type != "VOLUME" or not obj.petct.is_study:

@@ -189,7 +189,7 @@ def thin_spike(records):
     """Pre-integration on a spike thinner than the value step between planes, against a
     converged reference (1/64 voxel), with its cost in frame time."""
     sys.path.insert(0, os.path.join(ROOT, "tests"))
-    from test_preview import thin_spike_case
+    from helpers import thin_spike_case
     ct, params, cam = thin_spike_case(size=500)
     textures = preview.StudyTextures({"ct": ct})
     t_ref, ref = median_seconds(lambda: reference.render(ct, None, params, cam, step_m=2e-3 / 64), repeats=1)

@@ -11,13 +11,14 @@ import time
 import bpy
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProperty
 
+from ..addon import caches
 from ..addon.core.errors import InputError
 from ..addon.core.modality import BY_KEY
 from .common import report_from_modal
 
 DICOM_SUFFIXES = (".dcm", ".ima")
 AUTO, NONE = "AUTO", "NONE"
-_listing: dict = {}      # the folder last listed -> loaders.list_series's record (or an error line)
+_listing = caches.cache("import folder listing")   # the folder last listed -> loaders.list_series's record (or an error line)
 # Where each study of this session was imported from (object name -> folder): Add Segmentation
 # opens its file browser there. Never saved: a folder's path can hold a patient's name.
 source_folders: dict = {}

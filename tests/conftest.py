@@ -87,3 +87,30 @@ def import_phantom(tmp_path_factory, name, ct_mm, pet_mm):
     blend = str(folder / "study.blend")
     info = commands.import_study(ct_dir, pet_dir, blend, log=lambda m: None)
     return blend, info
+
+
+# The shading hard cases' study (tests/helpers.py), shared by the hard-case and cutaway tests.
+@pytest.fixture
+def hard_study(blender, empty_scene, tmp_path):
+    def make(case):
+        from mathutils import Matrix
+        from petct_fusion.addon import study
+        from helpers import CASES, SIZE, study_grids
+        ct, pet = study_grids(extremes=case == "int16_extremes", non_finite=case == "non_finite_voxels")
+        obj = study.create_study_object([ct, pet], str(tmp_path / "hard.vdb"))
+        p = obj.petct
+        p.ct.centre, p.ct.left_width, p.ct.right_width, p.ct.alpha_min, p.ct.alpha_max = 300, 400, 300, 0.0, 0.05
+        p.ct.window_lo, p.ct.window_hi = -1000, 1000
+        p.pet.centre, p.pet.left_width, p.pet.right_width, p.pet.alpha_max = 10, 8, 2, 0.3
+        p.fusion_ratio = 0.6
+        if CASES[case]:
+            CASES[case](p)
+        scene = blender.context.scene
+        cam = blender.data.objects.new("cam", blender.data.cameras.new("cam"))
+        scene.collection.objects.link(cam)
+        scene.camera = cam
+        cam.data.type, cam.data.ortho_scale = "ORTHO", 0.12
+        cam.data.clip_start, cam.data.clip_end = 0.01, 1.0
+        cam.matrix_world = Matrix(front_ortho_camera(*SIZE, 0.12, 0.3).matrix_world)
+        return scene, obj
+    return make

@@ -28,7 +28,7 @@ VDB_UNITS_PER_M = 1000.0
 def vdb_transform_mm(affine_m: np.ndarray, sample_offset_voxels: float = 0.0) -> np.ndarray:
     """Index -> object (mm) matrix written to the VDB, with the Blender sampling offset.
 
-    Blender before 5.0 samples voxel i at index i + 0.5 (measured: tests/test_blender_vdb.py);
+    Blender before 5.0 samples voxel i at index i + 0.5 (measured: tests/blender/test_blender_vdb.py);
     writing the transform shifted by -0.5 voxel puts every voxel back where the affine says.
     """
     shift = np.eye(4)

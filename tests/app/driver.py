@@ -355,12 +355,12 @@ def preview_case(name: str, redraws: int):
     current view, and the preview's last frame: the test composites the offscreen over the
     background and compares it with the screenshot."""
     mod = preview_module()
-    composite = mod.composite
-    mod.composite = lambda *args, **kw: None
+    composite = mod.viewport.composite   # where the draw handler looks it up
+    mod.viewport.composite = lambda *args, **kw: None
     try:
         screenshot(f"{name}_background", redraws=redraws)
     finally:
-        mod.composite = composite
+        mod.viewport.composite = composite
     screenshot(name, redraws=redraws)
     preview_offscreen(name)
     RESULT.setdefault("last_frames", {})[name] = mod.last_frame()

@@ -32,12 +32,12 @@ def calibrate():
 
 
 def shots():
-    composite = mod.composite
-    mod.composite = lambda *args, **kw: None
+    composite = mod.viewport.composite   # where the draw handler looks it up
+    mod.viewport.composite = lambda *args, **kw: None
     try:
         d.screenshot("background", redraws=4)
     finally:
-        mod.composite = composite
+        mod.viewport.composite = composite
     d.screenshot("viewport", redraws=4)
     _win, _area, region, space = d.view3d()
     rv3d = space.region_3d

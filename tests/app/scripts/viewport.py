@@ -48,12 +48,12 @@ def first_frame():
     changed; while interactive the fitted resolution changes from frame to frame) shows
     the study like every later one. Blender 5.2 leaves another framebuffer bound after
     an offscreen is created in a draw callback: that frame's composite went nowhere."""
-    composite = mod.composite
-    mod.composite = lambda *args, **kw: None
+    composite = mod.viewport.composite   # where the draw handler looks it up
+    mod.viewport.composite = lambda *args, **kw: None
     try:
         d.screenshot("first_frame_background", redraws=REDRAWS)
     finally:
-        mod.composite = composite
+        mod.viewport.composite = composite
     d.drop_viewport_targets()
     d.screenshot("first_frame", redraws=1)
     d.preview_offscreen("first_frame")

@@ -13,7 +13,7 @@ import time
 import pytest
 
 from conftest import ROOT
-from test_bad_input import copy_series
+from helpers import copy_series
 
 pytest.importorskip("distributed")
 

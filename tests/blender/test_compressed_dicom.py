@@ -19,7 +19,7 @@ import pytest
 
 from conftest import ROOT, shared_data_path
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))   # tests/: the shared helpers
 import compressed_dicom as cd  # noqa: E402
 
 pydicom = pytest.importorskip("pydicom")

@@ -2,7 +2,7 @@
 the same files give the same grids, transforms, values and study settings either way."""
 import numpy as np
 
-from test_bad_input import copy_series
+from helpers import copy_series
 
 
 def test_cli_and_operator_import_the_same_study(blender, empty_scene, tmp_path):

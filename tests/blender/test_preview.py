@@ -4,7 +4,8 @@ import os
 import numpy as np
 import pytest
 
-from conftest import front_ortho_camera, import_phantom, run_python
+from conftest import import_phantom, run_python
+from helpers import thin_spike_case
 from petct_fusion.addon.core.imageio import compare
 
 SIZE = (128, 128)
@@ -46,7 +47,7 @@ def test_eight_bit_textures_stay_close(phantom):
 
 def test_error_falls_as_planes_get_closer(phantom):
     from petct_fusion.addon import preview, study
-    from petct_fusion.addon.core import reference
+    from petct_fusion.addon.core import reference, slicing
     scene, obj = phantom
     pytest.importorskip("bpy").context.view_layer.update()
     cam = study.camera_model(scene, size=(64, 64))
@@ -54,7 +55,7 @@ def test_error_falls_as_planes_get_closer(phantom):
     ref = reference.render(textures.grids.get("ct"), textures.grids.get("pet"), obj.petct.to_params(), cam)
     errors = []
     for planes_per_voxel in (0.25, 1.0, 4.0):
-        q = preview.slicing.Quality("test", planes_per_voxel, 4096, 1.0)
+        q = slicing.Quality("test", planes_per_voxel, 4096, 1.0)
         image, plan = preview.render_array(textures, obj.petct.to_params(), cam, q)
         errors.append(compare(image, ref)["rmse"])
     assert errors[0] > errors[1] > errors[2]
@@ -183,20 +184,6 @@ def test_preintegration_shows_a_spike_thinner_than_the_value_step(blender):
     assert textures.table_builds == builds + 2
 
 
-def thin_spike_case(n=32, size=96):
-    from petct_fusion.addon.core.grid import Grid, scaled_affine
-    from petct_fusion.addon.core.presets import default_params
-    i, j, k = np.meshgrid(*[np.arange(n)] * 3, indexing="ij")
-    r = np.sqrt((i - 15.5) ** 2 + (j - 15.5) ** 2 + (k - 15.5) ** 2)
-    hu = (-1000 + 100 * (16 - r)).astype(np.float32)
-    ct = Grid(hu, scaled_affine((2, 2, 2), (-31, -31, -31)), "CT", "HU", -1000.0, -2000.0)
-    p = default_params()
-    p.ratio = 0.0
-    p.ct.spike.centre, p.ct.spike.left_width, p.ct.spike.right_width, p.ct.spike.alpha_max = 0.0, 3.0, 3.0, 0.5
-    p.ct.window_lo, p.ct.window_hi = -1000, 600
-    return ct, p, front_ortho_camera(size, size, 0.08, 0.3)
-
-
 def test_a_grid_beyond_the_gpu_limits_is_reduced_said_and_still_close(phantom, monkeypatch):
     """A CT larger than the 3D texture limit (here made small) is shown block-averaged,
     never a failed allocation: the panel's line says so, the planes follow the reduced
@@ -298,3 +285,29 @@ def test_a_frame_drawn_a_few_planes_at_a_time_equals_the_whole_frame(ibsi_textur
         offscreen.free()
     assert frame.plan.planes == plan.planes > 14 and whole.max() > 0.1
     assert np.abs(parts - whole).max() <= 1e-6
+
+
+def test_the_glsl_ships_as_files_and_a_compile_error_names_the_file(blender):
+    """The preview's and LH's GLSL are files in addon/shaders/, read once; the slice fragment
+    gets one block per modality and keeps the file's line numbers after it (#line); a
+    shader that does not compile raises an error naming its file."""
+    import gpu
+    from petct_fusion.addon import preview, shaders
+    from petct_fusion.addon.preview import programs
+    names = sorted(f for f in os.listdir(shaders.FOLDER) if f.endswith(".glsl"))
+    assert {"slice.vert.glsl", "slice.frag.glsl", "slice_modality.glsl", "lh_track.comp.glsl"} <= set(names)
+    preview.ensure_gpu()
+    fragment = programs._slice_fragment()
+    file_lines = shaders.source("slice.frag.glsl").split("\n")
+    at = next(n for n, line in enumerate(file_lines) if line.strip() == "FUSE_MODALITIES")
+    assert f"#line {at + 2}" in fragment and "FUSE_MODALITIES" not in fragment
+    assert programs.slice_shader() is programs.slice_shader()        # built once
+    shaders._sources["broken.frag.glsl"] = "void main()\n{\n  fragColor = vec4(undefined_name);\n}\n"
+    try:
+        info = gpu.types.GPUShaderCreateInfo()
+        info.vertex_in(0, "VEC2", "pos")
+        info.fragment_out(0, "VEC4", "fragColor")
+        with pytest.raises(RuntimeError, match="addon/shaders/broken.frag.glsl did not compile"):
+            shaders.create(info, {"vertex": "composite.vert.glsl", "fragment": "broken.frag.glsl"})
+    finally:
+        del shaders._sources["broken.frag.glsl"]

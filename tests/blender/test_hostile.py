@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from test_bad_input import copy_series, edit
+from helpers import copy_series, edit
 
 PROG = "petct_fusion"
 

@@ -8,46 +8,18 @@ import shutil
 import numpy as np
 import pytest
 
-from conftest import shared_data_path
-
-N_SLICES = 8
-
-
-def ct_files():
-    return sorted(glob.glob(os.path.join(shared_data_path("ibsi_sts001_petct_mr", "dicom", "CT", "image"), "*")))
-
-
-def copy_series(dst, n=N_SLICES):
-    os.makedirs(dst, exist_ok=True)
-    out = []
-    for f in ct_files()[:n]:
-        target = os.path.join(dst, os.path.basename(f))
-        shutil.copy(f, target)
-        out.append(target)
-    return out
-
+from conftest import shared_data_path  # noqa: F401
+from helpers import N_SLICES, copy_series, ct_files, edit  # noqa: F401
 
 def sorted_by_position(files):
     import pydicom
     return sorted(files, key=lambda f: float(pydicom.dcmread(f, stop_before_pixels=True).ImagePositionPatient[2]))
 
 
-def edit(path, **changes):
-    import pydicom
-    ds = pydicom.dcmread(path)
-    for key, value in changes.items():
-        if value is None:
-            if key in ds:
-                delattr(ds, key)
-        else:
-            setattr(ds, key, value)
-    ds.save_as(path)
-
-
 # Each builder makes a study under `d` and returns (ct path, expected message fragment or
 # None for "imports, with this note fragment", note fragment).
 def b_truncated(d):
-    copy_series(d)
+    fs = copy_series(d)
     with open(fs[3], "r+b") as fh:
         fh.truncate(os.path.getsize(fs[3]) // 2)
     return d, "pixel data unreadable", None
@@ -74,14 +46,14 @@ def b_missing_slice(d):
 
 
 def b_duplicated_slice(d):
-    copy_series(d)
+    fs = copy_series(d)
     shutil.copy(fs[2], os.path.join(d, "copy_of_slice.dcm"))
     return d, None, "duplicated"
 
 
 def b_same_position_two_instances(d):
     import pydicom
-    copy_series(d)
+    fs = copy_series(d)
     other = pydicom.dcmread(fs[1]).ImagePositionPatient
     edit(fs[2], ImagePositionPatient=other)
     return d, "two different slices at one position", None
@@ -98,13 +70,13 @@ def b_two_series(d):
 
 
 def b_mixed_orientation(d):
-    copy_series(d)
+    fs = copy_series(d)
     edit(fs[5], ImageOrientationPatient=[0, 1, 0, 0, 0, -1])
     return d, "different orientations", None
 
 
 def b_inconsistent_spacing(d):
-    copy_series(d)
+    fs = copy_series(d)
     edit(fs[2], PixelSpacing=[0.5, 0.5])
     return d, "inconsistent PixelSpacing", None
 
@@ -115,20 +87,20 @@ def b_single_slice(d):
 
 
 def b_huge_dimensions(d):
-    copy_series(d)
+    fs = copy_series(d)
     for f in fs:
         edit(f, Rows=60000, Columns=60000)
     return d, "implausible image size", None
 
 
 def b_rows_mismatch(d):
-    copy_series(d)
+    fs = copy_series(d)
     edit(fs[0], Rows=100)
     return d, "differ in size", None
 
 
 def b_traversal_description(d):
-    copy_series(d)
+    fs = copy_series(d)
     for f in fs:
         edit(f, SeriesDescription="../../x\x07")
     return d, None, "CT"
@@ -165,39 +137,39 @@ def b_pet_as_ct(d):
 
 
 def b_no_pixel_data(d):
-    copy_series(d)
+    fs = copy_series(d)
     edit(fs[3], PixelData=None)
     return d, "no pixel data", None
 
 
 def b_no_position(d):
-    copy_series(d)
+    fs = copy_series(d)
     edit(fs[3], ImagePositionPatient=None)
     return d, None, "skipped"
 
 
 def b_no_pixel_spacing(d):
-    copy_series(d)
+    fs = copy_series(d)
     for f in fs:
         edit(f, PixelSpacing=None)
     return d, "PixelSpacing is missing", None
 
 
 def b_bad_rescale(d):
-    copy_series(d)
+    fs = copy_series(d)
     edit(fs[1], RescaleSlope="0")
     return d, "RescaleSlope", None
 
 
 def b_degenerate_orientation(d):
-    copy_series(d)
+    fs = copy_series(d)
     for f in fs:
         edit(f, ImageOrientationPatient=[0, 0, 0, 0, 0, 0])
     return d, "ImageOrientationPatient", None
 
 
 def b_garbled_orientation(d):
-    copy_series(d)
+    fs = copy_series(d)
     for f in fs:
         edit(f, ImageOrientationPatient=[1, 0, 0])
     return d, "ImageOrientationPatient", None

@@ -7,7 +7,7 @@ import pytest
 
 from petct_fusion.addon.core import clipping
 from petct_fusion.addon.core.imageio import compare
-from test_hard_cases import BOUND, SIZE, hard_study  # noqa: F401 - the fixture
+from helpers import BOUND, SIZE
 
 # The hard-case study's box of voxel centres in object space (mm): CT -30..30, PET 12..68 in x.
 X_LO, X_HI = -30.0, 68.0

@@ -1,0 +1,4 @@
+void main()
+{
+  fragColor = vec4(0.0);
+}
