@@ -1,6 +1,7 @@
 """The clip box's handles in the viewport: six arrows on the faces of the kept box of the active
 study (red, green, blue by axis, as Blender colours its axes), each dragged along its axis to
-move that face, like the face handles of Blender's cage gizmos. They edit the study's own
+move that face, like the face handles of Blender's cage gizmos; with the clip plane on, a
+yellow arrow along its normal moves the plane. They edit the study's own
 clip_min / clip_max (fractions of its box), so every renderer and the segment surfaces follow.
 Shown with the viewport's gizmos, for the active study, while its Handles setting is on."""
 import bpy
@@ -43,6 +44,47 @@ def handle_frames(obj) -> list:
             direction = column / length * (1.0 if side == "max" else -1.0)
             frames.append((axis, side, m[:3, :3] @ base + m[:3, 3], direction, extent))
     return frames
+
+
+PLANE_COLOUR = (1.0, 0.8, 0.2)
+
+
+def plane_frame(obj):
+    """The clip plane's handle: (base point, unit direction, half extent) in world metres,
+    or None without a plane. The plane keeps n . p <= n . centre + offset x half (SPEC of
+    core/clipping, object space); the arrow runs along n from centre - n half, so its offset
+    (offset + 1) x half puts its start on the plane."""
+    from .core.clipping import object_box
+    p = obj.petct
+    n = np.asarray(p.clip_plane_normal, float)
+    box = object_box(p.index_maps())
+    if not p.use_clip_plane or box is None or not np.linalg.norm(n) > 0:
+        return None
+    n = n / np.linalg.norm(n)
+    lo, hi = box
+    half = 0.5 * float(np.abs(hi - lo) @ np.abs(n))
+    m = np.array(obj.matrix_world)
+    world_n = m[:3, :3] @ n
+    scale = float(np.linalg.norm(world_n))
+    base = m[:3, :3] @ ((lo + hi) / 2 - n * half) + m[:3, 3]
+    return base, world_n / scale, half * scale
+
+
+def _plane_getter(obj_name):
+    def get():
+        obj = bpy.data.objects.get(obj_name)
+        frame = plane_frame(obj) if obj is not None else None
+        return 0.0 if frame is None else float((obj.petct.clip_plane_offset + 1.0) * frame[2])
+    return get
+
+
+def _plane_setter(obj_name):
+    def set_(value):
+        obj = bpy.data.objects.get(obj_name)
+        frame = plane_frame(obj) if obj is not None else None
+        if frame is not None and frame[2] > 0:
+            obj.petct.clip_plane_offset = float(np.clip(float(value) / frame[2] - 1.0, -1.0, 1.0))
+    return set_
 
 
 def _getter(obj_name, axis, side):
@@ -104,6 +146,12 @@ class PETCT_GGT_clip_box(bpy.types.GizmoGroup):
                 gz.alpha_highlight = 1.0
                 gz.scale_basis = 0.6
                 self.handles.append((axis, side, gz))
+        gz = self.gizmos.new("GIZMO_GT_arrow_3d")
+        gz.target_set_handler("offset", get=_plane_getter(obj.name), set=_plane_setter(obj.name))
+        gz.color, gz.alpha = PLANE_COLOUR, 0.8
+        gz.color_highlight, gz.alpha_highlight = (1.0, 1.0, 1.0), 1.0
+        gz.scale_basis = 0.6
+        self.plane_handle = gz
 
     def refresh(self, context):
         obj = _study(context)
@@ -112,7 +160,13 @@ class PETCT_GGT_clip_box(bpy.types.GizmoGroup):
         if obj.name != self.study_name:     # another study made active: its own handles
             for axis, side, gz in self.handles:
                 gz.target_set_handler("offset", get=_getter(obj.name, axis, side), set=_setter(obj.name, axis, side))
+            self.plane_handle.target_set_handler("offset", get=_plane_getter(obj.name), set=_plane_setter(obj.name))
             self.study_name = obj.name
+        plane = plane_frame(obj)
+        self.plane_handle.hide = plane is None
+        if plane is not None:
+            rotation = Vector(plane[1]).to_track_quat("Z", "Y").to_matrix().to_4x4()
+            self.plane_handle.matrix_basis = Matrix.Translation(Vector(plane[0])) @ rotation
         frames = {(f[0], f[1]): f for f in handle_frames(obj)}
         for axis, side, gz in self.handles:
             frame = frames.get((axis, side))

@@ -51,7 +51,7 @@ def _draw_viewport():
     region, rv3d = context.region, context.region_data
     if region is None or rv3d is None:
         return
-    from .bundled import missing_modules
+    from ..bundled import missing_modules
     studies = _studies(context)
     if not studies or missing_modules():   # the panel says what is missing, once
         return

@@ -80,3 +80,8 @@ def test_dragging_a_clip_handle_cuts_the_study_and_its_surface(seg):
     assert handles["clip_max_after"][0] < 0.95, handles
     assert handles["clip_max_after"][1:] == handles["clip_max_before"][1:]
     assert handles["vertices_after"] < handles["vertices_before"]
+
+
+def test_dragging_the_clip_plane_handle_moves_the_plane(seg):
+    plane = seg["plane"]
+    assert plane["offset_after"] < plane["offset_before"] - 0.1, plane

@@ -132,3 +132,40 @@ def test_a_cycles_turntable_prepares_the_volume_once_and_renders_what_render_ren
     frame = read_image_linear(str(tmp_path / "turn" / animation.frame_name(3)))
     assert compare(frame, srgb_encode(still))["rmse"] < 2.0 / 255
 
+
+
+def test_the_panel_s_animation_takes_the_scene_s_size_and_shows_each_kind_s_fields(study_blend, tmp_path):
+    """Render Animation renders at the scene's resolution times its percentage (640x360 at
+    20%: 128x72), or at the size given; its dialog shows only the chosen kind's fields."""
+    bpy = pytest.importorskip("bpy")
+    from petct_fusion.addon import commands
+    import struct
+    from petct_fusion.operators.animate import KIND_FIELDS, PETCT_OT_animate
+    scene = commands.open_blend(study_blend)
+    r = scene.render
+    r.resolution_x, r.resolution_y, r.resolution_percentage = 640, 360, 20
+    bpy.context.view_layer.objects.active = next(o for o in scene.objects if o.type == "VOLUME")
+    out = tmp_path / "frames"
+    assert bpy.ops.petct.animate(kind="turntable", frames=1, engine="preview", directory=str(out)) == {"FINISHED"}
+    with open(out / "frame_0001.png", "rb") as f:
+        width, height = struct.unpack(">II", f.read(24)[16:24])     # the PNG's IHDR
+    assert (width, height) == (128, 72)
+    drawn = {}
+    for kind in KIND_FIELDS:
+        calls = []
+
+        class Layout:
+            def __getattr__(self, name):
+                def record(*a, **kw):
+                    calls.append((name, a))
+                    return self
+                return record
+
+            def __setattr__(self, name, value):
+                pass
+        op = type("Op", (), {"layout": Layout(), "kind": kind, "engine": "preview", "use_scene_size": True})()
+        PETCT_OT_animate.draw(op, bpy.context)
+        drawn[kind] = {a[1] for name, a in calls if name == "prop" and len(a) > 1}
+    assert {"start", "end", "modality"} <= drawn["tf-sweep"]
+    assert not {"start", "end", "modality", "axis"} & drawn["turntable"]
+    assert "axis" in drawn["clip"] and "start" not in drawn["fusion-sweep"]

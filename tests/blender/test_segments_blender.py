@@ -298,3 +298,23 @@ def test_a_sphere_voi_from_the_command_and_at_the_cursor(segmented, blender, tmp
     assert json.loads(item.measurements)["suv_max"] == pytest.approx(stats["suv_max"], rel=1e-6)
     from petct_fusion.addon.core import segments
     assert np.linalg.norm(segments.centroid_mm(segmentation.patient_grids(obj)[item.grid]) - centre) < 1.0
+
+
+def test_the_clip_plane_handle_sits_on_the_plane_and_moves_it(segmented, blender):
+    from petct_fusion.addon import clip_gizmo, commands, study
+    scene = commands.open_blend(segmented[0])
+    obj = study.find_study(scene)
+    assert clip_gizmo.plane_frame(obj) is None                 # no plane: no handle
+    obj.petct.use_clip_plane = True
+    obj.petct.clip_plane_normal = (1.0, 1.0, 0.0)
+    obj.petct.clip_plane_offset = 0.25
+    base, direction, half = clip_gizmo.plane_frame(obj)
+    start = base + direction * clip_gizmo._plane_getter(obj.name)()
+    clip = study.clip_of(obj)
+    m = clip.world_to_object
+    on_plane = m[:3, :3] @ start + m[:3, 3]
+    assert on_plane @ clip.plane[:3] == pytest.approx(clip.plane[3], abs=1e-6)
+    clip_gizmo._plane_setter(obj.name)(0.5 * half)             # half way from the base: offset -0.5
+    assert obj.petct.clip_plane_offset == pytest.approx(-0.5)
+    clip_gizmo._plane_setter(obj.name)(10 * half)               # beyond the box: stops at its edge
+    assert obj.petct.clip_plane_offset == pytest.approx(1.0)

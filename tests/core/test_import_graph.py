@@ -89,5 +89,22 @@ def test_the_core_imports_nothing_above_it():
             assert above == set(), (m, above)
 
 
+def test_every_relative_import_names_a_module_of_the_package():
+    """A relative import that names no module (a function-local `from .x import y` left behind
+    when its module moved into a package) fails only when that function runs: find it here."""
+    modules = package_modules()
+    unresolved = []
+    for module, path in modules.items():
+        base = module if path.endswith("__init__.py") else module.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(open(path).read(), path)):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                parts = base.split(".")
+                target = ".".join(parts[:len(parts) - (node.level - 1)] + ([node.module] if node.module else []))
+                named = [f"{target}.{a.name}" for a in node.names]
+                if target not in modules and not any(n in modules for n in named):
+                    unresolved.append(f"{os.path.relpath(path, ROOT)}:{node.lineno} {target}")
+    assert unresolved == []
+
+
 def test_a_circle_is_found():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -163,24 +163,52 @@ def handles_shown():
     return 0.5
 
 
-def handle_grab():
-    """The mouse on the +x face's arrow (a little way along it from the face, where the arrow
-    is drawn), then pressed; the drag follows in steps, as a hand moves."""
-    clip_gizmo = d.extension_module("addon.clip_gizmo")
+def _grab(name, start_world, direction, extent):
+    """The mouse on an arrow (a little way along it from its start, where it is drawn)."""
     win, _area, region, space = d.view3d()
     rv3d = space.region_3d
-    obj = d.study()
-    frame = clip_gizmo._frame(obj, 0, "max")
-    _axis, _side, base, direction, extent = frame
-    face = base + direction * obj.petct.clip_max[0] * extent
-    a = view3d_utils.location_3d_to_region_2d(region, rv3d, tuple(face))
-    b = view3d_utils.location_3d_to_region_2d(region, rv3d, tuple(face + direction * 0.05 * extent))
+    a = view3d_utils.location_3d_to_region_2d(region, rv3d, tuple(start_world))
+    b = view3d_utils.location_3d_to_region_2d(region, rv3d, tuple(start_world + direction * 0.05 * extent))
     along = (b - a).normalized()
     start = a + along * 25
     S["drag"] = {"start": d.to_screen(region, win, start.x, start.y), "along": (along.x, -along.y), "step": 0}
-    d.screenshot("handles", redraws=2)
+    d.screenshot(name, redraws=2)
     d.xdotool("mousemove", *S["drag"]["start"])
     return 0.4
+
+
+def handle_grab():
+    """The mouse on the +x face's arrow, then pressed; the drag follows in steps, as a hand moves."""
+    clip_gizmo = d.extension_module("addon.clip_gizmo")
+    obj = d.study()
+    _axis, _side, base, direction, extent = clip_gizmo._frame(obj, 0, "max")
+    return _grab("handles", base + direction * obj.petct.clip_max[0] * extent, direction, extent)
+
+
+def plane_on():
+    """The clip plane switched on (the box back to whole): its arrow shows."""
+    p = d.study().petct
+    p.clip_max = (1.0, 1.0, 1.0)
+    p.use_clip_plane = True
+    p.clip_plane_normal = (0.0, 0.0, 1.0)
+    p.clip_plane_offset = 0.5
+    d.RESULT["plane"] = {"offset_before": p.clip_plane_offset}
+    return 0.5
+
+
+def plane_grab():
+    clip_gizmo = d.extension_module("addon.clip_gizmo")
+    obj = d.study()
+    base, direction, half = clip_gizmo.plane_frame(obj)
+    return _grab("plane_handle", base + direction * (obj.petct.clip_plane_offset + 1.0) * half, direction, half)
+
+
+def plane_dropped():
+    p = d.study().petct
+    d.RESULT["plane"]["offset_after"] = p.clip_plane_offset
+    d.screenshot("plane_dragged", redraws=3)
+    p.use_clip_plane = False
+    return 0.2
 
 
 def handle_drag():
@@ -208,4 +236,5 @@ def handle_dropped():
 
 
 d.run([setup, warm_up, surfaces, hidden, sidebar, panel, scroll, panel_shot, probe_start, probe_move, probe_read,
-       probe_end, handles_shown, handle_grab, handle_drag, handle_dropped])
+       probe_end, handles_shown, handle_grab, handle_drag, handle_dropped, plane_on, plane_grab, handle_drag,
+       plane_dropped])
