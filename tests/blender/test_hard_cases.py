@@ -6,6 +6,7 @@ import pytest
 from helpers import BOUND, CASES, SIZE  # noqa: F401
 from petct_fusion.addon.core.imageio import compare
 
+
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_hard_case_in_every_renderer(hard_study, case):
     from petct_fusion.addon import commands
