@@ -19,7 +19,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests", "app"))
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 
 import petct_fusion  # noqa: E402
-from petct_fusion.addon import commands  # noqa: E402
+from petct_fusion.addon import commands, study  # noqa: E402
 from petct_fusion.addon.core.records import emit  # noqa: E402
 
 import appkit  # noqa: E402
@@ -43,7 +43,7 @@ def studies() -> dict:
     out["IBSI STS-001 CT 198x202x59 + PET 41x43x59"] = ibsi
     synthetic = os.path.join(OUT, "synthetic.blend")
     bench_preview.synthetic_scene(OUT)
-    commands.study.save_blend(synthetic)
+    study.save_blend(synthetic)
     out["synthetic pair 256x256x100"] = synthetic
     return out
 

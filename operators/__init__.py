@@ -1,4 +1,4 @@
-"""Operators: thin wrappers over addon/commands.py with reports instead of exceptions."""
+"""Operators: thin wrappers over addon/commands/ with reports instead of exceptions."""
 from .animate import PETCT_OT_animate
 from .classify import PETCT_OT_classify_lh, PETCT_OT_lh_region_add, PETCT_OT_lh_region_remove
 from .denoise import PETCT_OT_denoise

@@ -113,7 +113,7 @@ def test_a_render_that_fails_leaves_the_scene_as_it_was(phantom_blend, monkeypat
 
     def broken(*_a, **_k):
         raise InputError("the engine failed")
-    monkeypatch.setattr(commands, "check_not_empty", broken)
+    monkeypatch.setattr(commands.rendering, "check_not_empty", broken)   # where render_frame finds it
     with pytest.raises(InputError):
         commands.render_image(scene, "eevee", (12, 12), 1)
     assert scene_render.snapshot(scene) == before

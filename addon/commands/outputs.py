@@ -1,0 +1,42 @@
+"""Writing results: images, and the checks that an output names no input and can be written."""
+from __future__ import annotations
+
+import os
+
+import bpy
+import numpy as np
+
+from .. import study
+from ..core import imageio
+
+IMAGE_SUFFIXES = (".png", ".npy")
+
+
+def write_image(image: np.ndarray, path: str):
+    """PNG (8-bit sRGB) or NPY (linear floats) by the name's suffix, verified and renamed
+    into place (core/safe_write.py)."""
+    from ..core import safe_write
+    if path.lower().endswith(".npy"):
+        with safe_write.replacing(path, safe_write.check_npy, "image") as tmp:
+            with open(tmp, "wb") as f:
+                np.save(f, np.asarray(image, np.float32))
+                f.flush()
+                os.fsync(f.fileno())
+    else:
+        imageio.write_png(image, path)
+
+
+def study_inputs(obj) -> list[str]:
+    """The files a study reads (its VDB): no command may write over them, but in place."""
+    return [bpy.path.abspath(obj.data.filepath)] if obj.data.filepath else []
+
+
+def check_study_outputs(out_blend: str, inputs=(), in_place: bool = False) -> tuple[str, str]:
+    """A study's .blend and its sibling VDB: the .blend name must end in .blend and be no
+    input; the VDB beside it may replace only a VDB this project wrote (and, but in place,
+    no input)."""
+    from ..core import safe_write, vdb
+    out_blend = safe_write.check_output(out_blend, (".blend",), () if in_place else inputs)
+    vdb_path = study.vdb_path_for(out_blend)
+    safe_write.check_sibling(vdb_path, vdb.is_project_vdb, "study's VDB", () if in_place else inputs)
+    return out_blend, vdb_path
