@@ -29,6 +29,8 @@ def _drive(socket, obj, data_path, index=None):
         fc = socket.driver_add("default_value", index)
     drv = fc.driver
     drv.type = "AVERAGE"
+    for old in list(drv.variables):   # driven again (a re-sync): one variable, not one more
+        drv.variables.remove(old)
     var = drv.variables.new()
     var.name = "v"
     var.type = "SINGLE_PROP"

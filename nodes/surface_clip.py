@@ -5,6 +5,7 @@ where the surfaces are meshed), driven by the same clipping properties, so the v
 preview's occluders are the evaluated surfaces), EEVEE and Cycles cut a surface where they
 cut the volume."""
 from .groups import PREFIX, _build_clip, group_version, layout, versioned_group
+from .material import _drive
 
 GEOMETRY_CLIP_GROUP = PREFIX + "Clip (Geometry)"
 SURFACE_CLIP_PREFIX = PREFIX + "Clip Surface "
@@ -72,19 +73,3 @@ def sync_surface_clip(surface, study, study_lo, study_size):
     if mod.node_group is not ng:
         mod.node_group = ng
     return mod
-
-
-def _drive(socket, study, prop_path: str, index):
-    """A plain driver (no Python expression) from the study's property onto the socket."""
-    fc = socket.driver_add("default_value") if index is None else socket.driver_add("default_value", index)
-    drv = fc.driver
-    drv.type = "AVERAGE"
-    for v in list(drv.variables):
-        drv.variables.remove(v)
-    var = drv.variables.new()
-    var.name = "v"
-    var.type = "SINGLE_PROP"
-    var.targets[0].id_type = "OBJECT"
-    var.targets[0].id = study
-    var.targets[0].data_path = prop_path
-    return fc
