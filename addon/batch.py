@@ -154,7 +154,7 @@ def _blender():
     """bpy with the extension registered, once per worker process."""
     import bpy  # noqa: F401 - starts Blender in this worker
     from . import registration
-    from .bundled import ensure_bundled_modules
+    from .host.bundled import ensure_bundled_modules
     if not registration.is_registered():
         registration.register()
     ensure_bundled_modules("openvdb")
@@ -201,7 +201,8 @@ def task_import(row: dict, study_dir: str) -> dict:
         return {"blend": blend, "skipped": True, "seconds": 0.0}
     t = time.perf_counter()
     _blender()
-    from . import commands, study
+    from . import commands
+    from .scene import study
     _opened.clear()   # the import replaces this worker's scene
     commands.import_study(row["ct"], row.get("pet") or None, blend, log=lambda m: None, seg_paths=seg_paths(row),
                           mr_path=row.get("mr") or None)
@@ -249,7 +250,7 @@ def task_stats(blend: str, out_csv: str, key: str) -> dict:
 def task_plan_animation(blend: str, kind: str, frames: int, out_dir: str, engine: str, size) -> dict:
     """Settings and frames still to render (the folder's own resume record decides)."""
     _blender()
-    from . import animate
+    from .commands import animate
     settings, todo = animate.plan_animation(_scene(blend), kind, frames, out_dir, engine, tuple(size))
     return {"settings": settings, "todo": todo}
 
@@ -257,7 +258,7 @@ def task_plan_animation(blend: str, kind: str, frames: int, out_dir: str, engine
 def task_frames(blend: str, settings: dict, out_dir: str, indices: list[int]) -> dict:
     t = time.perf_counter()
     _blender()
-    from . import animate
+    from .commands import animate
     from .core import animation
     # A rescheduled chunk (its worker killed) skips frames that are already complete.
     todo = [i for i in indices if not safe_write.is_own_png(os.path.join(out_dir, animation.frame_name(i)))]
@@ -272,7 +273,7 @@ def task_encode(out_dir: str, kind: str, frames: int, size, key: str, fps: int =
     if record_matches(movie, key):
         return {"mp4": movie, "skipped": True}
     _blender()
-    from . import animate
+    from .commands import animate
     from .core import animation
     paths = [os.path.join(out_dir, animation.frame_name(i)) for i in range(1, frames + 1)]
     animate.encode_mp4(paths, movie, fps, tuple(size))

@@ -208,7 +208,7 @@ def run(args) -> dict:
     if args.command == "denoise":
         return commands.denoise_study(args.blend, args.out, args.method, args.modality, args.noise_sd)
     if args.command == "animate":
-        from . import animate
+        from .commands import animate
         return animate.animate_file(args.blend, args.kind, args.frames, args.out, args.engine, args.size,
                                     args.samples, args.start, args.end, args.modality, args.axis, args.fps,
                                     not args.no_mp4, progress=_stderr_progress("animate"))

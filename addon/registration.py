@@ -5,12 +5,15 @@ import sys
 import bpy
 from bpy.app.handlers import persistent
 
-from . import caches, preview, properties, reports, scene_render
+from .host import caches, reports
+from .render import preview
+from .ui import properties
+from .scene import render_settings
 from ..operators import OPERATOR_CLASSES
-from .clip_gizmo import GIZMO_CLASSES
-from .histogram_ui import HISTOGRAM_CLASSES
-from .panel import PANEL_CLASSES
-from .presets_ui import PRESET_CLASSES
+from .ui.clip_gizmo import GIZMO_CLASSES
+from .ui.histogram import HISTOGRAM_CLASSES
+from .ui.panel import PANEL_CLASSES
+from .ui.presets import PRESET_CLASSES
 
 CLASSES = (*properties.CLASSES, *reports.CLASSES, *OPERATOR_CLASSES, *PRESET_CLASSES, *HISTOGRAM_CLASSES,
            *PANEL_CLASSES, *GIZMO_CLASSES)
@@ -34,7 +37,7 @@ def register(cli_command=None):
         bpy.utils.register_class(cls)
     properties.register_props()
     preview.register()
-    scene_render.register()
+    render_settings.register()
     reports.register()
     _subscribe_engine()
     if _on_load not in bpy.app.handlers.load_post:
@@ -80,7 +83,7 @@ def unregister():
         bpy.app.handlers.save_post.remove(_after_save)
     bpy.msgbus.clear_by_owner(_ENGINE_OWNER)
     reports.unregister()
-    scene_render.unregister()
+    render_settings.unregister()
     preview.unregister()
     caches.clear_all()
     properties.unregister_props()
@@ -99,8 +102,8 @@ def _on_load(_filepath=None):
     of its material or drivers; rebuild them from the study's own properties (the single
     source of truth) and say so once. Then make the viewport show the preview."""
     from ..nodes.material import build_study_material, material_is_intact
-    from .segmentation import sync_surface_cuts
-    from .study import migrate_id_properties, note_session_vdbs, sync_viewport_display
+    from .scene.segmentation import sync_surface_cuts
+    from .scene.study import migrate_id_properties, note_session_vdbs, sync_viewport_display
     caches.clear_all()   # derived data of the file before: nothing of it may show in this one
     note_session_vdbs()
     for obj in bpy.data.objects:
@@ -117,8 +120,8 @@ def _on_load(_filepath=None):
     _subscribe_engine()
     scene = bpy.context.scene
     if scene is not None:
-        scene_render.sync(scene)   # F12 renders what the extension renders (other scenes: when they change)
-        scene_render.warn_if_cycles_renders_no_volumes(scene)
+        render_settings.sync(scene)   # F12 renders what the extension renders (other scenes: when they change)
+        render_settings.warn_if_cycles_renders_no_volumes(scene)
 
 
 def _subscribe_engine():
@@ -132,20 +135,20 @@ def _subscribe_engine():
 def _engine_changed():
     scene = bpy.context.scene
     if scene is not None and not bpy.app.background:
-        scene_render.warn_if_cycles_renders_no_volumes(scene)
+        render_settings.warn_if_cycles_renders_no_volumes(scene)
 
 
 @persistent
 def _on_save(filepath=None, *_args):
     """A study imported into an unsaved file keeps its VDB when the file is saved."""
-    from .study import relocate_vdbs
+    from .scene.study import relocate_vdbs
     relocate_vdbs(filepath if isinstance(filepath, str) and filepath else bpy.data.filepath)
 
 
 @persistent
 def _after_save(filepath=None, *_args):
     """Older versions of a study's VDB that the saved file no longer reads are removed."""
-    from .study import prune_vdb_versions
+    from .scene.study import prune_vdb_versions
     path = filepath if isinstance(filepath, str) and filepath else bpy.data.filepath
     if path and not os.path.basename(path).startswith("."):   # not save_blend's temporary name
         prune_vdb_versions(path)

@@ -1,7 +1,7 @@
 """Shared by benchmarks: a grid as sparse VDB and as an all-active VDB (the dense baseline)."""
 import os
 
-from petct_fusion.addon.bundled import ensure_bundled_modules
+from petct_fusion.addon.host.bundled import ensure_bundled_modules
 from petct_fusion.addon.core import vdb
 
 

@@ -22,7 +22,9 @@ SAMPLES = 16
 def separate_renders(scene, kind, frames, out_dir):
     """Each frame as a `render` call would make it: the frame's settings applied, then one
     render with persistent data off."""
-    from petct_fusion.addon import animate, commands, study
+    from petct_fusion.addon.commands import animate
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     settings, todo = animate.plan_animation(scene, kind, frames, out_dir, "cycles", SIZE, SAMPLES)
     obj = study.find_study(scene)
     values = animate.animation.schedule(kind, frames, settings["start"], settings["end"])
@@ -43,7 +45,8 @@ def separate_renders(scene, kind, frames, out_dir):
 def main():
     import bpy
     import petct_fusion
-    from petct_fusion.addon import animate, commands
+    from petct_fusion.addon.commands import animate
+    from petct_fusion.addon import commands
     from petct_fusion.addon.core.records import emit
     petct_fusion.register()
     frames = int(os.environ.get("PETCT_ANIMATE_FRAMES", "24"))

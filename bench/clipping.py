@@ -8,7 +8,8 @@ import tempfile
 import bpy
 
 import petct_fusion
-from petct_fusion.addon import commands, study
+from petct_fusion.addon import commands
+from petct_fusion.addon.scene import study
 from petct_fusion.addon.core.imageio import compare
 from petct_fusion.addon.core.records import emit, median_seconds
 

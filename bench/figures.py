@@ -30,7 +30,8 @@ SIZE = (420, 420)
 
 
 def _render(scene, obj, name, out_dir, camera=None, **options):
-    from petct_fusion.addon import commands, preview
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.render import preview
     from petct_fusion.addon.core.records import emit
     t = time.perf_counter()
     if camera is None:
@@ -46,7 +47,8 @@ def _render(scene, obj, name, out_dir, camera=None, **options):
 
 
 def _study(tmp, name, ct_path=None, pet_path=None, grids=None):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     blend = os.path.join(tmp, f"{name}.blend")
     if grids is not None:
         commands.build_study(grids, blend)
@@ -115,10 +117,10 @@ def main():
         obj.petct.fusion_ratio = 0.7
         _render(scene, obj, "fig_fusion_70_30.png", out_dir)
         p = obj.petct
-        from petct_fusion.addon import preview
+        from petct_fusion.addon.render import preview
         lo, hi = slicing.study_box(list(preview.study_textures(obj).grids.values()))
         panels = []
-        from petct_fusion.addon import study
+        from petct_fusion.addon.scene import study
         for view in ("axial", "coronal", "sagittal"):
             p.clip_min, p.clip_max = slicing.slab_clip(view, 0.5, 0.08)
             clip = study.clip_of(obj)

@@ -8,7 +8,7 @@ region criterion concentrates the clusters); and the proposal's assignment accur
 and without depth grouping. Speed: seconds and peak traced memory for a 256x256x161 volume
 and the real CTs, with one 3x3x3 mean filter pass over the same volume timed in the same
 run (goal: <= 20x that pass), for the numpy tracker (the reference) and the GPU's compute
-shader (addon/lh_gpu.py; where this Python has bpy); and the whole-body case, a
+shader (addon/render/lh_gpu.py; where this Python has bpy); and the whole-body case, a
 512x512x300 torso CT (core/phantom.torso_phantom), on both. `--speed-only` skips accuracy;
 `--no-numpy-whole-body` skips the reference's long run on the torso.
 """
@@ -71,7 +71,7 @@ def gpu_tracker():
         import bpy  # noqa: F401
     except ImportError:
         return None
-    from petct_fusion.addon import lh_gpu
+    from petct_fusion.addon.render import lh_gpu
     return lh_gpu.tracker("auto")[0]
 
 

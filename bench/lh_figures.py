@@ -25,7 +25,8 @@ SIZE = (400, 400)
 
 def figure(name, ct_path, out_dir, method="region"):
     import numpy as np
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core.records import emit
     tmp = tempfile.mkdtemp(prefix="petct_lh_")
     try:

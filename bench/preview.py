@@ -18,7 +18,9 @@ import bpy
 import numpy as np
 
 import petct_fusion
-from petct_fusion.addon import commands, preview, scene_render, study
+from petct_fusion.addon import commands
+from petct_fusion.addon.render import preview
+from petct_fusion.addon.scene import render_settings, study
 from petct_fusion.addon.core import reference, slicing
 from petct_fusion.addon.core.clipping import Clip
 from petct_fusion.addon.core.grid import Grid, scaled_affine
@@ -63,7 +65,7 @@ def synthetic_scene(folder):
     scene = bpy.context.scene
     lo, hi = slicing.study_box([ct, pet])
     study.setup_camera(scene, lo, hi)
-    scene_render.setup_world_and_colour(scene)
+    render_settings.setup_world_and_colour(scene)
     return scene, obj
 
 
@@ -263,7 +265,7 @@ def plot_curve(records, path):
 
 def main():
     petct_fusion.register()
-    from petct_fusion.addon.bundled import ensure_bundled_modules
+    from petct_fusion.addon.host.bundled import ensure_bundled_modules
     ensure_bundled_modules()
     preview.ensure_gpu()
     curve = []

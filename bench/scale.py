@@ -99,7 +99,9 @@ def _stage_vdb_write(folder):
 
 
 def _stage_preview(folder):
-    from petct_fusion.addon import commands, preview, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.render import preview
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(os.path.join(folder, "study", "study.blend"))
     obj = study.find_study(scene)
     t = time.perf_counter()
@@ -131,7 +133,8 @@ def _stage_eevee(folder):
 
 
 def _lh(folder, device):
-    from petct_fusion.addon import commands, lh_gpu
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.render import lh_gpu
     grid = _volume(folder)
     tracker, _ = lh_gpu.tracker(device)
     t = time.perf_counter()
@@ -153,7 +156,7 @@ def worker(stage: str, folder: str):
     if stage in NEEDS_BPY or stage == "idle_bpy":
         import bpy  # noqa: F401
         import petct_fusion
-        from petct_fusion.addon.bundled import ensure_bundled_modules
+        from petct_fusion.addon.host.bundled import ensure_bundled_modules
         petct_fusion.register()
         ensure_bundled_modules()
     if stage.startswith("idle"):

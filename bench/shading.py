@@ -8,7 +8,8 @@ import tempfile
 import bpy
 
 import petct_fusion
-from petct_fusion.addon import commands, scene_render
+from petct_fusion.addon import commands
+from petct_fusion.addon.scene import render_settings
 from petct_fusion.addon.core.imageio import compare
 from petct_fusion.addon.core.records import emit, median_seconds
 
@@ -24,9 +25,9 @@ EEVEE_CASES = [("defaults (tile 8, 64 samples, exponential)", {"volumetric_tile_
 
 
 def eevee_with(overrides):
-    """scene_render.configure, then the case's EEVEE settings over those from the data (the
+    """render_settings.configure, then the case's EEVEE settings over those from the data (the
     scene's sync from its data is off meanwhile, or it would put them back)."""
-    original = scene_render.configure
+    original = render_settings.configure
 
     def patched(scene, engine, *args, **kw):
         original(scene, engine, *args, **kw)
@@ -54,14 +55,14 @@ def run_case(label, blend, records):
                              "study": label, "setting": f"{samples} spp", "seconds": round(t, 2),
                              "time_ratio_vs_reference": round(t / t_ref, 3), "rmse": round(s["rmse"], 5),
                              "max_abs_error": round(s["max_abs_error"], 4), "psnr_db": round(s["psnr_db"], 2)})
-    original = scene_render.configure
+    original = render_settings.configure
     for name, overrides in EEVEE_CASES:
-        scene_render.configure = eevee_with(overrides)
+        render_settings.configure = eevee_with(overrides)
         scene.petct_render_from_data = not overrides
         try:
             t, img = median_seconds(lambda: commands.render_image(scene, "eevee", SIZE, 1)[0], repeats=3)
         finally:
-            scene_render.configure = original
+            render_settings.configure = original
             scene.petct_render_from_data = True
         s = compare(img, ref)
         record(records, {**base, "case": f"{label}: EEVEE {name}", "engine": "eevee", "study": label,

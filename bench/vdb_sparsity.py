@@ -7,7 +7,7 @@ import sys
 
 import bpy
 
-from petct_fusion.addon.bundled import ensure_bundled_modules
+from petct_fusion.addon.host.bundled import ensure_bundled_modules
 from petct_fusion.addon.core import phantom, vdb
 from petct_fusion.addon.core.records import emit, median_seconds
 

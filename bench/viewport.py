@@ -19,7 +19,8 @@ sys.path.insert(0, os.path.join(ROOT, "tests", "app"))
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 
 import petct_fusion  # noqa: E402
-from petct_fusion.addon import commands, study  # noqa: E402
+from petct_fusion.addon import commands
+from petct_fusion.addon.scene import study  # noqa: E402
 from petct_fusion.addon.core.records import emit  # noqa: E402
 
 import appkit  # noqa: E402

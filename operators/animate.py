@@ -45,7 +45,7 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
     directory: StringProperty(name="Folder", subtype="DIR_PATH", default="//animation/")
 
     def draw(self, context):
-        from ..addon import scene_render
+        from ..addon.scene import render_settings
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
@@ -58,7 +58,7 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
             layout.prop(self, "samples")
         layout.prop(self, "use_scene_size")
         if self.use_scene_size:
-            w, h = scene_render.render_size(context.scene)
+            w, h = render_settings.render_size(context.scene)
             layout.label(text=f"{w} x {h} px", icon="RESTRICT_RENDER_OFF")
         else:
             col = layout.column(align=True)
@@ -70,8 +70,9 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self, width=360)
 
     def _plan(self, context):
-        from ..addon import animate, scene_render
-        size = scene_render.render_size(context.scene) if self.use_scene_size else (self.width, self.height)
+        from ..addon.commands import animate
+        from ..addon.scene import render_settings
+        size = render_settings.render_size(context.scene) if self.use_scene_size else (self.width, self.height)
         tf = self.kind == "tf-sweep"
         settings, todo = animate.plan_animation(
             context.scene, self.kind, self.frames, bpy.path.abspath(self.directory), self.engine, size,
@@ -79,7 +80,7 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
         return settings, todo
 
     def execute(self, context):
-        from ..addon import animate
+        from ..addon.commands import animate
         try:
             settings, todo = self._plan(context)
             self._out = bpy.path.abspath(self.directory)
@@ -98,7 +99,7 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
-        from ..addon import animate
+        from ..addon.commands import animate
         if event.type == "ESC" and event.value == "PRESS":
             self._stop(context)
             report_from_modal("WARNING", f"animation stopped after {self._rendered} of {len(self._todo)} frames "

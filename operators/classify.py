@@ -32,7 +32,9 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
         return vdb_path, os.path.splitext(vdb_path)[0] + f"_lh_{self.modality}.png"
 
     def prepare(self, context):
-        from ..addon import commands, lh_gpu, study
+        from ..addon import commands
+        from ..addon.render import lh_gpu
+        from ..addon.scene import study
         obj = context.active_object
         grid = commands.lh_input_grid(study.study_grids(obj), self.method, self.modality)  # main thread
         method, groups = self.method, self.depth_groups

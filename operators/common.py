@@ -10,8 +10,8 @@ POLL_S = 0.2
 def report_from_modal(level: str, message: str):
     """A report of a modal step: Blender shows a modal operator's own reports in a popup but
     not in the status bar, so they go through the one path that shows them everywhere
-    (addon/reports.py; measured in the application)."""
-    from ..addon import reports
+    (addon/host/reports.py; measured in the application)."""
+    from ..addon.host import reports
     reports.post(level, message)
 
 
@@ -32,7 +32,7 @@ class StudyOperator:
 
     @classmethod
     def poll(cls, context):
-        from ..addon.study import is_study
+        from ..addon.scene.study import is_study
         return is_study(context.active_object)
 
 

@@ -29,8 +29,9 @@ class PETCT_OT_denoise(JobOperator, bpy.types.Operator):
                             description="Noise standard deviation in the modality's units (0: estimate)")
 
     def prepare(self, context):
-        from ..addon import commands, study
-        grid = commands.require_grid(study.study_grids(context.active_object), self.modality)
+        from ..addon import commands
+        from ..addon.scene import study
+        grid = study.require_grid(study.study_grids(context.active_object), self.modality)
         method = self.method
         sd = self.noise_sd or None
         return lambda progress: commands.denoise_grid(grid, method, sd, progress)

@@ -11,7 +11,7 @@ import time
 import bpy
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, StringProperty
 
-from ..addon import caches
+from ..addon.host import caches
 from ..addon.core.errors import InputError
 from ..addon.core.modality import BY_KEY
 from .common import report_from_modal
@@ -121,7 +121,7 @@ class PETCT_OT_import_study(bpy.types.Operator):
         row.enabled = bool(segs)
         row.prop(self, "use_segmentations", text=f"Segmentations ({len(segs)})")
         layout.prop(self, "fuse_anyway")
-        from ..addon.panel import labels
+        from ..addon.ui.panel import labels
         labels(layout.box(), context, listing.get("error") or listing.get("summary") or "")
 
     def invoke(self, context, event):
@@ -164,7 +164,8 @@ class PETCT_OT_import_study(bpy.types.Operator):
         return commands.import_steps(sources, fuse_anyway=self.fuse_anyway)
 
     def _finish(self, context, grids, notes, warnings):
-        from ..addon import commands, scene_render, study
+        from ..addon import commands
+        from ..addon.scene import render_settings, study
         from ..addon.core import segments
         segs = []
         for path in self._seg_paths:
@@ -185,7 +186,7 @@ class PETCT_OT_import_study(bpy.types.Operator):
         for line in warnings:   # seen in the status bar, also when this runs in a modal step
             report_from_modal("WARNING", line)
         self.report({"INFO"}, f"imported {parts} as {obj.name}")
-        scene_render.warn_if_cycles_renders_no_volumes(context.scene)
+        render_settings.warn_if_cycles_renders_no_volumes(context.scene)
 
     def execute(self, context):
         if not self._ct_path():

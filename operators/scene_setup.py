@@ -11,9 +11,10 @@ class PETCT_OT_use_eevee(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from ..addon import engines, scene_render
+        from ..addon.host import engines
+        from ..addon.scene import render_settings
         context.scene.render.engine = engines.blender_id("eevee")
-        scene_render.sync(context.scene)
+        render_settings.sync(context.scene)
         self.report({"INFO"}, "render engine: EEVEE (volume settings from the study's data)")
         return {"FINISHED"}
 
@@ -28,7 +29,7 @@ class PETCT_OT_frame_camera(StudyOperator, bpy.types.Operator):
         return context.scene.camera is not None and super().poll(context)
 
     def execute(self, context):
-        from ..addon import study
+        from ..addon.scene import study
         return reported(self, lambda: study.frame_camera(context.scene))
 
 

@@ -29,7 +29,7 @@ def blender():
     """bpy with the extension registered (as `python -m petct_fusion` does)."""
     bpy = pytest.importorskip("bpy")
     import petct_fusion
-    from petct_fusion.addon.bundled import ensure_bundled_modules
+    from petct_fusion.addon.host.bundled import ensure_bundled_modules
     if not petct_fusion.is_registered():
         petct_fusion.register()
     ensure_bundled_modules()  # openvdb, OpenImageIO
@@ -94,7 +94,7 @@ def import_phantom(tmp_path_factory, name, ct_mm, pet_mm):
 def hard_study(blender, empty_scene, tmp_path):
     def make(case):
         from mathutils import Matrix
-        from petct_fusion.addon import study
+        from petct_fusion.addon.scene import study
         from helpers import CASES, SIZE, study_grids
         ct, pet = study_grids(extremes=case == "int16_extremes", non_finite=case == "non_finite_voxels")
         obj = study.create_study_object([ct, pet], str(tmp_path / "hard.vdb"))

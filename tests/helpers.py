@@ -43,7 +43,7 @@ SIZE = (24, 24)
 # RMSE against the reference, as measured here plus a margin (SPEC 7's 0.02 for Cycles is tested
 # at 128 px on the phantom and the IBSI study). Measured: EEVEE <= 0.03 in every case; Cycles
 # <= 0.021 (the opaque spikes 0.0095 and 0.0025: they were 0.032 and 0.051 while Cycles drew
-# each pixel's area and the reference its centre; see scene_render.configure).
+# each pixel's area and the reference its centre; see render_settings.configure).
 BOUND = {"cycles": 0.03, "eevee": 0.03, "preview": 0.03}
 
 

@@ -19,7 +19,6 @@ from .classifying import (  # noqa: F401
     imageio_write_histogram,
     lh_input_grid,
     lh_source_grid,
-    require_grid,
     set_lh_regions,
 )
 from .importing import (  # noqa: F401

@@ -8,7 +8,7 @@ import time
 import bpy
 import numpy as np
 
-from .. import study
+from ..scene import study
 from ..core import imageio
 from ..core.errors import InputError
 from .importing import open_blend
@@ -36,7 +36,7 @@ def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, 
                     progress=None, device: str = "auto") -> dict:
     """Classify one modality of a study object and apply the result (classify_grids, then
     apply_classification); see those. Nothing changes on failure or cancel."""
-    from .. import lh_gpu
+    from ..render import lh_gpu
     grid = lh_input_grid(study.study_grids(obj), method, modality)
     tracker, _ = lh_gpu.tracker(device)
     computed = classify_grids(grid, method, groups, progress, tracker)
@@ -54,15 +54,8 @@ def lh_input_grid(grids: dict, method: str, modality: str):
     from ..core.lh import METHODS
     if method not in METHODS:
         raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(METHODS)}")
-    require_grid(grids, modality)
+    study.require_grid(grids, modality)
     return lh_source_grid(grids, modality)
-
-
-def require_grid(grids: dict, modality: str):
-    """The study's grid of that modality, or a clear error naming the ones it has."""
-    if modality not in grids:
-        raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
-    return grids[modality]
 
 
 def classify_grids(grid, method: str, groups: int = 1, progress=None, tracker=None):
@@ -155,7 +148,7 @@ def denoise_grid(grid, method: str, noise_sd: float | None = None, progress=None
 
 def denoise_object(obj, method: str, modality: str, noise_sd, vdb_out: str, progress=None) -> dict:
     """Denoise one modality of a study object and add it as a grid (apply_denoised)."""
-    grid = require_grid(study.study_grids(obj), modality)
+    grid = study.require_grid(study.study_grids(obj), modality)
     t = time.perf_counter()
     values, sd = denoise_grid(grid, method, noise_sd, progress)
     return apply_denoised(obj, modality, method, values, sd, vdb_out, time.perf_counter() - t)

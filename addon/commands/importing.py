@@ -7,7 +7,8 @@ from dataclasses import dataclass
 
 import bpy
 
-from .. import bundled, engines, scene_render, study
+from ..host import bundled, engines
+from ..scene import render_settings, study
 from ..core import dicom_write, loaders, phantom, volume_files
 from ..core import engines as engine_table
 from ..core.dicom_read import PATIENT_KEY
@@ -196,7 +197,7 @@ def build_study(grids, out_blend: str, segs=(), warnings=()):
         scene = clear_scene()
         obj = add_study(scene, grids, vdb_path, segs, warnings)
         engine, _note = engines.resolve(engine_table.AUTO)   # F12 in this Blender shows the study
-        scene_render.configure(scene, engine, size=(256, 256), samples=64)
+        render_settings.configure(scene, engine, size=(256, 256), samples=64)
         study.save_blend(out_blend)
     except BaseException:
         for p in new_files:
@@ -212,16 +213,16 @@ def add_study(scene, grids, vdb_path: str, segs=(), warnings=()):
     with a study camera framing it made the scene's camera (the user's own cameras stay as
     they are), a black world and the Standard view (the look is defined in linear values,
     SPEC 7), and the render settings of Blender's own engines from its data
-    (scene_render.sync)."""
-    from .. import segmentation
+    (render_settings.sync)."""
+    from ..scene import segmentation
     from ..core.slicing import study_box
     names = [segments_grid_name(n) for n in range(1, len(segs) + 1)]
     obj = study.create_study_object(grids, vdb_path, scene=scene, extra={n: s.mask for s, n in zip(segs, names)},
                                     warnings=warnings)
     segmentation.attach_segments(obj, list(segs), names)
     study.setup_camera(scene, *study_box(grids))
-    scene_render.setup_world_and_colour(scene)
-    scene_render.sync(scene)
+    render_settings.setup_world_and_colour(scene)
+    render_settings.sync(scene)
     return obj
 
 

@@ -6,7 +6,7 @@ import os
 import bpy
 import numpy as np
 
-from .. import study
+from ..scene import study
 from ..core import imageio
 
 IMAGE_SUFFIXES = (".png", ".npy")

@@ -5,7 +5,8 @@ import os
 
 import bpy
 
-from .. import bundled, study
+from ..host import bundled
+from ..scene import study
 from ..core.errors import InputError
 from .importing import open_blend
 from .outputs import check_study_outputs, study_inputs
@@ -17,7 +18,7 @@ def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_out
     placed VOIs in `shapes` (("sphere", (x, y, z, r)) or ("box", (x0, y0, z0, x1, y1, z1)),
     patient mm) to the study in `blend`, saved as out_blend (default: in place); see
     segmentation.add_segments."""
-    from .. import segmentation
+    from ..scene import segmentation
     from ..core import safe_write
     bundled.ensure_bundled_modules("openvdb")
     scene = open_blend(blend)
@@ -43,7 +44,7 @@ def stats_file(blend: str, out: str | None = None, names=None, mtv_suv: float | 
                mtv_percent: float | None = None) -> dict:
     """VOI measurements of the study's segments (core/voi.py), written to out (.json: the
     records; .csv: one row per segment) when given, and returned."""
-    from .. import segmentation
+    from ..scene import segmentation
     from ..core import safe_write
     if out:
         safe_write.check_output(out, STATS_SUFFIXES, [blend])
@@ -82,7 +83,7 @@ def write_stats(records: list[dict], path: str):
 def probe_file(blend: str, x: int, y: int, size=None) -> dict:
     """HU and SUV under pixel (x, y) (from the top left) of the study's camera image at
     `size` (default: the scene's resolution); see core/probe.py."""
-    from .. import segmentation
+    from ..scene import segmentation
     scene = open_blend(blend)
     obj = study.find_study(scene)
     bpy.context.view_layer.update()

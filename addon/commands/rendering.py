@@ -9,7 +9,8 @@ import time
 import bpy
 import numpy as np
 
-from .. import engines, scene_render, study
+from ..host import engines
+from ..scene import render_settings, study
 from ..core import PROG, imageio
 from ..core import engines as engine_table
 from ..core.errors import InputError
@@ -28,15 +29,15 @@ def render_image(scene, engine: str, size=None, samples=None,
     pixel the ray through its centre) or "area" (the mean over the pixel's square: Cycles'
     one-pixel box filter, the others camera.AREA_SUPERSAMPLE^2 centres averaged): what a
     picture of an edge sharper than a pixel (an opaque spike's iso-surface) needs. The scene's
-    settings are as they were afterwards (scene_render.kept)."""
-    with scene_render.kept(scene):
+    settings are as they were afterwards (render_settings.kept)."""
+    with render_settings.kept(scene):
         return render_frame(scene, engines.resolve(engine)[0], size, samples, quality, pixels)
 
 
 def render_frame(scene, engine: str, size=None, samples=None,
                  quality: str = "full", pixels: str = "point") -> tuple[np.ndarray, float]:
     """render_image without putting the scene's settings back: the frames of an animation
-    render inside one scene_render.kept, so that Cycles keeps its prepared scene from frame to
+    render inside one render_settings.kept, so that Cycles keeps its prepared scene from frame to
     frame (an assignment of a setting, even unchanged, makes it prepare the volumes again)."""
     from ...nodes.material import sync_clip
     from ..core.camera import AREA_SUPERSAMPLE, PIXELS
@@ -51,18 +52,18 @@ def render_frame(scene, engine: str, size=None, samples=None,
         for warning in style.spike.warnings():
             print(f"{PROG}: warning: {label} {warning}", file=sys.stderr)
     t = time.perf_counter()
-    full_size = tuple(size or scene_render.render_size(scene))
+    full_size = tuple(size or render_settings.render_size(scene))
     n = AREA_SUPERSAMPLE if pixels == "area" and not record.pixels_by_filter else 1
     fine = (full_size[0] * n, full_size[1] * n)
     if engine == "reference":
         image = study.render_reference(scene, obj, size=fine)
     elif engine == "preview":
-        from .. import preview
+        from ..render import preview
         image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits)
     else:
         study.ensure_vdb_convention(obj)
         sync_clip(obj)   # a cut set where no update reached the material (fcurves written by a script)
-        image = scene_render.render(scene, engine, fine, samples, pixels)
+        image = render_settings.render(scene, engine, fine, samples, pixels)
         check_not_empty(scene, obj, engine, image)
     if n > 1:
         image = image.reshape(full_size[1], n, full_size[0], n, -1).mean(axis=(1, 3))

@@ -1,5 +1,5 @@
 """One record per renderer: the CLI choices, the operators' menus, batch outputs, dispatch and
-the support probe all read this table (the Blender side is addon/engines.py).
+the support probe all read this table (the Blender side is addon/host/engines.py).
 
 `blender`: rendered by Blender's own engine through the study's material (Cycles, EEVEE);
 `needs_volume_grids`: the build must render VDB volume grids (Debian's Cycles, built without

@@ -6,7 +6,7 @@ space and composites with the opacity corrected for the distance between planes
 along its own ray (SPEC 4): for an orthographic camera that distance is the plane
 spacing, for a perspective one it is spacing / cos(angle to the view axis).
 
-Everything here is numpy; the Blender layer (addon/preview.py) only uploads the
+Everything here is numpy; the Blender layer (addon/render/preview.py) only uploads the
 polygons and uniforms this module computes.
 """
 from __future__ import annotations

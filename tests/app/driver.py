@@ -180,12 +180,12 @@ RAMP_VALUES = [(i / 63) ** 2.2 for i in range(64)]   # even steps in display val
 
 
 def extension_module(name: str):
-    """The extension's module `name` (e.g. "addon.preview"), wherever it is installed."""
+    """The extension's module `name` (e.g. "addon.render.preview"), wherever it is installed."""
     return sys.modules[next(m for m in sys.modules if m.endswith(f"petct_fusion.{name}"))]
 
 
 def preview_module():
-    return extension_module("addon.preview")
+    return extension_module("addon.render.preview")
 
 
 def calibrate_display(name: str = "calibration"):
@@ -409,7 +409,7 @@ def open_all_panels():
     """Every sub-panel of the extension drawn open: those closed by default are registered
     again without DEFAULT_CLOSED, before the sidebar first draws, so that the controls a test
     drives are on screen. (The defaults themselves: tests/app/test_layout.py.)"""
-    panel = extension_module("addon.panel")
+    panel = extension_module("addon.ui.panel")
     for cls in panel.PANEL_CLASSES:
         if issubclass(cls, bpy.types.Panel) and "DEFAULT_CLOSED" in getattr(cls, "bl_options", set()):
             bpy.utils.unregister_class(cls)

@@ -41,7 +41,8 @@ def test_cli_writes_frames_and_an_mp4_of_the_expected_duration(study_blend, tmp_
 
 
 def test_an_interrupted_animation_resumes_without_redoing_frames(study_blend, tmp_path):
-    from petct_fusion.addon import animate, commands
+    from petct_fusion.addon.commands import animate
+    from petct_fusion.addon import commands
     scene = commands.open_blend(study_blend)
     out = str(tmp_path / "turn")
 
@@ -68,7 +69,8 @@ def test_an_interrupted_animation_resumes_without_redoing_frames(study_blend, tm
 def test_a_keyframed_centre_renders_as_the_tf_says(study_blend):
     """Keyframes on the spike centre: frame 2 between keys at frames 1 and 3 renders as the
     midpoint centre set by hand, and differs from frames 1 and 3."""
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core.imageio import compare
     scene = commands.open_blend(study_blend)
     obj = study.find_study(scene)
@@ -111,11 +113,13 @@ def test_a_cycles_turntable_prepares_the_volume_once_and_renders_what_render_ren
     """Frames after the first keep Cycles' prepared scene (persistent data; nothing between
     frames adds or removes a datablock or re-sets a property); each frame is the still that
     `render` gives for that camera."""
-    from petct_fusion.addon import animate, commands, study
-    from petct_fusion.addon.bundled import read_image_linear
+    from petct_fusion.addon.commands import animate
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
+    from petct_fusion.addon.host.bundled import read_image_linear
     from petct_fusion.addon.core.imageio import compare, srgb_encode
     scene = commands.open_blend(study_blend)
-    from petct_fusion.addon import engines
+    from petct_fusion.addon.host import engines
     if not engines.renders_volumes("cycles"):
         pytest.skip("this Blender's Cycles renders no volume grids")
     commands.render_image(scene, "cycles", (16, 16), 1)   # kernels loaded, probe done

@@ -16,7 +16,8 @@ def imported(blender, tmp_path_factory):
 
 def test_import_writes_blend_and_relative_vdb(blender, imported):
     blend, info = imported
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     assert os.path.isfile(blend) and os.path.isfile(info["vdb"])
     scene = commands.open_blend(blend)
     obj = study.find_study(scene)
@@ -52,7 +53,7 @@ def test_eevee_matches_reference_with_settings_from_the_data(blender, imported):
 
 
 def test_eevee_volume_settings_follow_view_and_data():
-    from petct_fusion.addon.scene_render import eevee_volume_settings
+    from petct_fusion.addon.scene.render_settings import eevee_volume_settings
     small = eevee_volume_settings(128, 128, depth_range_m=0.3, min_spacing_mm=3.0)
     assert small["volumetric_samples"] == 100 and small["volumetric_tile_size"] == "1"
     big = eevee_volume_settings(1920, 1080, depth_range_m=0.5, min_spacing_mm=1.0)
@@ -60,7 +61,8 @@ def test_eevee_volume_settings_follow_view_and_data():
 
 
 def test_property_edits_reach_the_render(blender, imported):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(imported[0])
     obj = study.find_study(scene)
     before, _ = commands.render_image(scene, "cycles", (24, 24), 4)
@@ -72,7 +74,8 @@ def test_property_edits_reach_the_render(blender, imported):
 
 def test_a_keyframed_property_animates_the_render(blender, imported):
     """Node inputs follow the study's properties through drivers, so keyframes reach renders."""
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(imported[0])
     obj = study.find_study(scene)
     obj.petct.fusion_ratio = 0.0
@@ -90,7 +93,8 @@ def test_a_keyframed_property_animates_the_render(blender, imported):
 
 
 def test_material_rebuild_is_idempotent(blender, imported):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.nodes.material import build_study_material
     scene = commands.open_blend(imported[0])
     obj = study.find_study(scene)
@@ -104,7 +108,8 @@ def test_material_rebuild_is_idempotent(blender, imported):
 @pytest.mark.parametrize("engine", ["cycles", "eevee", "reference"])
 @pytest.mark.parametrize("case", ["pet_partly_outside_ct", "anisotropic", "camera_inside"])
 def test_hard_cases_render_without_nan(blender, empty_scene, tmp_path, engine, case):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import phantom
     kw = {"ct_spacing_mm": (4, 4, 4), "pet_spacing_mm": (8, 8, 8), "noise": False}
     if case == "pet_partly_outside_ct":

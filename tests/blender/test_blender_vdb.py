@@ -9,7 +9,7 @@ from petct_fusion.addon.core.grid import Grid, scaled_affine
 
 
 def _blob_study(blender, tmp_path, pet_offset_mm):
-    from petct_fusion.addon import study
+    from petct_fusion.addon.scene import study
     ct = Grid(np.full((20, 20, 20), 100.0), scaled_affine((2, 2, 2), (-19, -19, -19)), "CT", "HU", -1000, -975)
     p = np.zeros((5, 5, 5))
     p[1:4, 1:4, 1:4] = 10.0
@@ -39,7 +39,8 @@ def _centroid(img):
 @pytest.mark.parametrize("written_by_other_blender_line", [False, True])
 def test_pet_grid_offset_renders_where_it_should(blender, empty_scene, tmp_path,
                                                  written_by_other_blender_line):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     from petct_fusion.addon.core.imageio import compare
     offset = (8.0, 0.0, -6.0)  # mm: to the patient's left and down

@@ -20,7 +20,7 @@ def phantom_blend(blender, tmp_path_factory):
 # ------------------------------------------------------------------ the engine "auto"
 
 def test_auto_is_cycles_where_it_renders_volumes_else_eevee(blender, monkeypatch):
-    from petct_fusion.addon import engines
+    from petct_fusion.addon.host import engines
     monkeypatch.setitem(engines._renders_volumes, "cycles", True)
     assert engines.resolve("auto") == ("cycles", "engine auto: cycles")
     monkeypatch.setitem(engines._renders_volumes, "cycles", False)
@@ -30,7 +30,8 @@ def test_auto_is_cycles_where_it_renders_volumes_else_eevee(blender, monkeypatch
 
 
 def test_one_engine_table_feeds_every_choice(blender):
-    from petct_fusion.addon import batch, cli
+    from petct_fusion.addon import batch
+    from petct_fusion.addon import cli
     from petct_fusion.addon.core import engines
     parser = cli.build_parser()
     render = next(a for a in parser._subparsers._group_actions[0].choices["render"]._actions
@@ -45,11 +46,12 @@ def test_blender_s_own_render_settings_follow_the_study_camera_and_cut(phantom_b
     """What F12 renders with is what `render --engine eevee` sets up: the depth range follows
     the camera and a cut at once (the depsgraph handler), with nothing else touched."""
     import bpy
-    from petct_fusion.addon import commands, scene_render, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import render_settings, study
     scene = commands.open_blend(phantom_blend)
     obj = study.find_study(scene)
     bpy.context.view_layer.update()
-    wanted = scene_render.volume_settings(scene)["eevee"]
+    wanted = render_settings.volume_settings(scene)["eevee"]
     for key, value in wanted.items():
         assert getattr(scene.eevee, key) == pytest.approx(value), key
     before = scene.eevee.volumetric_start
@@ -84,39 +86,44 @@ def _user_settings(scene):
 
 @pytest.mark.parametrize("engine", ["reference", "preview", "eevee", "cycles"])
 def test_a_still_leaves_every_scene_setting_as_it_was(phantom_blend, engine):
-    from petct_fusion.addon import commands, engines, scene_render
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.host import engines
+    from petct_fusion.addon.scene import render_settings
     if not engines.renders_volumes(engine if engine == "cycles" else "eevee"):
         pytest.skip("this Blender's Cycles renders no volume grids")
     scene = commands.open_blend(phantom_blend)
     _user_settings(scene)
-    before = scene_render.snapshot(scene)
+    before = render_settings.snapshot(scene)
     commands.render_image(scene, engine, (16, 12), 2)
-    assert scene_render.snapshot(scene) == before
+    assert render_settings.snapshot(scene) == before
 
 
 @pytest.mark.parametrize("kind", ["turntable", "tf-sweep", "fusion-sweep", "clip"])
 def test_an_animation_leaves_every_scene_setting_as_it_was(phantom_blend, kind, tmp_path):
-    from petct_fusion.addon import animate, commands, scene_render
+    from petct_fusion.addon.commands import animate
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import render_settings
     scene = commands.open_blend(phantom_blend)
     _user_settings(scene)
-    before = scene_render.snapshot(scene)
+    before = render_settings.snapshot(scene)
     animate.animate_scene(scene, kind, 2, str(tmp_path / kind), "eevee", (16, 16), 1, mp4=kind == "turntable")
-    assert scene_render.snapshot(scene) == before
+    assert render_settings.snapshot(scene) == before
 
 
 def test_a_render_that_fails_leaves_the_scene_as_it_was(phantom_blend, monkeypatch):
-    from petct_fusion.addon import commands, scene_render
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import render_settings
     from petct_fusion.addon.core.errors import InputError
     scene = commands.open_blend(phantom_blend)
     _user_settings(scene)
-    before = scene_render.snapshot(scene)
+    before = render_settings.snapshot(scene)
 
     def broken(*_a, **_k):
         raise InputError("the engine failed")
     monkeypatch.setattr(commands.rendering, "check_not_empty", broken)   # where render_frame finds it
     with pytest.raises(InputError):
         commands.render_image(scene, "eevee", (12, 12), 1)
-    assert scene_render.snapshot(scene) == before
+    assert render_settings.snapshot(scene) == before
 
 
 # ------------------------------------------------------------------ studies that must not be fused
@@ -137,7 +144,8 @@ def _retag(folder, tmp_path, name, **tags):
                                         "not in the CT's frame of reference"),
                                        ({"PatientID": "SOMEONE-ELSE"}, "of another patient")])
 def test_a_pet_of_another_frame_or_patient_is_refused_unless_fused_anyway(blender, tmp_path, tags, why):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core.errors import InputError
     root = shared_data_path("ibsi_sts001_petct_mr", "dicom")
     pet = _retag(os.path.join(root, "PET", "image"), tmp_path, "pet", **tags)
@@ -210,7 +218,8 @@ def test_an_empty_folder_says_so(tmp_path):
 
 def test_frame_camera_fits_the_study_into_the_frame_keeping_the_direction(phantom_blend):
     import bpy
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(phantom_blend)
     cam = scene.camera
     scene.render.resolution_x, scene.render.resolution_y = 64, 48

@@ -20,7 +20,8 @@ def test_classify_adds_fl_fh_grids_histogram_and_proposal(study_blend, tmp_path)
     record = json.loads(proc.stdout.strip().splitlines()[-1])
     assert os.path.isfile(record["histogram"]) and os.path.isfile(record["vdb"])
     assert any(r["kind"] == "material" for r in record["regions"])
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     grids = vdb.read_vdb(record["vdb"])
     assert {"ct", "pet", "ct_fl", "ct_fh"} <= set(grids)
@@ -44,7 +45,8 @@ def test_classify_rejects_bad_arguments(study_blend):
 
 def test_operator_classifies_in_place_and_shows_the_histogram(study_blend):
     bpy = pytest.importorskip("bpy")
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     scene = commands.open_blend(study_blend)
     obj = study.find_study(scene)
@@ -60,7 +62,8 @@ def test_operator_classifies_in_place_and_shows_the_histogram(study_blend):
 
 def test_operator_reports_a_missing_grid_and_changes_nothing(study_blend):
     bpy = pytest.importorskip("bpy")
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(study_blend)
     obj = study.find_study(scene)
     path = obj.data.filepath
@@ -85,7 +88,8 @@ def classified(study_blend, tmp_path_factory):
 
 
 def _open_ct_only(blend):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(blend)
     obj = study.find_study(scene)
     obj.petct.fusion_ratio = 0.0
@@ -166,7 +170,8 @@ def test_state_of_older_files_moves_into_the_property_group(blender, classified)
     """Files saved while the study kept its index maps and classification in ID properties:
     opened, their state lands in PETCT_StudyProps and the ID properties are gone."""
     import json
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(classified)
     obj = study.find_study(scene)
     maps, record = obj.petct.index_maps(), obj.petct.lh_record

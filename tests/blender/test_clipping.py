@@ -138,7 +138,7 @@ def test_keyframed_clip_renders_in_eevee_as_the_reference(hard_study):  # noqa: 
 
 
 def test_the_clip_fly_through_renders_with_eevee(hard_study, tmp_path):  # noqa: F811
-    from petct_fusion.addon import animate
+    from petct_fusion.addon.commands import animate
     scene, _ = hard_study("pet_partly_outside_ct")
     record = animate.animate_scene(scene, "clip", 3, str(tmp_path / "fly"), "eevee", SIZE, 1, mp4=False)
     assert record["rendered"] == 3

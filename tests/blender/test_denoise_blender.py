@@ -21,7 +21,8 @@ def test_cli_adds_a_denoised_grid_and_keeps_the_original(study_blend, tmp_path):
     assert proc.returncode == 0, proc.stderr
     record = json.loads(proc.stdout.strip().splitlines()[-1])
     assert record["grid"] == "ct_denoised" and record["noise_sd"] > 0
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     grids = vdb.read_vdb(record["vdb"])
     assert {"ct", "pet", "ct_denoised"} <= set(grids)
@@ -47,7 +48,8 @@ def test_cli_rejects_bad_arguments(study_blend):
 
 def test_operator_denoises_in_place(study_blend):
     bpy = pytest.importorskip("bpy")
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     scene = commands.open_blend(study_blend)
     obj = study.find_study(scene)

@@ -57,4 +57,4 @@ def test_the_zip_holds_only_what_the_extension_needs(extension_zip):
     assert build.unexpected_entries(["pyflakes-4.1.0-py2.py3-none-any.whl", "tests/conftest.py", "docs/spec.md"],
                                     wheels) == ["pyflakes-4.1.0-py2.py3-none-any.whl", "tests/conftest.py",
                                                 "docs/spec.md"]
-    assert {"addon/panel.py", "operators/__init__.py", "nodes/groups.py"} <= set(names)
+    assert {"addon/ui/panel.py", "operators/__init__.py", "nodes/groups.py"} <= set(names)

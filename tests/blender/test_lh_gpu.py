@@ -1,4 +1,4 @@
-"""LH tracking on the GPU (addon/lh_gpu.py, compute shaders through Blender's gpu module)
+"""LH tracking on the GPU (addon/render/lh_gpu.py, compute shaders through Blender's gpu module)
 against the numpy reference, voxel by voxel: phantoms, a real CT, slabs, the worker-thread
 hand-off of the operator, and the command line's --device."""
 import json
@@ -13,7 +13,7 @@ from petct_fusion.addon.core.grid import Grid
 
 @pytest.fixture(scope="module")
 def gpu_tracker(blender):
-    from petct_fusion.addon import lh_gpu
+    from petct_fusion.addon.render import lh_gpu
     tracker, why = lh_gpu.tracker("auto")
     assert tracker is not None, why   # every Blender line we support has compute shaders (llvmpipe too)
     return tracker
@@ -97,7 +97,7 @@ def test_gpu_seed_layout_and_dispatch_rows_do_not_change_the_result(gpu_tracker,
     """The seeds are compacted into rows of a 2D texture and dispatched in rows of work
     groups; narrow rows and few groups per row (as a large slab meets the limits) give the
     same FL/FH to the bit."""
-    from petct_fusion.addon import lh_gpu
+    from petct_fusion.addon.render import lh_gpu
     grid, _, _ = phantom.nested_spheres(n=32, noise=5.0, seed=3)
     wide = lh.classify(grid, tracker=gpu_tracker)
     monkeypatch.setattr(lh_gpu, "MAX_GROUPS_X", 3)
@@ -111,7 +111,7 @@ def test_gpu_seed_layout_and_dispatch_rows_do_not_change_the_result(gpu_tracker,
 def test_gpu_field_windows_go_to_the_texture_without_a_copy(gpu_tracker, monkeypatch):
     """The field windows live in gpu.types.Buffer memory (lh_gpu.FieldBuffers): each slab's
     texture is made from the window itself, not from a copy of it."""
-    from petct_fusion.addon import lh_gpu
+    from petct_fusion.addon.render import lh_gpu
     handed_over = []
     upload = lh_gpu._upload
 
@@ -135,7 +135,7 @@ def test_gpu_tracker_leaves_no_field_texture_behind(gpu_tracker):
     next dispatch (on llvmpipe in host memory: a slab's whole field, 272 MB for a 512x512
     CT, beside the next slab's filters). The tracker unbinds it: tracking a 64 MB field
     leaves the process no larger."""
-    from petct_fusion.addon import lh_gpu
+    from petct_fusion.addon.render import lh_gpu
     field = lh_gpu.FieldBuffers.allocate(256 * 256 * 64 * 4).reshape(256, 256, 64, 4)
     field[...] = np.random.default_rng(0).random(field.shape, dtype=np.float32)
     boundary = np.zeros((256, 256, 32), bool)

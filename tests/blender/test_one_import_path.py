@@ -6,7 +6,8 @@ from helpers import copy_series
 
 
 def test_cli_and_operator_import_the_same_study(blender, empty_scene, tmp_path):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     bpy = blender
     folder = tmp_path / "ct"

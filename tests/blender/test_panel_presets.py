@@ -31,7 +31,8 @@ def study_blend(blender, tmp_path_factory):
 
 
 def _open(blend):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(blend)
     return scene, study.find_study(scene)
 
@@ -55,7 +56,8 @@ def test_user_presets_are_saved_applied_and_removed(study_blend, tmp_path):
     script = textwrap.dedent(f"""
         import os, bpy, petct_fusion
         petct_fusion.register()
-        from petct_fusion.addon import commands, study
+        from petct_fusion.addon import commands
+        from petct_fusion.addon.scene import study
         obj = study.find_study(commands.open_blend({study_blend!r}))
         with bpy.context.temp_override(active_object=obj, object=obj):
             obj.petct.ct.centre, obj.petct.ct.lut = 123.0, "hot"
@@ -121,7 +123,7 @@ def test_panel_draws_for_a_study(study_blend):
     """Every sub-panel's draw runs (no UI in background mode: a stand-in layout records the
     calls; tests/app draws them for real)."""
     bpy = pytest.importorskip("bpy")
-    from petct_fusion.addon.panel import PANEL_CLASSES
+    from petct_fusion.addon.ui.panel import PANEL_CLASSES
     _, obj = _open(study_blend)
     calls = []
 

@@ -18,7 +18,8 @@ def phantom_blend(blender, tmp_path_factory):
 
 @pytest.fixture
 def phantom(phantom_blend):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(phantom_blend)
     return scene, study.find_study(scene)
 
@@ -46,7 +47,8 @@ def test_eight_bit_textures_stay_close(phantom):
 
 
 def test_error_falls_as_planes_get_closer(phantom):
-    from petct_fusion.addon import preview, study
+    from petct_fusion.addon.render import preview
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import reference, slicing
     scene, obj = phantom
     pytest.importorskip("bpy").context.view_layer.update()
@@ -63,7 +65,8 @@ def test_error_falls_as_planes_get_closer(phantom):
 
 def test_parameter_changes_upload_no_volume(phantom):
     """A TF, LUT window or fusion change only changes uniforms (the paper's interaction)."""
-    from petct_fusion.addon import commands, preview
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.render import preview
     scene, obj = phantom
     first, _ = commands.render_image(scene, "preview", (48, 48))
     uploads = preview.StudyTextures.uploads
@@ -94,7 +97,7 @@ def test_clipping_cuts_the_study(phantom):
 
 @pytest.mark.parametrize("view", ["axial", "coronal", "sagittal"])
 def test_orthogonal_views_render_a_slab(phantom, view):
-    from petct_fusion.addon import preview
+    from petct_fusion.addon.render import preview
     from petct_fusion.addon.core import slicing
     scene, obj = phantom
     bpy = pytest.importorskip("bpy")
@@ -103,7 +106,7 @@ def test_orthogonal_views_render_a_slab(phantom, view):
     textures = preview.study_textures(obj)
     lo, hi = slicing.study_box(list(textures.grids.values()))
     cam = slicing.orthogonal_camera(lo, hi, view, 48, 48)
-    from petct_fusion.addon import study
+    from petct_fusion.addon.scene import study
     image, plan = preview.render_array(textures, obj.petct.to_params(), cam, "full",
                                        clip=study.clip_of(obj))
     assert np.isfinite(image).all() and image.max() > 0.01
@@ -112,7 +115,7 @@ def test_orthogonal_views_render_a_slab(phantom, view):
 
 
 def test_projection_matches_blenders_camera(phantom):
-    from petct_fusion.addon import study
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import slicing
     bpy = pytest.importorskip("bpy")
     scene, _ = phantom
@@ -142,7 +145,7 @@ def test_real_study_full_quality(blender, tmp_path_factory):
 
 def test_draw_handler_follows_registration(blender):
     import petct_fusion
-    from petct_fusion.addon import preview
+    from petct_fusion.addon.render import preview
     assert preview.is_registered()
     petct_fusion.unregister()
     try:
@@ -165,7 +168,7 @@ def test_preintegration_shows_a_spike_thinner_than_the_value_step(blender):
     voxel apart step over it. Against a converged reference (1/64 voxel step), measured
     RMSE: plain 0.040, pre-integrated 0.007 (full quality); the reference's own SPEC step
     (a quarter voxel) is off by 0.022."""
-    from petct_fusion.addon import preview
+    from petct_fusion.addon.render import preview
     from petct_fusion.addon.core import reference
     ct, params, cam = thin_spike_case()
     textures = preview.StudyTextures({"ct": ct})
@@ -190,7 +193,8 @@ def test_a_grid_beyond_the_gpu_limits_is_reduced_said_and_still_close(phantom, m
     lattice, and the image stays near the full-resolution reference (measured RMSE 0.0056
     with the CT's 104x80x66 texture reduced 2x2x2, an eighth of its memory, against 0.0016
     unreduced)."""
-    from petct_fusion.addon import commands, preview
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.render import preview
     from petct_fusion.addon.core import grid as grid_module
     scene, obj = phantom
     ref, _ = commands.render_image(scene, "reference", SIZE)
@@ -214,7 +218,9 @@ def test_a_grid_beyond_the_gpu_limits_is_reduced_said_and_still_close(phantom, m
 def ibsi_textures(blender, tmp_path_factory):
     """The IBSI STS-001 CT (0.98 x 0.98 x 3.27 mm) and PET, as the preview holds them."""
     from conftest import shared_data_path
-    from petct_fusion.addon import commands, preview, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.render import preview
+    from petct_fusion.addon.scene import study
     root = shared_data_path("ibsi_sts001_petct_mr", "dicom")
     blend = str(tmp_path_factory.mktemp("ibsi_preview") / "ibsi.blend")
     commands.import_study(os.path.join(root, "CT", "image"), os.path.join(root, "PET", "image"), blend,
@@ -249,7 +255,7 @@ def test_views_close_to_a_grid_axis_show_no_bands(ibsi_textures, axis):
     footprint along the view (one per 3.27 mm slice along z) they aliased with the slices
     into hard bands (RMSE 0.0052-0.0056 along z at 0-5 degrees, the other axes 0.0012-0.0017);
     spaced by the smallest voxel, every axis measures 0.0008-0.0017."""
-    from petct_fusion.addon import preview
+    from petct_fusion.addon.render import preview
     from petct_fusion.addon.core import reference
     obj, textures = ibsi_textures
     params = obj.petct.to_params()
@@ -266,7 +272,7 @@ def test_a_frame_drawn_a_few_planes_at_a_time_equals_the_whole_frame(ibsi_textur
     """The viewport refines a still view a step per redraw: the frame drawn in parts of 7
     planes (bound again between parts, as across redraws) is the frame drawn at once."""
     import gpu
-    from petct_fusion.addon import preview
+    from petct_fusion.addon.render import preview
     obj, textures = ibsi_textures
     params = obj.petct.to_params()
     cam = _tilted_camera(textures.grids.values(), 1, 20.0, size=(64, 48))
@@ -288,12 +294,12 @@ def test_a_frame_drawn_a_few_planes_at_a_time_equals_the_whole_frame(ibsi_textur
 
 
 def test_the_glsl_ships_as_files_and_a_compile_error_names_the_file(blender):
-    """The preview's and LH's GLSL are files in addon/shaders/, read once; the slice fragment
+    """The preview's and LH's GLSL are files in addon/render/shaders/, read once; the slice fragment
     gets one block per modality and keeps the file's line numbers after it (#line); a
     shader that does not compile raises an error naming its file."""
     import gpu
-    from petct_fusion.addon import preview, shaders
-    from petct_fusion.addon.preview import programs
+    from petct_fusion.addon.render import preview, shaders
+    from petct_fusion.addon.render.preview import programs
     names = sorted(f for f in os.listdir(shaders.FOLDER) if f.endswith(".glsl"))
     assert {"slice.vert.glsl", "slice.frag.glsl", "slice_modality.glsl", "lh_track.comp.glsl"} <= set(names)
     preview.ensure_gpu()
@@ -307,7 +313,7 @@ def test_the_glsl_ships_as_files_and_a_compile_error_names_the_file(blender):
         info = gpu.types.GPUShaderCreateInfo()
         info.vertex_in(0, "VEC2", "pos")
         info.fragment_out(0, "VEC4", "fragColor")
-        with pytest.raises(RuntimeError, match="addon/shaders/broken.frag.glsl did not compile"):
+        with pytest.raises(RuntimeError, match="addon/render/shaders/broken.frag.glsl did not compile"):
             shaders.create(info, {"vertex": "composite.vert.glsl", "fragment": "broken.frag.glsl"})
     finally:
         del shaders._sources["broken.frag.glsl"]

@@ -53,7 +53,8 @@ def enclosed_ml(tris):
 
 
 def test_segments_become_grids_items_and_surfaces(segmented, blender):
-    from petct_fusion.addon import commands, segmentation, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import segmentation, study
     from petct_fusion.addon.core import segments
     blend, _ = segmented
     scene = commands.open_blend(blend)
@@ -77,7 +78,8 @@ def test_segments_become_grids_items_and_surfaces(segmented, blender):
 
 
 def test_show_colour_and_opacity_reach_the_surface(segmented, blender):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(segmented[0])
     item = study.find_study(scene).petct.segments[0]
     item.colour = (0.9, 0.1, 0.3)
@@ -93,7 +95,8 @@ def test_the_clip_cuts_the_surfaces_where_it_cuts_the_volume(segmented, blender)
     """The study's box clip through the GTV's middle: what is left of its surface is what
     core/clipping keeps (every vertex), less than the whole; clearing the cut gives it back;
     a clip plane cuts it too."""
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(segmented[0])
     obj = study.find_study(scene)
     obj.data.grids.load()
@@ -124,7 +127,9 @@ def test_the_clip_cuts_the_surfaces_where_it_cuts_the_volume(segmented, blender)
 def test_clip_handles_sit_on_the_faces_and_move_them(segmented, blender):
     """Each handle's arrow starts at the kept box's face (its base plus its offset) and
     setting its offset moves that face, never past the opposite one."""
-    from petct_fusion.addon import clip_gizmo, commands, study
+    from petct_fusion.addon.ui import clip_gizmo
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(segmented[0])
     obj = study.find_study(scene)
     obj.petct.clip_min = (0.1, 0.2, 0.0)
@@ -206,7 +211,8 @@ def test_bad_segmentation_leaves_the_study_untouched(segmented, tmp_path, case):
 def test_engines_show_the_surface_in_its_colour(segmented, blender, engine):
     """The surface composites with the fused volume in EEVEE and Cycles: with it shown, the
     GTV's pixels turn to its colour; hidden, the image is the volume's alone."""
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(segmented[0])
     obj = study.find_study(scene)
     for item in obj.petct.segments:
@@ -228,7 +234,8 @@ def test_engines_show_the_surface_in_its_colour(segmented, blender, engine):
 def test_the_operator_adds_what_the_command_adds(segmented, blender, tmp_path):
     """petct.add_segmentation (the panel's button) and `segment --add` give the same segment:
     name, mask voxels, volume, and measurements stored for the panel."""
-    from petct_fusion.addon import commands, segmentation, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import segmentation, study
     blend, root = segmented
     path = os.path.join(root, "dicom", "PET", "mask", "RS.dcm")
     import shutil
@@ -254,7 +261,8 @@ def test_the_operator_adds_what_the_command_adds(segmented, blender, tmp_path):
 def test_probe_command_reads_the_gtv_under_the_centre(segmented, blender):
     """`probe --pixel` at the image centre: the ray's SUV maximum lies in both GTV masks, and the
     same ray probed through ProbeScene (what the viewport probe calls) gives the same numbers."""
-    from petct_fusion.addon import commands, segmentation, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import segmentation, study
     blend, _ = segmented
     r = run_python(["-m", "petct_fusion", "probe", blend, "--pixel", "32", "32", "--size", "64", "64"])
     assert r.returncode == 0, r.stderr
@@ -276,7 +284,8 @@ def test_a_sphere_voi_from_the_command_and_at_the_cursor(segmented, blender, tmp
     """`segment --sphere` (patient mm) and the panel's Sphere VOI at Cursor give the same VOI
     on the PET lattice when the cursor sits at that point."""
     import shutil
-    from petct_fusion.addon import commands, segmentation, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import segmentation, study
     blend, _ = segmented
     centre = (70.0, 12.0, -791.0)
     record = commands.segment_study(blend, [], out_blend=str(tmp_path / "sphere.blend"), log=lambda m: None,
@@ -301,7 +310,9 @@ def test_a_sphere_voi_from_the_command_and_at_the_cursor(segmented, blender, tmp
 
 
 def test_the_clip_plane_handle_sits_on_the_plane_and_moves_it(segmented, blender):
-    from petct_fusion.addon import clip_gizmo, commands, study
+    from petct_fusion.addon.ui import clip_gizmo
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(segmented[0])
     obj = study.find_study(scene)
     assert clip_gizmo.plane_frame(obj) is None                 # no plane: no handle

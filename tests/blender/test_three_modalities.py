@@ -101,7 +101,8 @@ def _renders(scene, engines=("reference", "preview", "eevee")):
 
 
 def test_the_mr_is_the_studys_third_grid(blender, three):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     blend, record = three
     assert record["grids"] == {"CT": [198, 202, 59], "PT": [41, 43, 59], "MR": [174, 158, 59]}
@@ -117,7 +118,8 @@ def test_the_mr_is_the_studys_third_grid(blender, three):
 
 
 def test_ct_pet_and_mr_fused_alike_in_reference_preview_and_eevee(blender, three):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(three[0])
     images = _renders(scene)
     ref = images["reference"]
@@ -132,7 +134,8 @@ def test_ct_pet_and_mr_fused_alike_in_reference_preview_and_eevee(blender, three
 
 def test_pet_and_mr_without_the_ct(blender, three):
     """Fusion ratio 1 gives the CT no share: PET and MR alone, every renderer alike."""
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     scene = commands.open_blend(three[0])
     obj = study.find_study(scene)
     obj.petct.fusion_ratio = 1.0
@@ -157,7 +160,8 @@ def test_ct_and_mr_without_a_pet(blender, tmp_path):
 
 
 def test_cli_and_operator_import_the_same_three_modality_study(blender, empty_scene, tmp_path):
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     bpy = blender
     cli_blend = str(tmp_path / "cli" / "s.blend")
@@ -180,7 +184,8 @@ def test_cli_and_operator_import_the_same_three_modality_study(blender, empty_sc
 
 
 def test_an_mr_sweep_needs_an_mr(blender, tmp_path):
-    from petct_fusion.addon import animate, commands
+    from petct_fusion.addon.commands import animate
+    from petct_fusion.addon import commands
     from petct_fusion.addon.core.errors import InputError
     blend = str(tmp_path / "ct.blend")
     commands.import_study(_ibsi("CT", "image"), None, blend, log=lambda m: None)
@@ -193,7 +198,8 @@ def test_an_mr_sweep_needs_an_mr(blender, tmp_path):
 def test_lh_classifies_the_mr_and_every_renderer_draws_its_regions(blender, three, tmp_path):
     """The MR classified by the LH histogram like a CT: its FL/FH grids join the study, and
     its regions (the third LH slot of the preview, the MR branch of the material) draw alike."""
-    from petct_fusion.addon import commands, study
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
     out = str(tmp_path / "lh.blend")
     record = commands.classify_study(three[0], out, modality="mr", device="cpu")
     assert record["modality"] == "mr" and any(r["kind"] == "boundary" for r in record["regions"])

@@ -106,5 +106,29 @@ def test_every_relative_import_names_a_module_of_the_package():
     assert unresolved == []
 
 
+# The rooms of the package from the bottom floor up: a module imports only from its own room
+# or a lower one (docs/architecture.md says what each holds).
+FLOORS = (("addon.core",), ("addon.host", "addon.state"), ("nodes",), ("addon.scene",), ("addon.render",),
+          ("addon.ui",), ("addon.commands",), ("operators",), ("addon.registration",),
+          ("addon.batch", "addon.cli"))
+ENTRY = ("", "__main__", "addon")          # the package's and addon's __init__, the entry point: on top
+
+
+def floor_of(module: str) -> int:
+    rest = module.removeprefix(PACKAGE).removeprefix(".")
+    for level, rooms in enumerate(FLOORS):
+        if any(rest == r or rest.startswith(r + ".") for r in rooms):
+            return level
+    assert rest in ENTRY, f"{module} is in no room of FLOORS: give it one"
+    return len(FLOORS)
+
+
+def test_every_import_points_down_the_rooms():
+    modules = package_modules()
+    upward = [f"{m} -> {i}" for m, p in modules.items() for i in imports_of(m, p, modules)
+              if floor_of(i) > floor_of(m)]
+    assert upward == []
+
+
 def test_a_circle_is_found():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]

@@ -31,7 +31,7 @@ def tab():
 
 
 def panels():
-    panel_module = d.extension_module("addon.panel")
+    panel_module = d.extension_module("addon.ui.panel")
     win, area, ui = d.region_of("VIEW_3D", "UI")
     d.screenshot("sidebar", redraws=2)
     width = ui.width - 1.6 * lm.unit()

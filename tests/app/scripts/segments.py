@@ -16,7 +16,7 @@ S = {}
 
 
 def _segmentation():
-    return d.extension_module("addon.segmentation")
+    return d.extension_module("addon.scene.segmentation")
 
 
 def setup():
@@ -179,7 +179,7 @@ def _grab(name, start_world, direction, extent):
 
 def handle_grab():
     """The mouse on the +x face's arrow, then pressed; the drag follows in steps, as a hand moves."""
-    clip_gizmo = d.extension_module("addon.clip_gizmo")
+    clip_gizmo = d.extension_module("addon.ui.clip_gizmo")
     obj = d.study()
     _axis, _side, base, direction, extent = clip_gizmo._frame(obj, 0, "max")
     return _grab("handles", base + direction * obj.petct.clip_max[0] * extent, direction, extent)
@@ -197,7 +197,7 @@ def plane_on():
 
 
 def plane_grab():
-    clip_gizmo = d.extension_module("addon.clip_gizmo")
+    clip_gizmo = d.extension_module("addon.ui.clip_gizmo")
     obj = d.study()
     base, direction, half = clip_gizmo.plane_frame(obj)
     return _grab("plane_handle", base + direction * (obj.petct.clip_plane_offset + 1.0) * half, direction, half)

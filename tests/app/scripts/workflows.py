@@ -353,7 +353,7 @@ def map_sidebar():
 
 
 def cycles_f12():
-    engines = d.extension_module("addon.engines")
+    engines = d.extension_module("addon.host.engines")
     d.RESULT["cycles_probe"] = engines.known_to_render_volumes("cycles")
     d.RESULT["sidebar_buttons"] = sorted(S["map"].found)
     S["renders"].clear()
@@ -431,9 +431,9 @@ def browser_import(name: str, folder: str, filename: str = ""):
 
 def render_animation():
     """The panel's Render Animation, as its dialog's OK runs it: a modal job, one frame a step."""
-    scene_render = d.extension_module("addon.scene_render")
+    render_settings = d.extension_module("addon.scene.render_settings")
     scene = bpy.context.scene
-    S["before"] = scene_render.snapshot(scene)
+    S["before"] = render_settings.snapshot(scene)
     S["folder"] = os.path.join(d.OUT, "animation")
     with d.override():
         S["animation_result"] = sorted(bpy.ops.petct.animate(kind="turntable", frames=2, engine="eevee",
@@ -444,8 +444,8 @@ def render_animation():
 
 
 def animation_done():
-    scene_render = d.extension_module("addon.scene_render")
-    after = scene_render.snapshot(bpy.context.scene)
+    render_settings = d.extension_module("addon.scene.render_settings")
+    after = render_settings.snapshot(bpy.context.scene)
     before = S["before"]
     changed = {f"{struct}.{k}": [str(before[struct][k]), str(after[struct].get(k))]
                for struct in before for k in before[struct] if before[struct][k] != after[struct].get(k)}

@@ -8,12 +8,12 @@ import bpy
 import gpu
 import numpy as np
 
-from .. import caches
-from ..core import bricks, preintegration
-from ..core.errors import InputError
-from ..core.grid import block_mean, empty_volume, texture_factors, transpose_into
-from ..core.modality import KEYS
-from ..core.transfer import LUTS, lut_colour
+from ...host import caches
+from ...core import bricks, preintegration
+from ...core.errors import InputError
+from ...core.grid import block_mean, empty_volume, texture_factors, transpose_into
+from ...core.modality import KEYS
+from ...core.transfer import LUTS, lut_colour
 from .programs import LUT_TEXELS
 
 BIT_DEPTHS = ("16", "8")
@@ -47,7 +47,7 @@ def _initialise_with_eevee():
     import os
     import tempfile
 
-    from ..engines import blender_id
+    from ...host.engines import blender_id
     scene = bpy.data.scenes.new("petct_gpu_init")
     try:
         scene.render.engine = blender_id("eevee")
@@ -222,14 +222,14 @@ def texture_summary(obj) -> str | None:
 
 def study_textures(obj, bits: str = "16") -> StudyTextures:
     """The study's textures, uploaded once per VDB file, object transform and bit depth."""
-    from ..study import study_grids
+    from ...scene.study import study_grids
     key = (obj.name, bpy.path.abspath(obj.data.filepath), bits,
            tuple(round(v, 9) for row in obj.matrix_world for v in row))
     cached = _study_cache.get(obj.name)
     if cached is not None and cached[0] == key:
         return cached[1]
     ensure_gpu()
-    from ..study import lh_grids
+    from ...scene.study import lh_grids
     all_grids = study_grids(obj)
     grids = {k: g for k, g in all_grids.items() if k in KEYS}
     textures = StudyTextures(grids, bits, lh_grids(all_grids))

@@ -9,8 +9,8 @@ import bpy
 import numpy as np
 
 from . import bundled, reports
-from .core import engines as table
-from .core.errors import InputError
+from ..core import engines as table
+from ..core.errors import InputError
 
 _renders_volumes: dict = {}    # engine name -> bool, once probed this session
 

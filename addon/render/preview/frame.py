@@ -10,10 +10,10 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ..core import slicing
-from ..core.camera import CameraModel
-from ..core.modality import KEYS
-from ..core.transfer import MAX_LH_REGIONS
+from ...core import slicing
+from ...core.camera import CameraModel
+from ...core.modality import KEYS
+from ...core.transfer import MAX_LH_REGIONS
 from .occluders import _draw_occluder_depth
 from .programs import LH_SLOTS, UBO_ARRAYS, UBO_MATRICES, UBO_VECTORS, _matrix, slice_shader
 from .textures import StudyTextures, ensure_gpu, study_textures
@@ -240,7 +240,7 @@ def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
 
 def render_object(scene, obj, size=None, q="full", bits="16"):
     """The preview of a study object from the scene camera, as a reference-like array."""
-    from ..study import camera_model
+    from ...scene.study import camera_model
     bpy.context.view_layer.update()
     cam = camera_model(scene, size=size)
     p = obj.petct
@@ -249,7 +249,7 @@ def render_object(scene, obj, size=None, q="full", bits="16"):
 
 def _draw_options(obj) -> dict:
     """The study's clipping and pre-integration settings as draw_slices keywords."""
-    from ..state import clip_of
+    from ...state import clip_of
     p = obj.petct
     return dict(clip=clip_of(obj), preintegrate=p.preview_preintegrated)
 

@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from .core import grid as grid_limits
-from .core.jobs import on_main_thread
+from ..core import grid as grid_limits
+from ..core.jobs import on_main_thread
 
 LOCAL_INVOCATIONS = 64      # a 1D work group over the seeds
 MAX_GROUPS_X = 65535        # the work group count OpenGL guarantees per dimension
 
-# The tracker itself: addon/shaders/lh_track.comp.glsl (read and built once, _track_shader).
+# The tracker itself: addon/render/shaders/lh_track.comp.glsl (read and built once, _track_shader).
 
 _shader = None
 
@@ -124,7 +124,7 @@ class GPUTracker:
         """As lh.NumpyTracker; `released()` is called once the field is in the GPU's texture
         (the window's memory is free again). `origin`: the window's first slice in the
         volume (the shader's positions are the volume's)."""
-        from .core.lh import NumpyTracker
+        from ..core.lh import NumpyTracker
         seeds = np.flatnonzero(boundary)
         if not self.fits(field.shape[:3], len(seeds)):   # beyond the texture limits: the reference
             return NumpyTracker()(field, boundary, z0, spacing_mm, epsilon, settings, progress, origin=origin)
@@ -194,7 +194,7 @@ def tracker(device: str = "auto"):
     why = available()
     if why is not None:
         if device == "gpu":
-            from .core.errors import InputError
+            from ..core.errors import InputError
             raise InputError(f"LH on the GPU: {why}")
         return None, why
     return GPUTracker(), None

@@ -1,5 +1,5 @@
 """Real-time preview: view-aligned slices drawn with the `gpu` module (SPEC 1-6), in rooms by
-concern: the GPU programs (`programs`, GLSL in addon/shaders/), the study's textures
+concern: the GPU programs (`programs`, GLSL in addon/render/shaders/), the study's textures
 (`textures`), one frame (`frame`), the scene's meshes as occluders (`occluders`) and the
 viewport's draw handler with its refinement (`viewport`).
 
@@ -7,7 +7,7 @@ Used three ways: `render_array` (tests, benchmarks, `render --engine preview`), 
 viewport draw handler (`register` / `unregister`), which draws interactive frames while the
 view or a parameter changes and refines the still view to full quality.
 """
-from .. import caches
+from ...host import caches
 from .frame import (
     SliceFrame,
     Target,

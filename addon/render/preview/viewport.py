@@ -10,9 +10,9 @@ import bpy
 import gpu
 import numpy as np
 
-from .. import caches
-from ..core import slicing
-from ..core.errors import InputError
+from ...host import caches
+from ...core import slicing
+from ...core.errors import InputError
 from .frame import SliceFrame, Target, View, _draw_options, frame_quality
 from .occluders import _forget_changed_geometry, occluder_batches
 from .programs import composite_shader
@@ -51,7 +51,7 @@ def _draw_viewport():
     region, rv3d = context.region, context.region_data
     if region is None or rv3d is None:
         return
-    from ..bundled import missing_modules
+    from ...host.bundled import missing_modules
     studies = _studies(context)
     if not studies or missing_modules():   # the panel says what is missing, once
         return

@@ -5,13 +5,13 @@ of truth that drivers carry to the node inputs and the preview reads), so edits 
 undoable and keyframes work."""
 import bpy
 
-from .core.modality import IMAGES
+from ..core.modality import IMAGES
 
 CATEGORY = "PET/CT"
 
 
 def _study(context):
-    from .study import is_study
+    from ..scene.study import is_study
     obj = context.active_object
     return obj if is_study(obj) else None
 
@@ -25,8 +25,8 @@ class PETCT_PT_study(bpy.types.Panel):
     bl_category = CATEGORY
 
     def draw(self, context):
-        from . import scene_render
-        from .bundled import missing_message, missing_modules
+        from ..scene import render_settings
+        from ..host.bundled import missing_message, missing_modules
         layout = self.layout
         missing = missing_modules()
         if missing:
@@ -37,7 +37,7 @@ class PETCT_PT_study(bpy.types.Panel):
             _alert(layout, context, obj.petct.warning)
         layout.operator("petct.import_study", text="Import Study", icon="IMPORT")
         if obj is None:
-            others = scene_render.studies_of(context.scene)
+            others = render_settings.studies_of(context.scene)
             if others:   # studies, none of them active: pick one (the panels follow the active object)
                 col = layout.column(align=True)
                 for other in others:
@@ -81,9 +81,10 @@ def _draw_engine_alert(layout, context):
     """The scene renders its studies with a Cycles that renders no volume grids: say so first,
     with the one-click way out. Drawing never probes: an unknown answer asks for a probe on a
     timer, and the panel is redrawn when it is known."""
-    from . import engines, scene_render
+    from ..host import engines
+    from ..scene import render_settings
     scene = context.scene
-    if scene.render.engine != "CYCLES" or not scene_render.studies_of(scene):
+    if scene.render.engine != "CYCLES" or not render_settings.studies_of(scene):
         return
     known = engines.known_to_render_volumes("cycles")
     if known is None:
@@ -108,7 +109,7 @@ class _StudySubPanel:
 def _draw_modality(layout, context, obj, key: str):
     """A modality's look as a user reaches for it: its preset, its lookup table and window,
     the histogram; the raw spike parameters are in its Advanced sub-panel."""
-    from .presets_ui import draw_preset_row
+    from .presets import draw_preset_row
     mod = getattr(obj.petct, key)
     row = layout.row(align=True)
     draw_preset_row(row, key)
@@ -226,7 +227,7 @@ class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):
             layout.prop(props, "clip_plane_normal", text="")
             layout.prop(props, "clip_plane_offset", slider=True)
         layout.operator("petct.clear_clip", icon="X")
-        from .preview import texture_summary
+        from ..render.preview import texture_summary
         summary = texture_summary(_study(context))
         if summary:
             for part in summary.split("; "):
@@ -301,7 +302,7 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        from .segmentation import stored_record
+        from ..scene.segmentation import stored_record
         layout, props = self.layout, _study(context).petct
         row = layout.row(align=True)
         row.operator("petct.add_segmentation", text="Add", icon="ADD")

@@ -1,4 +1,4 @@
-"""The preview's GPU programs (GLSL in addon/shaders/): the slice shader in its variants, the
+"""The preview's GPU programs (GLSL in addon/render/shaders/): the slice shader in its variants, the
 occluders' depth shader and the composite; each built once per session (caches "preview
 programs"), with the core's constants as defines and the uniform block's layout from the
 modality records."""
@@ -6,10 +6,11 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from .. import caches, shaders
-from ..core import preintegration
-from ..core.modality import KEYS
-from ..core.transfer import ALPHA_CLAMP, MAX_LH_REGIONS, WIDTH_EPS
+from ...host import caches
+from .. import shaders
+from ...core import preintegration
+from ...core.modality import KEYS
+from ...core.transfer import ALPHA_CLAMP, MAX_LH_REGIONS, WIDTH_EPS
 
 LUT_TEXELS = 1024          # piecewise-linear tables resampled finely enough (error < 1e-3)
 LH_SLOTS = {k: n + 1 for n, k in enumerate(KEYS)}   # a modality's LH slot: its place from 1

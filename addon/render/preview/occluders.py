@@ -5,7 +5,7 @@ import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from .. import caches
+from ...host import caches
 from .programs import _matrix, depth_shader
 
 
@@ -39,7 +39,7 @@ def occluder_batches(context, studies) -> list:
         return []
     names = {o.name for o in studies}
     depsgraph = context.evaluated_depsgraph_get()
-    from ..study import world_box
+    from ...scene.study import world_box
     box = world_box(studies)
     out = []
     for obj in context.visible_objects:

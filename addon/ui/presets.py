@@ -10,7 +10,7 @@ import bpy
 from bl_operators.presets import AddPresetBase
 from bpy.props import StringProperty
 
-from .core import presets
+from ..core import presets
 
 MODALITY_VALUES = ("centre", "left_width", "right_width", "alpha_min", "alpha_max", "lut", "window_lo",
                    "window_hi")
@@ -30,7 +30,7 @@ class PETCT_OT_apply_preset(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        from .study import is_study
+        from ..scene.study import is_study
         return is_study(context.active_object)
 
     def execute(self, context):

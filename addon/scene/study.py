@@ -13,14 +13,14 @@ import bpy
 import numpy as np
 from mathutils import Vector
 
-from . import bundled
-from .core import reference, vdb
-from .core.camera import CameraModel
-from .core.errors import InputError
-from .core.grid import Grid
-from .core.modality import KEYS, of_code
-from .core.presets import study_params
-from .state import clip_of  # noqa: F401 - the study's cut, where callers look for it
+from ..host import bundled
+from ..core import reference, vdb
+from ..core.camera import CameraModel
+from ..core.errors import InputError
+from ..core.grid import Grid
+from ..core.modality import KEYS, of_code
+from ..core.presets import study_params
+from ..state import clip_of  # noqa: F401 - the study's cut, where callers look for it
 
 STUDY_NAME = "PET/CT Study"
 
@@ -125,7 +125,7 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     """Write grids (and `extra`, more grids by name: a new study's segment masks) to
     vdb_path in one file and load them as one Volume object (linked to `scene`, the current
     one by default) with the fused material."""
-    from ..nodes.material import build_study_material
+    from ...nodes.material import build_study_material
     bundled.ensure_bundled_modules("openvdb")
     params = study_params(grids)
     styles = params.styles()
@@ -216,7 +216,7 @@ def sync_viewport_display(obj):
     """With the preview on, the viewport shows the study through the preview only: the
     viewport proxy (nodes/viewport.py) stands in for the volume there, displayed as its
     bounds; with it off, Blender's own display. Final renders do not depend on this."""
-    from ..nodes.viewport import sync_viewport_proxy
+    from ...nodes.viewport import sync_viewport_proxy
     if obj is not None and getattr(obj, "petct", None) is not None and obj.petct.is_study:
         on = obj.petct.preview_enabled
         sync_viewport_proxy(obj, on)
@@ -264,7 +264,7 @@ def studies_box(scene):
 def world_box(studies):
     """World box (metres) around the studies' voxel-centre boxes (their objects' transforms
     included, from their index maps: no VDB read), or None."""
-    from .core import clipping
+    from ..core import clipping
     corners = []
     for obj in studies:
         box = clipping.object_box(obj.petct.index_maps())
@@ -282,7 +282,7 @@ def world_box(studies):
 def frame_camera(scene, cam_obj=None):
     """Move the camera (the scene's by default), keeping its direction, so that the scene's
     studies fill its frame, with a clip range around them only (core/camera.framed)."""
-    from .core.camera import framed
+    from ..core.camera import framed
     cam_obj = cam_obj or scene.camera
     if cam_obj is None or cam_obj.type != "CAMERA":
         raise InputError("the scene has no camera to frame the study with")
@@ -329,6 +329,13 @@ def study_grids(obj) -> dict[str, Grid]:
     return grids
 
 
+def require_grid(grids: dict, modality: str):
+    """The study's grid of that modality, or a clear error naming the ones it has."""
+    if modality not in grids:
+        raise InputError(f"the study has no {modality} grid (it has {', '.join(sorted(grids))})")
+    return grids[modality]
+
+
 def lh_grids(grids: dict) -> dict:
     """Modality key -> (FL, FH) grids, for each modality the study has classified."""
     return {k: (grids[f"{k}_fl"], grids[f"{k}_fh"]) for k in KEYS
@@ -367,7 +374,7 @@ def save_blend(path: str):
     for vol in bpy.data.volumes:
         if vol.filepath and not vol.filepath.startswith("//"):
             vol.filepath = "//" + os.path.relpath(bpy.path.abspath(vol.filepath), folder).replace(os.sep, "/")
-    from .core import safe_write
+    from ..core import safe_write
     # Saved under a temporary name in the same folder (so relative paths hold), checked,
     # then renamed: a full disk never replaces a good study with a truncated one.
     with safe_write.replacing(path, safe_write.check_blend, ".blend") as tmp:
@@ -395,7 +402,7 @@ def add_grids(obj, new: dict, vdb_out: str, drop=()):
     it stores, less `drop`, plus `new` (replacing grids of the same name), written to
     vdb_out (temporary name, then rename); then the object reads the new file. A failed
     write changes nothing."""
-    from .core import safe_write, vdb
+    from ..core import safe_write, vdb
     current = bpy.path.abspath(obj.data.filepath)
     stored = {k: g for k, g in vdb.read_vdb(current).items() if k not in drop}
     stored.update(new)

@@ -35,7 +35,7 @@ def create(info, files: dict):
     for stage, item in files.items():
         name, text = item if isinstance(item, tuple) else (item, source(item))
         setters[stage](numbered(text))
-        names.append(f"addon/shaders/{name}")
+        names.append(f"addon/render/shaders/{name}")
     try:
         return gpu.shader.create_from_info(info)
     except Exception as e:

@@ -5,11 +5,11 @@ import bpy
 import numpy as np
 from bpy.props import EnumProperty
 
-from .core.modality import enum_items as _modality_items
+from ..core.modality import enum_items as _modality_items
 
-from . import caches
-from .core import histogram
-from .core.errors import InputError
+from ..host import caches
+from ..core import histogram
+from ..core.errors import InputError
 
 HEIGHT = 96
 _counts = caches.cache("histogram counts")   # (grid, file) -> the log value histogram
@@ -20,8 +20,7 @@ def image_name(modality: str) -> str:
 
 
 def _histogram_of(obj, modality):
-    from .commands import require_grid
-    from .study import study_grids
+    from ..scene.study import require_grid, study_grids
     key = (obj.name, bpy.path.abspath(obj.data.filepath), modality)
     if key not in _counts:
         g = require_grid(study_grids(obj), modality)
@@ -71,7 +70,7 @@ class PETCT_OT_show_histogram(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        from .study import is_study
+        from ..scene.study import is_study
         return is_study(context.active_object)
 
     def execute(self, context):

@@ -14,11 +14,13 @@ import struct
 import bpy
 import numpy as np
 
-from . import bundled, commands, engines, scene_render, study
-from .core import animation, imageio
-from .core import engines as engine_table
-from .core.errors import InputError
-from .core.modality import KEYS
+from ..host import bundled, engines
+from .. import commands
+from ..scene import render_settings, study
+from ..core import animation, imageio
+from ..core import engines as engine_table
+from ..core.errors import InputError
+from ..core.modality import KEYS
 
 
 
@@ -57,7 +59,7 @@ def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, sa
     engine = engines.resolve(engine)[0]
     check_request(kind, frames, engine, modality, axis, fps)
     obj = study.find_study(scene)
-    size = tuple(size or scene_render.render_size(scene))
+    size = tuple(size or render_settings.render_size(scene))
     if modality == "mr" and not obj.petct.has_mr():
         raise InputError("the study has no MR grid to sweep (import one with --mr)")
     style = getattr(obj.petct, modality)
@@ -82,7 +84,7 @@ def frame_steps(scene, settings: dict, out_dir: str, indices):
     """render_frames one frame per step: a generator that renders the next frame and yields
     the fraction done. Closing it early (Esc in the panel's Render Animation) keeps the frames
     done (a run again resumes) and restores the study, camera and settings as at its end."""
-    with scene_render.kept(scene):
+    with render_settings.kept(scene):
         obj = study.find_study(scene)
         kind, modality, axis = settings["kind"], settings["modality"], settings["axis"]
         values = animation.schedule(kind, settings["frames"], settings["start"], settings["end"])
@@ -159,7 +161,7 @@ def _write_frame(image, out_dir, index):
 def encode_mp4(frame_paths, out_path, fps, size):
     """H.264 MP4 of the frames through Blender's FFmpeg (a temporary sequencer scene),
     written under a temporary name, checked for its movie header, then renamed."""
-    from .core import safe_write
+    from ..core import safe_write
     scene = bpy.data.scenes.new("petct_encode")
     try:
         with safe_write.replacing(out_path, safe_write.check_mp4, "movie") as tmp:

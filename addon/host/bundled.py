@@ -10,7 +10,7 @@ import importlib
 import os
 import sys
 
-from .core.errors import InputError
+from ..core.errors import InputError
 
 # What each module is for, and how a distribution's user gets it.
 BUNDLED_MODULES = {

@@ -7,8 +7,8 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
                        IntProperty, PointerProperty, StringProperty)
 
-from .core.modality import enum_items
-from .core.transfer import LUTS, MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle, SpikeTF
+from ..core.modality import enum_items
+from ..core.transfer import LUTS, MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle, SpikeTF
 
 LUT_ITEMS = [(name, name.replace("_", " ").title(), f"{name} lookup table") for name in LUTS]
 
@@ -20,14 +20,14 @@ def _driven_changed(self, context):
     if obj is not None:
         obj.update_tag()
         if isinstance(self, PETCT_ModalityProps):   # its path is "petct.ct", "petct.pet" or "petct.mr"
-            from .histogram_ui import redraw_if_shown
+            from .histogram import redraw_if_shown
             redraw_if_shown(obj, self.path_from_id().rsplit(".", 1)[-1])
 
 
 def _lut_changed(self, context):
     obj = self.id_data
     if obj is not None and getattr(obj, "petct", None) and obj.petct.is_study:
-        from ..nodes.material import rebuild_luts
+        from ...nodes.material import rebuild_luts
         rebuild_luts(obj)
         obj.update_tag()
 
@@ -37,12 +37,12 @@ def _clip_changed(self, context):
     brings the group in."""
     obj = self.id_data
     if obj is not None and getattr(obj, "petct", None) and obj.petct.is_study:
-        from ..nodes.material import sync_clip
+        from ...nodes.material import sync_clip
         sync_clip(obj)
 
 
 def _preview_toggled(self, context):
-    from .study import sync_viewport_display
+    from ..scene.study import sync_viewport_display
     sync_viewport_display(self.id_data)
 
 
@@ -92,7 +92,7 @@ class PETCT_LHRegionProps(bpy.types.PropertyGroup):
 
 
 def _segment_changed(self, context):
-    from .segmentation import sync_segment
+    from ..scene.segmentation import sync_segment
     sync_segment(self)
 
 
@@ -131,7 +131,7 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
                                         "their frames of reference or patients differ); shown for as "
                                         "long as the study exists")
 
-    # The real-time preview (addon/preview.py) and its clipping.
+    # The real-time preview (addon/render/preview.py) and its clipping.
     preview_enabled: BoolProperty(name="Preview", default=True, update=_preview_toggled,
                                   description="Draw the fused study in the viewport with the slicing preview "
                                               "(instead of Blender's own volume display)")
@@ -234,7 +234,7 @@ CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_SegmentProps, PETCT_S
 
 def _render_from_data_toggled(self, context):
     if self.petct_render_from_data:
-        from .scene_render import sync
+        from ..scene.render_settings import sync
         sync(self)
 
 
