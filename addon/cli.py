@@ -30,6 +30,7 @@ def _size(parser):
 def build_parser() -> argparse.ArgumentParser:
     # Here, not at the top: registration imports this module when Blender starts.
     from .core.lh import METHODS as LH_METHODS
+    from .core.modality import IMAGES
     from .core.modality import KEYS as MODALITY_KEYS
     from .core.camera import PIXELS
     from .core import engines
@@ -46,20 +47,15 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("import", help="import a CT (and PET, MR) study into a .blend with its VDB cache")
     i.add_argument("--folder", help="a DICOM folder holding the study: its CT, PET and MR (the series with the "
                                     "most slices of each) and the RTSTRUCT/SEG drawn on them (instead of --ct)")
-    i.add_argument("--ct", help="CT: DICOM folder or file, NIfTI (.nii/.nii.gz) or NRRD (.nrrd/.nhdr)")
-    i.add_argument("--pet", help="PET: DICOM folder or file, NIfTI or NRRD")
-    i.add_argument("--mr", help="MR, a third image in the CT's frame of reference: DICOM folder or file, NIfTI or NRRD")
+    for m in IMAGES:   # one set of flags per image modality; the CT is required, the rest join in its frame
+        i.add_argument(f"--{m.key}", help=f"{m.label}: DICOM folder or file, NIfTI (.nii/.nii.gz), NRRD "
+                                          "(.nrrd/.nhdr) or TIFF stack")
+        i.add_argument(f"--{m.key}-series", help=f"id (or its start) of the {m.label} series to take, as --list shows")
+        i.add_argument(f"--{m.key}-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                       help=f"voxel spacing in mm of a {m.label} TIFF stack (TIFF carries none)")
     i.add_argument("--out", help="the .blend to write (the .vdb goes beside it)")
-    i.add_argument("--list", action="store_true", help="list the series found at --ct (and --pet, --mr) and stop")
-    i.add_argument("--ct-series", help="id (or its start) of the CT series to take, as --list shows")
-    i.add_argument("--pet-series", help="id (or its start) of the PET series to take")
-    i.add_argument("--mr-series", help="id (or its start) of the MR series to take")
-    i.add_argument("--ct-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                   help="voxel spacing in mm of a CT TIFF stack (TIFF carries none)")
-    i.add_argument("--pet-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                   help="voxel spacing in mm of a PET TIFF stack")
-    i.add_argument("--mr-spacing", nargs=3, type=float, metavar=("X", "Y", "Z"),
-                   help="voxel spacing in mm of an MR TIFF stack")
+    i.add_argument("--list", action="store_true", help="list the series found at --folder or each image's path "
+                                                       "and stop")
     i.add_argument("--allow-outside-data", action="store_true",
                    help="read a detached NRRD's data from outside its header's folder (refused by default)")
     i.add_argument("--seg", action="append", default=[], metavar="PATH",
@@ -168,6 +164,7 @@ def _check_flags(args):
 
 def run(args) -> dict:
     from . import commands
+    from .core.modality import KEYS as MODALITY_KEYS
     if args.command == "demo":
         size = tuple(args.size) if args.size else (256, 256)
         sp = args.ct_spacing
@@ -178,20 +175,19 @@ def run(args) -> dict:
             raise _UsageError(f"{PROG} import: give --folder DIR, or --ct PATH (with --pet, --mr)")
         if args.list:
             from .core import loaders
-            return {name: loaders.list_series(path) for name, path in (("folder", args.folder), ("ct", args.ct),
-                                                                        ("pet", args.pet), ("mr", args.mr))
+            paths = {"folder": args.folder, **{key: getattr(args, key) for key in MODALITY_KEYS}}
+            return {name: loaders.list_series(path) for name, path in paths.items()
                     if path and not path.lower().endswith((".nii", ".nii.gz", ".nrrd", ".nhdr"))}
         if not args.out:
             raise _UsageError(f"{PROG} import: --out is required (or --list)")
         if args.folder:
             return commands.import_folder(args.folder, args.out, log=_stderr_line,
                                           allow_outside_data=args.allow_outside_data, fuse_anyway=args.fuse_anyway)
-        return commands.import_study(args.ct, args.pet, args.out, log=_stderr_line,
-                                     ct_series=args.ct_series, pet_series=args.pet_series,
-                                     ct_spacing_mm=args.ct_spacing, pet_spacing_mm=args.pet_spacing,
-                                     allow_outside_data=args.allow_outside_data, seg_paths=args.seg,
-                                     mr_path=args.mr, mr_series=args.mr_series, mr_spacing_mm=args.mr_spacing,
-                                     fuse_anyway=args.fuse_anyway)
+        sources = {key: commands.Source(getattr(args, key), getattr(args, f"{key}_series"),
+                                        getattr(args, f"{key}_spacing"))
+                   for key in MODALITY_KEYS if getattr(args, key)}
+        return commands.import_sources(sources, args.out, log=_stderr_line, allow_outside_data=args.allow_outside_data,
+                                       seg_paths=args.seg, fuse_anyway=args.fuse_anyway)
     if args.command == "segment":
         if not (args.add or args.sphere or args.box):
             raise _UsageError(f"{PROG} segment: give --add PATH, --sphere X Y Z R or --box X0 Y0 Z0 X1 Y1 Z1")

@@ -14,6 +14,11 @@ from .ui.clip_gizmo import GIZMO_CLASSES
 from .ui.histogram import HISTOGRAM_CLASSES
 from .ui.panel import PANEL_CLASSES
 from .ui.presets import PRESET_CLASSES
+from ..nodes.material import build_study_material, material_is_intact
+from .scene.segmentation import sync_surface_cuts
+from .scene.study import migrate_id_properties, note_session_vdbs, sync_viewport_display
+from .scene.study import relocate_vdbs
+from .scene.study import prune_vdb_versions
 
 CLASSES = (*properties.CLASSES, *reports.CLASSES, *OPERATOR_CLASSES, *PRESET_CLASSES, *HISTOGRAM_CLASSES,
            *PANEL_CLASSES, *GIZMO_CLASSES)
@@ -101,9 +106,6 @@ def _on_load(_filepath=None):
     """Files across Blender lines: a study saved by another Blender may open without parts
     of its material or drivers; rebuild them from the study's own properties (the single
     source of truth) and say so once. Then make the viewport show the preview."""
-    from ..nodes.material import build_study_material, material_is_intact
-    from .scene.segmentation import sync_surface_cuts
-    from .scene.study import migrate_id_properties, note_session_vdbs, sync_viewport_display
     caches.clear_all()   # derived data of the file before: nothing of it may show in this one
     note_session_vdbs()
     for obj in bpy.data.objects:
@@ -141,14 +143,12 @@ def _engine_changed():
 @persistent
 def _on_save(filepath=None, *_args):
     """A study imported into an unsaved file keeps its VDB when the file is saved."""
-    from .scene.study import relocate_vdbs
     relocate_vdbs(filepath if isinstance(filepath, str) and filepath else bpy.data.filepath)
 
 
 @persistent
 def _after_save(filepath=None, *_args):
     """Older versions of a study's VDB that the saved file no longer reads are removed."""
-    from .scene.study import prune_vdb_versions
     path = filepath if isinstance(filepath, str) and filepath else bpy.data.filepath
     if path and not os.path.basename(path).startswith("."):   # not save_blend's temporary name
         prune_vdb_versions(path)

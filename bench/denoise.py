@@ -20,7 +20,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(ROOT))
 
-from petct_fusion.addon.core import denoise, lh, loaders, phantom  # noqa: E402
+from petct_fusion.addon.core import denoise, lh, lh_histogram, loaders, phantom  # noqa: E402
 from petct_fusion.addon.core.records import emit  # noqa: E402
 
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
@@ -96,7 +96,7 @@ def classification_records(all_methods):
             res = lh.classify(g, lh.LHSettings(method="gradient"))
             emit({"bench": "denoise_lh", "case": f"nested spheres, noise sd {noise:g}: {method}",
                   "noise_sd": noise, "method": method, "denoise_seconds": round(seconds, 2),
-                  "pair_accuracy": round(lh.pair_accuracy(res, truth, dist), 4)})
+                  "pair_accuracy": round(lh_histogram.pair_accuracy(res, truth, dist), 4)})
 
 
 def plot(records, path):

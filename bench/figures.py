@@ -73,7 +73,7 @@ def _lidc_grid():
     values = np.frombuffer(raw, np.uint8).reshape(dims).transpose(2, 1, 0).astype(np.float32)
     affine = scaled_affine(meta["spacing"])
     affine[2, 2] *= -1
-    return Grid(np.ascontiguousarray(values), affine, "CT", "8-bit", background=0.0, empty_below=5.0)
+    return Grid(np.ascontiguousarray(values), affine, "ct", "8-bit", background=0.0, empty_below=5.0)
 
 
 def _bone_only(obj):

@@ -21,7 +21,7 @@ import numpy as np
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.dirname(ROOT))
 
-from petct_fusion.addon.core import filters, lh, loaders, phantom  # noqa: E402
+from petct_fusion.addon.core import filters, lh, lh_histogram, loaders, phantom  # noqa: E402
 from petct_fusion.addon.core.records import emit, median_seconds  # noqa: E402
 
 SHARED = os.path.join(os.path.dirname(ROOT), "shared", "data")
@@ -50,7 +50,7 @@ def assignment_accuracy(result, truth, dist, depth, groups, band=1.5):
         sel = (depth >= edges[g]) & (depth < edges[g + 1])
         sub = lh.LHResult.from_dense(np.where(sel, fl, np.nan), np.where(sel, fh, np.nan),
                                      result.boundary & sel, result.settings, result.thresholds)
-        regions = [r for r in lh.propose(_finite(sub)) if r.kind == "boundary"]
+        regions = [r for r in lh_histogram.propose(_finite(sub)) if r.kind == "boundary"]
         for r in regions:
             centre = (np.mean(r.fl), np.mean(r.fh))
             inside = r.contains(fl, fh) & sel & result.boundary
@@ -83,12 +83,12 @@ def trackers():
 def accuracy_records():
     for noise in NOISE_LEVELS:
         grid, truth, dist = phantom.nested_spheres(n=64, noise=noise, seed=1)
-        depth = lh.depth_mm(grid)
+        depth = lh_histogram.depth_mm(grid)
         for (device, tracker), method in [(t, m) for t in trackers() for m in ("gradient", "region")]:
             res = lh.classify(grid, lh.LHSettings(method=method), tracker=tracker)
             rec = {"bench": "lh", "case": f"nested spheres, noise sd {noise}: {method} ({device})",
                    "noise_sd": noise, "method": method, "tracked_on": res.tracked_on,
-                   "pair_accuracy": round(lh.pair_accuracy(res, truth, dist), 4),
+                   "pair_accuracy": round(lh_histogram.pair_accuracy(res, truth, dist), 4),
                    "median_pair_error": round(spread(res, truth, dist), 2),
                    "boundary_fraction": round(float(res.boundary.mean()), 4),
                    "assignment_accuracy": round(assignment_accuracy(res, truth, dist, depth, 1), 4),

@@ -51,8 +51,8 @@ def synthetic_pair(shape=(256, 256, 100), spacing_mm=(1.5, 1.5, 3.0)):
     for ci, cj, ck, rad in ((0.2, 0.1, 0.0, 0.08), (-0.3, -0.2, 0.4, 0.05), (0.0, 0.3, -0.5, 0.1)):
         suv += 8 * np.exp(-((i - ci) ** 2 + (j - cj) ** 2 + (k - ck) ** 2) / (2 * rad ** 2))
     origin = -0.5 * (np.array(shape) - 1) * np.array(spacing_mm)
-    ct = Grid(hu, scaled_affine(spacing_mm, origin), "CT", "HU", -1000.0, -975.0)
-    pet = Grid(suv, scaled_affine(spacing_mm, origin), "PT", "SUVbw", 0.0, 0.05)
+    ct = Grid(hu, scaled_affine(spacing_mm, origin), "ct", "HU", -1000.0, -975.0)
+    pet = Grid(suv, scaled_affine(spacing_mm, origin), "pet", "SUVbw", 0.0, 0.05)
     return ct, pet
 
 
@@ -96,8 +96,8 @@ def interaction_frames(kind, textures, params, cam, lo, hi):
         if kind == "rotation":
             c.matrix_world = _orbit(np.asarray(cam.matrix_world), centre, np.deg2rad(3 * f))
         elif kind == "tf_change":
-            p.ct.spike.centre += 10 * f
-            p.pet.spike.centre *= 1 + 0.02 * f
+            p.styles["ct"].spike.centre += 10 * f
+            p.styles["pet"].spike.centre *= 1 + 0.02 * f
         elif kind == "fusion_ratio_change":
             p.ratio = f / (FRAMES - 1)
         elif kind == "clip_plane_motion":
@@ -194,8 +194,8 @@ def thin_spike(records):
     from helpers import thin_spike_case
     ct, params, cam = thin_spike_case(size=500)
     textures = preview.StudyTextures({"ct": ct})
-    t_ref, ref = median_seconds(lambda: reference.render(ct, None, params, cam, step_m=2e-3 / 64), repeats=1)
-    t_spec, ref_spec = median_seconds(lambda: reference.render(ct, None, params, cam), repeats=1)
+    t_ref, ref = median_seconds(lambda: reference.render({"ct": ct}, params, cam, step_m=2e-3 / 64), repeats=1)
+    t_spec, ref_spec = median_seconds(lambda: reference.render({"ct": ct}, params, cam), repeats=1)
     s = compare(ref_spec, ref)
     emit({"bench": "preview", "case": "thin spike: reference at the SPEC step (1/4 voxel)",
           "size": list(SIZE), "seconds": round(t_spec, 2), "rmse": round(s["rmse"], 5)})
@@ -228,7 +228,7 @@ def rmse_curve(label, scene, obj, records):
     cam = study.camera_model(scene, size=(128, 128))
     textures = preview.study_textures(obj, "16")
     params = obj.petct.to_params()
-    ref = reference.render(textures.grids.get("ct"), textures.grids.get("pet"), params, cam)
+    ref = reference.render(textures.grids, params, cam)
     for ppv in (0.125, 0.25, 0.5, 1.0, 2.0, 4.0):
         q = slicing.Quality(f"{ppv} planes/voxel", ppv, 8192, 1.0)
         t, (image, plan) = median_seconds(lambda: preview.render_array(textures, params, cam, q), repeats=3)

@@ -54,8 +54,8 @@ def _volume(folder):
     is sparse, as the study's is)."""
     from petct_fusion.addon.core.grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
     meta = json.load(open(os.path.join(folder, "ct.json")))
-    return Grid(np.load(os.path.join(folder, "ct.npy"), mmap_mode=None), np.array(meta["affine"]), "CT", "HU",
-                DEFAULT_BACKGROUND["CT"], DEFAULT_EMPTY_BELOW["CT"])
+    return Grid(np.load(os.path.join(folder, "ct.npy"), mmap_mode=None), np.array(meta["affine"]), "ct", "HU",
+                DEFAULT_BACKGROUND["ct"], DEFAULT_EMPTY_BELOW["ct"])
 
 
 def _stage_import(folder):

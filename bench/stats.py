@@ -63,7 +63,7 @@ def compare(case: str, image: Grid, seg: segments.Segment, kind: str):
 def ibsi():
     nifti = os.path.join(IBSI, "nifti")
     for kind, name in (("PET", "PET"), ("CT", "CT")):
-        image, _ = volume_files.load_nifti(os.path.join(nifti, f"{name}_image.nii.gz"), "PT" if kind == "PET" else "CT")
+        image, _ = volume_files.load_nifti(os.path.join(nifti, f"{name}_image.nii.gz"), "pet" if kind == "PET" else "ct")
         (seg,), _ = segments.load_segmentation(os.path.join(nifti, f"{name}_mask.nii.gz"), image)
         compare(f"IBSI sts001 GTV on the {kind} (NIfTI image and mask)", image, seg, kind)
     from petct_fusion.addon.core import loaders
@@ -85,7 +85,7 @@ def spheres():
         x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
         inside = x ** 2 + y ** 2 + z ** 2 <= radius_mm ** 2
         values = (1.0 + 5.0 * inside + rng.normal(0, 0.3, inside.shape)).astype(np.float32)
-        pet = Grid(values, scaled_affine((2.0, 2.0, 2.0)), "PT", "SUVbw", 0.0, 0.05)
+        pet = Grid(values, scaled_affine((2.0, 2.0, 2.0)), "pet", "SUVbw", 0.0, 0.05)
         seg = segments.Segment("ball", segments.mask_grid(inside, pet.affine, "ball", (1, 0, 0), "label map", 1),
                                (1, 0, 0), "label map", 1)
         compare(f"sphere r {radius_mm} mm in a 2 mm PET", pet, seg, "PET")

@@ -8,6 +8,10 @@ import bpy
 
 from . import groups
 from ..addon.core.modality import BY_KEY, KEYS
+from ..addon.core.transfer import MAX_LH_REGIONS
+from ..addon.state import clip_of
+from ..addon.core.clipping import object_box
+from ..addon.core.reference import extent_unit_box
 
 MATERIAL_VERSION = 6  # 2: each modality masked to its own grid; 3: LH regions; 4: clipping; 5: MR;
 # 6: In Grid from its extent's centre and half-extent rows
@@ -182,7 +186,6 @@ def drive_lh_regions(obj):
     """Point the LH Region slots at the study's regions (drivers, so edits and keyframes
     reach the render); unused slots get opacity 0. The switch follows lh_enabled when there
     are regions and is 0 otherwise. Call after regions are added or removed."""
-    from ..addon.core.transfer import MAX_LH_REGIONS
     mat = obj.data.materials[0] if obj.data.materials else None
     if mat is None:
         return
@@ -220,7 +223,6 @@ def needs_clip(obj) -> bool:
     every renderer has it), or the study is animated (a keyframed cut may lie elsewhere on
     the timeline). Without a cut the group only costs time: Cycles evaluates the whole
     shader 33 million times a frame to bound the volume (README, Cutaways: 10-11%)."""
-    from ..addon.state import clip_of
     anim = obj.animation_data
     return clip_of(obj) is not None or (anim is not None and anim.action is not None)
 
@@ -237,7 +239,6 @@ def sync_clip(obj):
 def _clip_node(nt, obj, coords, index_maps):
     """The Clip group over the object-space position, its box fractions, plane normal,
     offset and switch driven by the study's clipping properties (as the preview reads them)."""
-    from ..addon.core.clipping import object_box
     box = object_box(index_maps)
     if box is None:
         return None
@@ -265,7 +266,6 @@ def _multiply(nt, a, b, location):
 def _mask_to_grid(nt, coords, alpha, index_map, name, y):
     """alpha x (object position within the grid): the grid's object -> index map as constants."""
     node = _group_node(nt, "In Grid", name, -100, y + 250)
-    from ..addon.core.reference import extent_unit_box
     centre, rows, limit = extent_unit_box(index_map)
     node.inputs["Centre"].default_value = centre.tolist()
     for sock, row in zip(("Row I", "Row J", "Row K"), rows):

@@ -12,6 +12,8 @@ from ..addon.core import engines
 from ..addon.core.errors import InputError
 from ..addon.core.modality import enum_items as _modality_items
 from .common import StudyOperator, report_from_modal
+from ..addon.scene import render_settings
+from ..addon.commands import animate
 
 KINDS = [("turntable", "Turntable", "Orbit the camera once around the study"),
          ("tf-sweep", "TF Sweep", "Move one modality's spike centre from one value to another"),
@@ -45,7 +47,6 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
     directory: StringProperty(name="Folder", subtype="DIR_PATH", default="//animation/")
 
     def draw(self, context):
-        from ..addon.scene import render_settings
         layout = self.layout
         layout.use_property_split = True
         layout.use_property_decorate = False
@@ -70,8 +71,6 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
         return context.window_manager.invoke_props_dialog(self, width=360)
 
     def _plan(self, context):
-        from ..addon.commands import animate
-        from ..addon.scene import render_settings
         size = render_settings.render_size(context.scene) if self.use_scene_size else (self.width, self.height)
         tf = self.kind == "tf-sweep"
         settings, todo = animate.plan_animation(
@@ -80,7 +79,6 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
         return settings, todo
 
     def execute(self, context):
-        from ..addon.commands import animate
         try:
             settings, todo = self._plan(context)
             self._out = bpy.path.abspath(self.directory)
@@ -99,7 +97,6 @@ class PETCT_OT_animate(StudyOperator, bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def modal(self, context, event):
-        from ..addon.commands import animate
         if event.type == "ESC" and event.value == "PRESS":
             self._stop(context)
             report_from_modal("WARNING", f"animation stopped after {self._rendered} of {len(self._todo)} frames "

@@ -14,6 +14,9 @@ from ..addon.core.transfer import MAX_LH_REGIONS
 from ..nodes.material import drive_lh_regions
 
 from .common import JobOperator, StudyOperator
+from ..addon import commands
+from ..addon.render import lh_gpu
+from ..addon.scene import study
 
 
 class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
@@ -32,9 +35,6 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
         return vdb_path, os.path.splitext(vdb_path)[0] + f"_lh_{self.modality}.png"
 
     def prepare(self, context):
-        from ..addon import commands
-        from ..addon.render import lh_gpu
-        from ..addon.scene import study
         obj = context.active_object
         grid = commands.lh_input_grid(study.study_grids(obj), self.method, self.modality)  # main thread
         method, groups = self.method, self.depth_groups
@@ -42,7 +42,6 @@ class PETCT_OT_classify_lh(JobOperator, bpy.types.Operator):
         return lambda progress: commands.classify_grids(grid, method, groups, progress, tracker)
 
     def apply(self, context, computed):
-        from ..addon import commands
         obj = context.active_object
         vdb_path, image_path = self._paths(obj)
         record = commands.apply_classification(obj, self.modality, self.method, computed, vdb_path, image_path)

@@ -3,6 +3,8 @@ import bpy
 
 from ..addon.core.errors import InputError
 from ..addon.core.jobs import Cancelled, Job, run_main_thread_calls
+from ..addon.host import reports
+from ..addon.scene.study import is_study
 
 POLL_S = 0.2
 
@@ -11,7 +13,6 @@ def report_from_modal(level: str, message: str):
     """A report of a modal step: Blender shows a modal operator's own reports in a popup but
     not in the status bar, so they go through the one path that shows them everywhere
     (addon/host/reports.py; measured in the application)."""
-    from ..addon.host import reports
     reports.post(level, message)
 
 
@@ -32,7 +33,6 @@ class StudyOperator:
 
     @classmethod
     def poll(cls, context):
-        from ..addon.scene.study import is_study
         return is_study(context.active_object)
 
 

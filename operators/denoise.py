@@ -5,6 +5,8 @@ from bpy.props import EnumProperty, FloatProperty
 from ..addon.core.modality import enum_items as _modality_items
 
 from .common import JobOperator
+from ..addon import commands
+from ..addon.scene import study
 
 METHOD_ITEMS = [
     ("mlp", "Patch MLP", "Patch multilayer perceptron (Burger et al. 2012), numpy inference"),
@@ -29,15 +31,12 @@ class PETCT_OT_denoise(JobOperator, bpy.types.Operator):
                             description="Noise standard deviation in the modality's units (0: estimate)")
 
     def prepare(self, context):
-        from ..addon import commands
-        from ..addon.scene import study
         grid = study.require_grid(study.study_grids(context.active_object), self.modality)
         method = self.method
         sd = self.noise_sd or None
         return lambda progress: commands.denoise_grid(grid, method, sd, progress)
 
     def apply(self, context, result):
-        from ..addon import commands
         obj = context.active_object
         values, sd = result
         record = commands.apply_denoised(obj, self.modality, self.method, values, sd,

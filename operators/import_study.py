@@ -15,6 +15,10 @@ from ..addon.host import caches
 from ..addon.core.errors import InputError
 from ..addon.core.modality import BY_KEY
 from .common import report_from_modal
+from ..addon.ui.panel import labels
+from ..addon import commands
+from ..addon.scene import render_settings, study
+from ..addon.core import segments
 
 DICOM_SUFFIXES = (".dcm", ".ima")
 AUTO, NONE = "AUTO", "NONE"
@@ -51,15 +55,14 @@ def folder_listing(folder: str) -> dict:
 def series_label(s: dict) -> str:
     """A series in a menu: modality, series number, slices and size; no patient data."""
     number = f" #{s['number']}" if s["number"] else ""
-    return f"{s['modality']}{number}, {s['slices']} slices, {s['size'][0]}x{s['size'][1]}"
+    modality = BY_KEY[s["modality"]].label if s["modality"] in BY_KEY else s["modality"].upper()
+    return f"{modality}{number}, {s['slices']} slices, {s['size'][0]}x{s['size'][1]}"
 
 
 def _series_items(key: str):
-    code = BY_KEY[key].code
-
     def items(self, context):
         listing = folder_listing(browsed_folder(self, context))
-        found = [s for s in listing.get("series", []) if s["modality"] == code]
+        found = [s for s in listing.get("series", []) if s["modality"] == key]
         auto = (AUTO, "Automatic", f"The {BY_KEY[key].label} series with the most slices in the folder"
                 + ("" if found else f" (none found: no {BY_KEY[key].label})"))
         options = [auto] + ([] if key == "ct" else [(NONE, "None", f"No {BY_KEY[key].label}")])
@@ -121,7 +124,6 @@ class PETCT_OT_import_study(bpy.types.Operator):
         row.enabled = bool(segs)
         row.prop(self, "use_segmentations", text=f"Segmentations ({len(segs)})")
         layout.prop(self, "fuse_anyway")
-        from ..addon.ui.panel import labels
         labels(layout.box(), context, listing.get("error") or listing.get("summary") or "")
 
     def invoke(self, context, event):
@@ -142,7 +144,6 @@ class PETCT_OT_import_study(bpy.types.Operator):
     def _sources(self):
         """{key: Source} and the segmentation files: a folder's own series (Automatic, or the
         ones chosen), a PET or MR from its own field, or none."""
-        from ..addon import commands
         path = self._ct_path()
         sources, segs, notes = {"ct": commands.Source(path)}, [], []
         if os.path.isdir(path):
@@ -159,14 +160,10 @@ class PETCT_OT_import_study(bpy.types.Operator):
         return sources, (segs if self.use_segmentations else []), notes
 
     def _steps(self):
-        from ..addon import commands
         sources, self._seg_paths, self._notes = self._sources()
         return commands.import_steps(sources, fuse_anyway=self.fuse_anyway)
 
     def _finish(self, context, grids, notes, warnings):
-        from ..addon import commands
-        from ..addon.scene import render_settings, study
-        from ..addon.core import segments
         segs = []
         for path in self._seg_paths:
             found, more = segments.load_segmentation(path, grids[0])

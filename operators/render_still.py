@@ -9,6 +9,9 @@ import numpy as np
 from bpy.props import BoolProperty, StringProperty
 
 from .common import JobOperator
+from ..addon.scene import render_settings, study
+from ..addon.core import safe_write
+from ..addon.core.imageio import write_png
 
 IMAGE_NAME = "PET/CT Reference"
 
@@ -46,14 +49,11 @@ class PETCT_OT_render_reference(JobOperator, bpy.types.Operator):
         return os.path.join(os.path.dirname(bpy.data.filepath), f"{stem}_reference.png")
 
     def prepare(self, context):
-        from ..addon.scene import render_settings, study
-        from ..addon.core import safe_write
         obj = context.active_object
         self._out = safe_write.check_output(self.output_path(), (".png",), [bpy.path.abspath(obj.data.filepath)])
         return study.reference_job(context.scene, obj, render_settings.render_size(context.scene))
 
     def apply(self, context, image):
-        from ..addon.core.imageio import write_png
         write_png(image, self._out)
         datablock = image_datablock(image)
         self.report({"INFO"}, f"reference image written to {self._out}")

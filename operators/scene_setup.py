@@ -2,6 +2,9 @@
 import bpy
 
 from .common import StudyOperator, reported
+from ..addon.host import engines
+from ..addon.scene import render_settings
+from ..addon.scene import study
 
 
 class PETCT_OT_use_eevee(bpy.types.Operator):
@@ -11,8 +14,6 @@ class PETCT_OT_use_eevee(bpy.types.Operator):
     bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
-        from ..addon.host import engines
-        from ..addon.scene import render_settings
         context.scene.render.engine = engines.blender_id("eevee")
         render_settings.sync(context.scene)
         self.report({"INFO"}, "render engine: EEVEE (volume settings from the study's data)")
@@ -29,7 +30,6 @@ class PETCT_OT_frame_camera(StudyOperator, bpy.types.Operator):
         return context.scene.camera is not None and super().poll(context)
 
     def execute(self, context):
-        from ..addon.scene import study
         return reported(self, lambda: study.frame_camera(context.scene))
 
 

@@ -9,6 +9,11 @@ from bpy_extras import view3d_utils
 
 from ..addon.core.errors import InputError
 from .common import StudyOperator, reported
+from .import_study import source_folders
+from ..addon.scene import segmentation
+from ..addon.scene.study import is_study
+from ..addon.scene.segmentation import ProbeScene
+from ..addon.scene.segmentation import probe_text
 
 
 class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
@@ -21,7 +26,6 @@ class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
     filter_glob: StringProperty(default="*.dcm;*.nii;*.nii.gz;*.nrrd;*.nhdr;*", options={"HIDDEN"})
 
     def invoke(self, context, event):
-        from .import_study import source_folders
         folder = source_folders.get(context.active_object.name) or \
             (os.path.dirname(bpy.data.filepath) if bpy.data.filepath else "")
         if folder and not self.filepath:       # where the study came from (this session), else its .blend
@@ -30,7 +34,6 @@ class PETCT_OT_add_segmentation(StudyOperator, bpy.types.Operator):
         return {"RUNNING_MODAL"}
 
     def execute(self, context):
-        from ..addon.scene import segmentation
         obj = context.active_object
         try:
             segs, notes = segmentation.read_segments(obj, "ct", paths=[bpy.path.abspath(self.filepath)])
@@ -54,7 +57,6 @@ class PETCT_OT_add_sphere_voi(StudyOperator, bpy.types.Operator):
 
     def execute(self, context):
         import numpy as np
-        from ..addon.scene import segmentation
         obj = context.active_object
         # The cursor in patient space: the study's object space is the VDB's, patient mm.
         to_object = np.linalg.inv(np.array(obj.matrix_world))
@@ -79,7 +81,6 @@ class PETCT_OT_remove_segment(StudyOperator, bpy.types.Operator):
         return props is not None and 0 <= props.active_segment < len(props.segments)
 
     def execute(self, context):
-        from ..addon.scene import segmentation
         obj = context.active_object
         return reported(self, lambda: segmentation.remove_segment(obj, obj.petct.active_segment,
                                                                   bpy.path.abspath(obj.data.filepath)))
@@ -95,7 +96,6 @@ class PETCT_OT_measure_segments(StudyOperator, bpy.types.Operator):
         return super().poll(context) and len(context.active_object.petct.segments) > 0
 
     def execute(self, context):
-        from ..addon.scene import segmentation
         return reported(self, lambda: segmentation.measure(context.active_object))
 
 
@@ -107,11 +107,9 @@ class PETCT_OT_probe(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        from ..addon.scene.study import is_study
         return context.area is not None and context.area.type == "VIEW_3D" and is_study(context.active_object)
 
     def invoke(self, context, event):
-        from ..addon.scene.segmentation import ProbeScene
         try:
             self._probe = ProbeScene(context.active_object)
         except (InputError, OSError) as e:
@@ -132,7 +130,6 @@ class PETCT_OT_probe(bpy.types.Operator):
         return {"PASS_THROUGH"}   # navigation keeps working while probing
 
     def _update(self, context, event):
-        from ..addon.scene.segmentation import probe_text
         region = next((r for r in self._area.regions if r.type == "WINDOW"
                        and r.x <= event.mouse_x < r.x + r.width and r.y <= event.mouse_y < r.y + r.height), None)
         if region is None or region.data is None:

@@ -57,12 +57,12 @@ def study_grids(extremes=False, non_finite=False):
         hu[12:14, :, :] = 32767.0
     if non_finite:
         hu[5, 5, 5], hu[6, 6, 6], hu[7, 7, 7] = np.nan, np.inf, -np.inf
-    ct = Grid(hu, scaled_affine((4, 4, 4), (-30, -30, -30)), "CT", "HU", -1000.0, -975.0)
+    ct = Grid(hu, scaled_affine((4, 4, 4), (-30, -30, -30)), "ct", "HU", -1000.0, -975.0)
     m = 8
     a, b, c = np.meshgrid(*[np.arange(m)] * 3, indexing="ij")
     suv = (10 * np.exp(-((a - 3.5) ** 2 + (b - 3.5) ** 2 + (c - 3.5) ** 2) / 6)).astype(np.float32)
     # PET 8 mm voxels, shifted +40 mm in x: a third of it lies outside the CT.
-    pet = Grid(suv, scaled_affine((8, 8, 8), (40 - 28, -28, -28)), "PT", "SUVbw", 0.0, 0.05)
+    pet = Grid(suv, scaled_affine((8, 8, 8), (40 - 28, -28, -28)), "pet", "SUVbw", 0.0, 0.05)
     return ct, pet
 
 
@@ -89,10 +89,11 @@ def thin_spike_case(n=32, size=96):
     i, j, k = np.meshgrid(*[np.arange(n)] * 3, indexing="ij")
     r = np.sqrt((i - 15.5) ** 2 + (j - 15.5) ** 2 + (k - 15.5) ** 2)
     hu = (-1000 + 100 * (16 - r)).astype(np.float32)
-    ct = Grid(hu, scaled_affine((2, 2, 2), (-31, -31, -31)), "CT", "HU", -1000.0, -2000.0)
+    ct = Grid(hu, scaled_affine((2, 2, 2), (-31, -31, -31)), "ct", "HU", -1000.0, -2000.0)
     p = default_params()
     p.ratio = 0.0
-    p.ct.spike.centre, p.ct.spike.left_width, p.ct.spike.right_width, p.ct.spike.alpha_max = 0.0, 3.0, 3.0, 0.5
-    p.ct.window_lo, p.ct.window_hi = -1000, 600
+    p.styles["ct"].spike.centre, p.styles["ct"].spike.left_width, p.styles["ct"].spike.right_width, p.styles["ct"].spike.alpha_max = 0.0, 3.0, 3.0, 0.5
+    p.styles["ct"].window_lo, p.styles["ct"].window_hi = -1000, 600
     from conftest import front_ortho_camera
     return ct, p, front_ortho_camera(size, size, 0.08, 0.3)
+

@@ -21,6 +21,7 @@ from ..core import animation, imageio
 from ..core import engines as engine_table
 from ..core.errors import InputError
 from ..core.modality import KEYS
+from ..core import safe_write
 
 
 
@@ -161,7 +162,6 @@ def _write_frame(image, out_dir, index):
 def encode_mp4(frame_paths, out_path, fps, size):
     """H.264 MP4 of the frames through Blender's FFmpeg (a temporary sequencer scene),
     written under a temporary name, checked for its movie header, then renamed."""
-    from ..core import safe_write
     scene = bpy.data.scenes.new("petct_encode")
     try:
         with safe_write.replacing(out_path, safe_write.check_mp4, "movie") as tmp:

@@ -13,13 +13,19 @@ from ..core import imageio
 from ..core.errors import InputError
 from .importing import open_blend
 from .outputs import check_study_outputs, study_inputs
+from ..core import safe_write
+from ..render import lh_gpu
+from ..core.lh import METHODS
+from ..core import lh, lh_histogram
+from ...nodes.material import build_study_material
+from ..core import vdb
+from ..core import denoise
 
 
 def classify_study(blend: str, out_blend: str | None = None, method: str = "region",
                    modality: str = "ct", groups: int = 1, progress=None, device: str = "auto") -> dict:
     """LH-classify one modality of the study in `blend` and save it as `out_blend` (default:
     in place); see classify_object. The input's own VDB is never changed when out differs."""
-    from ..core import safe_write
     scene = open_blend(blend)
     obj = study.find_study(scene)
     in_place = out_blend is None or safe_write.same_file(out_blend, blend)
@@ -36,7 +42,6 @@ def classify_object(obj, method: str, modality: str, groups: int, vdb_out: str, 
                     progress=None, device: str = "auto") -> dict:
     """Classify one modality of a study object and apply the result (classify_grids, then
     apply_classification); see those. Nothing changes on failure or cancel."""
-    from ..render import lh_gpu
     grid = lh_input_grid(study.study_grids(obj), method, modality)
     tracker, _ = lh_gpu.tracker(device)
     computed = classify_grids(grid, method, groups, progress, tracker)
@@ -51,7 +56,6 @@ def lh_source_grid(grids: dict, modality: str):
 
 def lh_input_grid(grids: dict, method: str, modality: str):
     """The grid LH classification reads (lh_source_grid), after checking the request."""
-    from ..core.lh import METHODS
     if method not in METHODS:
         raise InputError(f"unknown LH method {method!r}; choose one of {', '.join(METHODS)}")
     study.require_grid(grids, modality)
@@ -61,11 +65,10 @@ def lh_input_grid(grids: dict, method: str, modality: str):
 def classify_grids(grid, method: str, groups: int = 1, progress=None, tracker=None):
     """The bpy-free part (safe in a worker thread; a GPU tracker hands its work to the main
     thread): FL/FH, the proposal and the histogram. The result records where it tracked."""
-    from ..core import lh
     result = lh.classify(grid, lh.LHSettings(method=method), progress, tracker)
-    regions = lh.propose(result)
+    regions = lh_histogram.propose(result)
     groups = max(1, groups)   # a depth volume (the size of the CT) only where it groups
-    hist = lh.histogram(result, bins=256, depth=lh.depth_mm(grid) if groups > 1 else None, groups=groups)
+    hist = lh_histogram.histogram(result, bins=256, depth=lh_histogram.depth_mm(grid) if groups > 1 else None, groups=groups)
     return result, regions, hist
 
 
@@ -77,8 +80,6 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
     scene: a failed write changes nothing."""
     import json
 
-    from ...nodes.material import build_study_material
-    from ..core import vdb
     result, regions, hist = computed
     src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath), [modality])[modality]
     new = {f"{modality}_{suffix}": type(src)(values, src.affine, src.modality, src.units, src.background,
@@ -99,7 +100,7 @@ def apply_classification(obj, modality: str, method: str, computed, vdb_out: str
 
 
 def set_lh_regions(obj, modality: str, regions, enabled: bool = True):
-    """The proposal as the study's editable LH regions (core.lh.Region -> property items)."""
+    """The proposal as the study's editable LH regions (core.lh_histogram.Region -> property items)."""
     props = obj.petct
     props.lh_modality = modality
     props.lh_regions.clear()
@@ -121,7 +122,6 @@ def denoise_study(blend: str, out_blend: str | None = None, method: str = "mlp",
                   noise_sd: float | None = None, progress=None) -> dict:
     """Add `<modality>_denoised` to the study in `blend`, saved as `out_blend` (default: in
     place); the original grid stays. See denoise_object."""
-    from ..core import safe_write
     scene = open_blend(blend)
     obj = study.find_study(scene)
     in_place = out_blend is None or safe_write.same_file(out_blend, blend)
@@ -134,7 +134,6 @@ def denoise_study(blend: str, out_blend: str | None = None, method: str = "mlp",
 
 def denoise_grid(grid, method: str, noise_sd: float | None = None, progress=None):
     """The bpy-free part (safe in a worker thread): the denoised values and the noise sd used."""
-    from ..core import denoise
     if method not in denoise.METHODS:
         raise InputError(f"unknown denoising method {method!r}; choose one of {', '.join(denoise.METHODS)}")
     sd = noise_sd if noise_sd is not None else denoise.estimate_noise_sd(grid.sanitized())
@@ -158,7 +157,6 @@ def apply_denoised(obj, modality: str, method: str, values, noise_sd: float, vdb
                    seconds: float = 0.0) -> dict:
     """Every stored grid plus `<modality>_denoised` (replacing an older one) to vdb_out,
     temporary name then rename; the study object then reads the new file."""
-    from ..core import vdb
     src = vdb.read_vdb(bpy.path.abspath(obj.data.filepath), [modality])[modality]
     name = modality + DENOISED_SUFFIX
     vdb_out = study.add_grids(obj, {name: type(src)(values, src.affine, src.modality, src.units, src.background, src.empty_below,
@@ -170,8 +168,7 @@ def apply_denoised(obj, modality: str, method: str, values, noise_sd: float, vdb
 
 def imageio_write_histogram(hist, regions, path: str):
     """The log LH histogram (FL right, FH up) with each proposed region's outline in its colour."""
-    from ..core import lh
-    img = np.repeat(lh.log_image(hist)[..., None], 3, axis=2)
+    img = np.repeat(lh_histogram.log_image(hist)[..., None], 3, axis=2)
     bins = img.shape[0]
     lo, hi = float(hist.edges[0]), float(hist.edges[-1])
 

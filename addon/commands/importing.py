@@ -13,9 +13,14 @@ from ..core import dicom_write, loaders, phantom, volume_files
 from ..core import engines as engine_table
 from ..core.dicom_read import PATIENT_KEY
 from ..core.errors import InputError
-from ..core.modality import BY_KEY, IMAGES, KEYS
+from ..core.modality import BY_KEY, IMAGES, KEYS, key_of_code
 from ..core.segments import grid_name as segments_grid_name
 from .outputs import check_study_outputs
+from ..core import dicom_read, limits
+from ..core import segments
+from ..core.dicom_read import drive
+from ..scene import segmentation
+from ..core.slicing import study_box
 
 
 def clear_scene():
@@ -54,7 +59,6 @@ def folder_sources(folder: str, walk=None) -> tuple[dict, list, list]:
     """What an import of a whole folder takes: each image modality's series with the most
     slices, the segmentation objects drawn on one of them, and one line each on what was
     found and skipped. The folder is searched once, within the walk's limits."""
-    from ..core import dicom_read, limits
     if not os.path.isdir(folder):
         raise InputError(f"not a folder: {limits.printable(folder)}")
     scan = dicom_read.scan_folder(folder, walk)
@@ -62,7 +66,7 @@ def folder_sources(folder: str, walk=None) -> tuple[dict, list, list]:
     dicom_read.require_series(scan)
     sources, notes = {}, [scan.summary()]
     for m in IMAGES:
-        found = [s for s in scan.series if s.modality == m.code]
+        found = [s for s in scan.series if key_of_code(s.modality) == m.key]
         if found:
             chosen = max(found, key=lambda s: len(s.paths))
             sources[m.key] = Source(folder, chosen.uid_hash, scan=scan)
@@ -164,8 +168,6 @@ def import_sources(sources: dict, out_blend: str, log=print, allow_outside_data:
     them writes nothing."""
     bundled.ensure_bundled_modules("openvdb")
     out_blend, _ = check_study_outputs(out_blend, [s.path for s in sources.values()] + list(seg_paths))
-    from ..core import segments
-    from ..core.dicom_read import drive
     grids, notes, warnings = drive(import_steps(sources, allow_outside_data, fuse_anyway))
     segs = []
     for path in seg_paths:
@@ -214,8 +216,6 @@ def add_study(scene, grids, vdb_path: str, segs=(), warnings=()):
     they are), a black world and the Standard view (the look is defined in linear values,
     SPEC 7), and the render settings of Blender's own engines from its data
     (render_settings.sync)."""
-    from ..scene import segmentation
-    from ..core.slicing import study_box
     names = [segments_grid_name(n) for n in range(1, len(segs) + 1)]
     obj = study.create_study_object(grids, vdb_path, scene=scene, extra={n: s.mask for s, n in zip(segs, names)},
                                     warnings=warnings)

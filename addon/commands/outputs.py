@@ -8,6 +8,8 @@ import numpy as np
 
 from ..scene import study
 from ..core import imageio
+from ..core import safe_write
+from ..core import vdb
 
 IMAGE_SUFFIXES = (".png", ".npy")
 
@@ -15,7 +17,6 @@ IMAGE_SUFFIXES = (".png", ".npy")
 def write_image(image: np.ndarray, path: str):
     """PNG (8-bit sRGB) or NPY (linear floats) by the name's suffix, verified and renamed
     into place (core/safe_write.py)."""
-    from ..core import safe_write
     if path.lower().endswith(".npy"):
         with safe_write.replacing(path, safe_write.check_npy, "image") as tmp:
             with open(tmp, "wb") as f:
@@ -35,7 +36,6 @@ def check_study_outputs(out_blend: str, inputs=(), in_place: bool = False) -> tu
     """A study's .blend and its sibling VDB: the .blend name must end in .blend and be no
     input; the VDB beside it may replace only a VDB this project wrote (and, but in place,
     no input)."""
-    from ..core import safe_write, vdb
     out_blend = safe_write.check_output(out_blend, (".blend",), () if in_place else inputs)
     vdb_path = study.vdb_path_for(out_blend)
     safe_write.check_sibling(vdb_path, vdb.is_project_vdb, "study's VDB", () if in_place else inputs)

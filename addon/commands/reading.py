@@ -10,6 +10,8 @@ from ..scene import study
 from ..core.errors import InputError
 from .importing import open_blend
 from .outputs import check_study_outputs, study_inputs
+from ..scene import segmentation
+from ..core import safe_write
 
 
 def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_outside_data: bool = False,
@@ -18,8 +20,6 @@ def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_out
     placed VOIs in `shapes` (("sphere", (x, y, z, r)) or ("box", (x0, y0, z0, x1, y1, z1)),
     patient mm) to the study in `blend`, saved as out_blend (default: in place); see
     segmentation.add_segments."""
-    from ..scene import segmentation
-    from ..core import safe_write
     bundled.ensure_bundled_modules("openvdb")
     scene = open_blend(blend)
     obj = study.find_study(scene)
@@ -44,8 +44,6 @@ def stats_file(blend: str, out: str | None = None, names=None, mtv_suv: float | 
                mtv_percent: float | None = None) -> dict:
     """VOI measurements of the study's segments (core/voi.py), written to out (.json: the
     records; .csv: one row per segment) when given, and returned."""
-    from ..scene import segmentation
-    from ..core import safe_write
     if out:
         safe_write.check_output(out, STATS_SUFFIXES, [blend])
     scene = open_blend(blend)
@@ -67,7 +65,6 @@ def write_stats(records: list[dict], path: str):
     import csv
     import io
 
-    from ..core import safe_write
     if path.lower().endswith(".json"):
         safe_write.write_json(path, {"segments": records})
         return
@@ -83,7 +80,6 @@ def write_stats(records: list[dict], path: str):
 def probe_file(blend: str, x: int, y: int, size=None) -> dict:
     """HU and SUV under pixel (x, y) (from the top left) of the study's camera image at
     `size` (default: the scene's resolution); see core/probe.py."""
-    from ..scene import segmentation
     scene = open_blend(blend)
     obj = study.find_study(scene)
     bpy.context.view_layer.update()

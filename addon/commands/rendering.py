@@ -17,6 +17,9 @@ from ..core.errors import InputError
 from ..core.modality import BY_KEY
 from .importing import import_study, open_blend, write_phantom_dicom
 from .outputs import IMAGE_SUFFIXES, study_inputs, write_image
+from ...nodes.material import sync_clip
+from ..core.camera import AREA_SUPERSAMPLE, PIXELS
+from ..core import safe_write
 
 PREVIEW_QUALITIES = ("interactive", "full")
 
@@ -39,15 +42,13 @@ def render_frame(scene, engine: str, size=None, samples=None,
     """render_image without putting the scene's settings back: the frames of an animation
     render inside one render_settings.kept, so that Cycles keeps its prepared scene from frame to
     frame (an assignment of a setting, even unchanged, makes it prepare the volumes again)."""
-    from ...nodes.material import sync_clip
-    from ..core.camera import AREA_SUPERSAMPLE, PIXELS
     record = engine_table.get(engine)
     if quality not in PREVIEW_QUALITIES:
         raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
     if pixels not in PIXELS:
         raise InputError(f"unknown pixels {pixels!r}; choose one of {', '.join(PIXELS)}")
     obj = study.find_study(scene)
-    for key, style in obj.petct.to_params().styles().items():
+    for key, style in obj.petct.to_params().styles.items():
         label = BY_KEY[key].label
         for warning in style.spike.warnings():
             print(f"{PROG}: warning: {label} {warning}", file=sys.stderr)
@@ -84,7 +85,6 @@ def check_not_empty(scene, obj, engine: str, image: np.ndarray):
 
 def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None, samples=None,
                 quality: str = "full", pixels: str = "point", log=print) -> dict:
-    from ..core import safe_write
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
     safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(study.find_study(scene)))
@@ -135,7 +135,7 @@ def demo(out_dir: str = "out/demo", size=(256, 256), samples=64, ct_spacing_mm=(
               "rmse": round(stats["rmse"], 5), "max_abs_error": round(stats["max_abs_error"], 4),
               "psnr_db": round(stats["psnr_db"], 2), f"{engine}_seconds": round(t_engine, 2),
               "reference_seconds": round(t_ref, 2), "total_seconds": round(time.perf_counter() - t0, 1),
-              "ct_voxels": imported["grids"]["CT"], "pet_voxels": imported["grids"]["PT"], "files": files}
+              "ct_voxels": imported["grids"]["ct"], "pet_voxels": imported["grids"]["pet"], "files": files}
     if engine == "cycles":
         record["cycles_samples"] = samples
     return record

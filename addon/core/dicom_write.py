@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .grid import Grid
+from .modality import BY_KEY
 from .suv import F18_HALF_LIFE_S
 
 PATIENT_NAME = "DOE^JANE"
@@ -63,7 +64,7 @@ def _base_dataset(grid: Grid, info: StudyInfo, sop_class: str, series_uid: str, 
     ds.StudyInstanceUID = info.study_uid
     ds.SeriesInstanceUID = series_uid
     ds.FrameOfReferenceUID = info.frame_of_reference_uid
-    ds.Modality = grid.modality
+    ds.Modality = BY_KEY[grid.modality].code
     ds.Manufacturer = "PET/CT Fusion digital phantom"
     day = info.scan_start.strftime("%Y%m%d")
     ds.StudyDate = ds.SeriesDate = ds.AcquisitionDate = day

@@ -10,11 +10,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .modality import BY_CODE
+from .modality import BY_KEY
 
-# By DICOM modality code, from the modality records (core/modality.py).
-DEFAULT_EMPTY_BELOW = {code: m.empty_below for code, m in BY_CODE.items()}
-DEFAULT_BACKGROUND = {code: m.background for code, m in BY_CODE.items()}
+# By modality key, from the modality records (core/modality.py).
+DEFAULT_EMPTY_BELOW = {key: m.empty_below for key, m in BY_KEY.items()}
+DEFAULT_BACKGROUND = {key: m.background for key, m in BY_KEY.items()}
 
 
 @dataclass
@@ -22,13 +22,15 @@ class Grid:
     """Voxel values indexed [i, j, k] and the 4x4 affine index -> world (metres)."""
     values: np.ndarray
     affine: np.ndarray
-    modality: str                  # "CT" or "PT" (DICOM Modality)
+    modality: str                  # its key: "ct", "pet", "mr", "seg" (core/modality.py)
     units: str                     # "HU", "SUVbw", "BQML"
     background: float = 0.0        # value of inactive voxels and of everything outside
     empty_below: float = -np.inf   # values below are empty space (opacity 0)
     metadata: dict = field(default_factory=dict)
 
     def __post_init__(self):
+        if self.modality != self.modality.lower():   # a DICOM code ("PT") where a key ("pet") belongs
+            raise ValueError(f"grid modality {self.modality!r} is not a modality key (core/modality.py)")
         self.values = np.asarray(self.values, dtype=np.float32)
         self.affine = np.asarray(self.affine, dtype=np.float64)
         if self.values.ndim != 3:

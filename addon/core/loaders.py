@@ -9,9 +9,7 @@ from . import dicom_read, limits, volume_files
 from .errors import InputError
 from .grid import Grid, slab_single_slices
 
-from .modality import IMAGES
-
-MODALITY_CODES = {m.key: m.code for m in IMAGES}
+from .modality import BY_KEY, key_of_code
 
 
 def list_series(path: str, walk: limits.WalkLimits | None = None) -> dict:
@@ -21,7 +19,7 @@ def list_series(path: str, walk: limits.WalkLimits | None = None) -> dict:
     if not os.path.exists(path):
         raise InputError(f"path does not exist: {limits.printable(path)}")
     scan = dicom_read.scan_folder(path, walk)
-    return {"series": [{"id": s.uid_hash, "modality": s.modality, "number": s.number,
+    return {"series": [{"id": s.uid_hash, "modality": key_of_code(s.modality), "number": s.number,
                         "slices": len(s.paths), "size": [s.columns, s.rows]} for s in scan.series],
             "segmentations": [{"kind": kind, "file": limits.printable(os.path.relpath(f, path)),
                                "references": ref} for f, kind, ref in scan.segmentations],
@@ -90,14 +88,14 @@ def _load_steps(path: str, modality: str, series_id: str | None = None, spacing_
     fractions done, returns (grid, notes); stop iterating to cancel."""
     if not os.path.exists(path):
         raise InputError(f"{modality.upper()} path does not exist: {limits.printable(path)}")
-    code = MODALITY_CODES[modality]
     lower = path.lower()
     if lower.endswith((".nii", ".nii.gz")):
-        return volume_files.load_nifti(path, code)
+        return volume_files.load_nifti(path, modality)
     if lower.endswith((".nrrd", ".nhdr")):
-        return volume_files.load_nrrd(path, code, allow_outside_data)
+        return volume_files.load_nrrd(path, modality, allow_outside_data)
     if volume_files.is_tiff_source(path):
-        return volume_files.load_tiff_stack(path, code, spacing_mm)
+        return volume_files.load_tiff_stack(path, modality, spacing_mm)
+    code = BY_KEY[modality].code   # DICOM series name their modality by DICOM's code
     if os.path.isfile(path):
         _refuse_other_formats(path)
     scan = scan if scan is not None else dicom_read.scan_folder(path)

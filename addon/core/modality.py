@@ -37,8 +37,17 @@ BY_CODE = {m.code: m for m in (*IMAGES, SEG)}
 KEYS = tuple(m.key for m in IMAGES)      # CLI choices: ("ct", "pet", "mr")
 
 
-def of_code(code: str) -> Modality:
-    return BY_CODE[code]
+def key_of_code(code: str) -> str:
+    """DICOM's Modality -> the project's key: the only place the two vocabularies meet (DICOM
+    reading and writing call it). A modality without a record keeps its code, lower case."""
+    record = BY_CODE.get(code)
+    return record.key if record is not None else code.lower()
+
+
+def stored_key(word: str) -> str:
+    """The modality a study file stores: a key, or a DICOM code in files written before the
+    grids carried keys."""
+    return word if word in BY_KEY else key_of_code(word)
 
 
 def enum_items() -> list[tuple[str, str, str]]:

@@ -39,6 +39,10 @@ class Phantom:
     sphere_centres_mm: np.ndarray   # (6, 3)
     ratio: float
 
+    def grids(self) -> dict[str, Grid]:
+        """Modality key -> grid, as the renderers take them."""
+        return {"ct": self.ct, "pet": self.pet}
+
 
 def sphere_centres_mm() -> np.ndarray:
     angles = np.deg2rad(np.arange(6) * 60.0 + 30.0)
@@ -132,8 +136,8 @@ def make_phantom(ct_spacing_mm=(1.0, 1.0, 1.0), pet_spacing_mm=(4.0, 4.0, 4.0), 
     hu = hu_of[lab]
     if noise:
         hu += rng.normal(0.0, CT_NOISE_HU, hu.shape).astype(np.float32)
-    ct = Grid(hu, scaled_affine(ct_sp, ct_origin), "CT", "HU",
-              background=DEFAULT_BACKGROUND["CT"], empty_below=DEFAULT_EMPTY_BELOW["CT"])
+    ct = Grid(hu, scaled_affine(ct_sp, ct_origin), "ct", "HU",
+              background=DEFAULT_BACKGROUND["ct"], empty_below=DEFAULT_EMPTY_BELOW["ct"])
 
     # PET: activity on a grid twice as fine, blurred, then averaged to the PET voxels
     # (partial volume as a scanner has it).
@@ -152,8 +156,8 @@ def make_phantom(ct_spacing_mm=(1.0, 1.0, 1.0), pet_spacing_mm=(4.0, 4.0, 4.0), 
     if noise:
         sd = PET_NOISE_FRACTION * np.sqrt(np.maximum(suv, 0.0))
         suv = np.maximum(suv + rng.normal(0.0, 1.0, suv.shape) * sd, 0.0).astype(np.float32)
-    pet = Grid(suv, scaled_affine(pet_sp, pet_origin), "PT", "SUVbw",
-               background=DEFAULT_BACKGROUND["PT"], empty_below=DEFAULT_EMPTY_BELOW["PT"])
+    pet = Grid(suv, scaled_affine(pet_sp, pet_origin), "pet", "SUVbw",
+               background=DEFAULT_BACKGROUND["pet"], empty_below=DEFAULT_EMPTY_BELOW["pet"])
     return Phantom(ct, pet, sphere_centres_mm(), ratio)
 
 
@@ -199,8 +203,8 @@ def head_phantom(ct_spacing_mm=(1.5, 1.5, 1.5), pet_spacing_mm=(3.0, 3.0, 3.0), 
     # Blur relative to air: the blur's zero padding must be air, not water.
     hu = gaussian_blur((hu + 1000.0).astype(np.float32), (0.6, 0.6, 0.6)) - 1000.0
     hu = (hu + rng.normal(0, CT_NOISE_HU, hu.shape)).astype(np.float32)
-    ct = Grid(hu, scaled_affine(ct_sp, ct_origin), "CT", "HU",
-              background=DEFAULT_BACKGROUND["CT"], empty_below=DEFAULT_EMPTY_BELOW["CT"])
+    ct = Grid(hu, scaled_affine(ct_sp, ct_origin), "ct", "HU",
+              background=DEFAULT_BACKGROUND["ct"], empty_below=DEFAULT_EMPTY_BELOW["ct"])
     (x, y, z), pet_origin, pet_sp = axes(pet_spacing_mm)
     d = tissue_depth(x, y, z)
     suv = np.where(d < 0, 0.0, np.where(d < SKULL_MM[0], 0.8, 0.0))
@@ -209,8 +213,8 @@ def head_phantom(ct_spacing_mm=(1.5, 1.5, 1.5), pet_spacing_mm=(3.0, 3.0, 3.0), 
     suv = np.where(brain & (ventricles(x, y, z) > 0), 0.3, suv)
     suv = gaussian_blur(suv.astype(np.float32), (PET_FWHM_MM / 2.3548) / pet_sp)
     suv = np.clip(suv + rng.normal(0, 0.2, suv.shape) * np.sqrt(np.maximum(suv, 0) / 8.0), 0, None)
-    pet = Grid(suv.astype(np.float32), scaled_affine(pet_sp, pet_origin), "PT", "SUVbw",
-               background=DEFAULT_BACKGROUND["PT"], empty_below=DEFAULT_EMPTY_BELOW["PT"])
+    pet = Grid(suv.astype(np.float32), scaled_affine(pet_sp, pet_origin), "pet", "SUVbw",
+               background=DEFAULT_BACKGROUND["pet"], empty_below=DEFAULT_EMPTY_BELOW["pet"])
     return ct, pet
 
 
@@ -236,7 +240,7 @@ def nested_spheres(n: int = 48, blur_vox: float = 1.5, noise: float = 0.0, spaci
     inner = np.abs(r - r_core) < np.abs(r - r_shell)
     truth = np.where(inner[..., None], np.float32([100.0, 200.0]), np.float32([0.0, 100.0]))
     dist = np.minimum(np.abs(r - r_core), np.abs(r - r_shell))
-    return Grid(v, scaled_affine(spacing_mm), "CT", "HU"), truth, dist
+    return Grid(v, scaled_affine(spacing_mm), "ct", "HU"), truth, dist
 
 
 # ---------------------------------------------------------------- a whole-body torso at any size
@@ -305,7 +309,7 @@ def torso_phantom(shape=(512, 512, 300), spacing_mm=None, noise_hu: float = 15.0
     rng = np.random.default_rng(seed)
     for k in range(values.shape[2]):      # slab by slab: no float64 volume of noise
         values[:, :, k] += rng.standard_normal(values.shape[:2], dtype=np.float32) * np.float32(noise_hu)
-    return Grid(values, scaled_affine(spacing_mm), "CT", "HU")
+    return Grid(values, scaled_affine(spacing_mm), "ct", "HU")
 
 
 def torso_pet(ct_shape=(512, 512, 300), ct_spacing_mm=None, pet_spacing_mm=(4.0, 4.0, 4.0),
@@ -326,4 +330,4 @@ def torso_pet(ct_shape=(512, 512, 300), ct_spacing_mm=None, pet_spacing_mm=(4.0,
     np.maximum(suv, 0.0, out=suv)
     # Same first corner as the CT: voxel centres half a voxel in from it.
     origin = (spacing - np.asarray(ct_spacing_mm, float)) / 2
-    return Grid(suv, scaled_affine(spacing, origin), "PT", "SUVbw")
+    return Grid(suv, scaled_affine(spacing, origin), "pet", "SUVbw")

@@ -1,6 +1,7 @@
 """Default looks: what a study shows right after import, before the user tunes it."""
 from __future__ import annotations
 
+from .modality import MR
 from .transfer import FusionParams, ModalityStyle, SpikeTF
 
 
@@ -15,7 +16,7 @@ def default_params() -> FusionParams:
                                alpha_min=0.0, alpha_max=0.12), "grayscale", -200.0, 1200.0)
     pet = ModalityStyle(SpikeTF(centre=4.0, left_width=2.5, right_width=6.0,
                                 alpha_min=0.0, alpha_max=0.35), "hot", 0.0, 5.0)
-    return FusionParams(ct, pet, ratio=0.7, unit_distance_mm=1.0)
+    return FusionParams({"ct": ct, "pet": pet}, ratio=0.7, unit_distance_mm=1.0)
 
 
 MR_WEIGHT = 0.3   # an imported MR's share of the fusion (transfer.fusion_shares)
@@ -41,9 +42,9 @@ def study_params(grids) -> FusionParams:
     """The defaults for a new study of these grids: default_params, with an MR's style
     from its own signal and MR_WEIGHT when there is one."""
     params = default_params()
-    mr = next((g for g in grids if g.modality == "MR"), None)
+    mr = next((g for g in grids if g.modality == MR.key), None)
     if mr is not None:
-        params.mr, params.mr_weight = mr_style(mr), MR_WEIGHT
+        params.styles[MR.key], params.mr_weight = mr_style(mr), MR_WEIGHT
     return params
 
 

@@ -39,7 +39,7 @@ def probe_ray(origin_m, direction, grids: dict, params: FusionParams, near: floa
     world). The first visible sample is found by the fused opacity every renderer draws:
     each modality's opacity weighted by its share (transfer.fuse_shares, with the MR's
     weight). Keys are absent where the ray misses."""
-    styles = params.styles()
+    styles = params.styles
     keyed = {key: (g, styles[key]) for key, g in grids.items() if g is not None and key in styles}
     if not keyed:
         raise ValueError("nothing to probe: no image grid")

@@ -103,28 +103,26 @@ def default_step_m(grids: list[Grid]) -> float:
     return 0.25 * min(float(g.spacing_mm.min()) for g in grids) * 1e-3
 
 
-def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: CameraModel,
-           step_m: float | None = None, background=(0.0, 0.0, 0.0), lh: dict | None = None,
-           clip=None, mr: Grid | None = None, progress=None) -> np.ndarray:
+def render(grids: dict, params: FusionParams, camera: CameraModel, step_m: float | None = None,
+           background=(0.0, 0.0, 0.0), lh: dict | None = None, clip=None, progress=None) -> np.ndarray:
     """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top.
-    `lh` maps a modality ("CT", "PT" or "MR") to its (FL, FH) grids: where that modality's
-    style has LH regions, they give its opacity and colour (region_alpha_colour). `clip`
-    (core/clipping.Clip) cuts each ray's interval to what the cutaway keeps, exactly. An
-    `mr` grid is fused with params.mr at share params.mr_weight (transfer.fusion_shares).
-    progress(fraction) is told before each step along the rays (it may raise to cancel)."""
-    styles = params.styles()
-    keyed = [(key, g, styles[key]) for key, g in (("ct", ct), ("pet", pet), ("mr", mr))
-             if g is not None and key in styles]
+    `grids` maps a modality key to its grid (None or a key without a style: not drawn); each
+    is fused by its share (transfer.fusion_shares). `lh` maps a modality key to its (FL, FH)
+    grids: where that modality's style has LH regions, they give its opacity and colour
+    (region_alpha_colour). `clip` (core/clipping.Clip) cuts each ray's interval to what the
+    cutaway keeps, exactly. progress(fraction) is told before each step along the rays (it
+    may raise to cancel)."""
+    styles = params.styles
+    keyed = [(key, g, styles[key]) for key, g in grids.items() if g is not None and key in styles]
     if not keyed:
         raise ValueError("nothing to render: no image grid")
-    grids = [(g, style) for _key, g, style in keyed]
-    step = step_m or default_step_m([g for g, _ in grids])
+    step = step_m or default_step_m([g for _key, g, _style in keyed])
     if not step > 0:
         raise ValueError("ray-marching step must be > 0")
     origins, dirs, near, far = camera.rays()
-    samplers = [GridSampler(g) for g, _ in grids]
-    lh_samplers = {g.modality: tuple(GridSampler(x) for x in (lh or {})[g.modality])
-                   for g, style in grids if style.regions and g.modality in (lh or {})}
+    samplers = [GridSampler(g) for _key, g, _style in keyed]
+    lh_samplers = {key: tuple(GridSampler(x) for x in (lh or {})[key])
+                   for key, _g, style in keyed if style.regions and key in (lh or {})}
     t0 = np.full(len(origins), np.inf)
     t1 = np.full(len(origins), -np.inf)
     for s in samplers:
@@ -151,8 +149,8 @@ def render(ct: Grid | None, pet: Grid | None, params: FusionParams, camera: Came
         pts = origins[live] + dirs[live] * t[:, None]
         per_mod = {}
         for sampler, (key, g, style) in zip(samplers, keyed):
-            if g.modality in lh_samplers:
-                fl_s, fh_s = lh_samplers[g.modality]
+            if key in lh_samplers:
+                fl_s, fh_s = lh_samplers[key]
                 alpha, colour = region_alpha_colour(fl_s.sample(pts), fh_s.sample(pts), style.regions)
             else:
                 alpha, colour = modality_alpha_colour(sampler.sample(pts), g, style)

@@ -19,7 +19,7 @@ from .errors import InputError
 from .grid import Grid, affine_from_axes
 from .modality import SEG
 
-MASK_MODALITY = SEG.code
+MASK_MODALITY = SEG.key
 MASK_UNITS = "fraction"
 MASK_EMPTY_BELOW = SEG.empty_below      # a fraction below this is outside (inactive in the VDB)
 INSIDE_FRACTION = 0.5        # a voxel belongs to a segment when at least half of it is inside

@@ -57,24 +57,16 @@ class ModalityStyle:
 
 @dataclass
 class FusionParams:
-    """Everything SPEC 2-6 needs besides the grids themselves. A third image (MR) joins
-    with its own style and share `mr_weight` (see fusion_shares); at 0 it is SPEC 5 exactly."""
-    ct: ModalityStyle
-    pet: ModalityStyle
+    """Everything SPEC 2-6 needs besides the grids themselves: each modality's style by its
+    key (core/modality.py), PET's weight r and an MR's share m (fusion_shares; at m = 0, or
+    with no MR style, it is SPEC 5 exactly) and the opacity unit distance."""
+    styles: dict[str, ModalityStyle]
     ratio: float = 0.5              # PET weight r (SPEC 5)
     unit_distance_mm: float = 1.0   # opacity unit distance d0 (SPEC 4)
-    mr: ModalityStyle | None = None
     mr_weight: float = 0.0          # MR share m of the fusion, in [0, 1]
 
-    def styles(self) -> dict[str, ModalityStyle]:
-        """Modality key -> style, for the modalities these parameters describe."""
-        out = {"ct": self.ct, "pet": self.pet}
-        if self.mr is not None:
-            out["mr"] = self.mr
-        return out
-
     def shares(self) -> dict[str, float]:
-        return fusion_shares(self.ratio, self.mr_weight if self.mr is not None else 0.0)
+        return fusion_shares(self.ratio, self.mr_weight if "mr" in self.styles else 0.0)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -84,8 +76,8 @@ class FusionParams:
         def style(s):
             regions = tuple(LHRegionTF(**r) for r in s.get("regions", ()))
             return ModalityStyle(SpikeTF(**s["spike"]), s["lut"], s["window_lo"], s["window_hi"], regions)
-        mr = style(d["mr"]) if d.get("mr") else None
-        return cls(style(d["ct"]), style(d["pet"]), d["ratio"], d["unit_distance_mm"], mr, d.get("mr_weight", 0.0))
+        styles = {key: style(s) for key, s in d["styles"].items()}
+        return cls(styles, d["ratio"], d["unit_distance_mm"], d.get("mr_weight", 0.0))
 
 
 def _srgb_to_linear(c: float) -> float:
@@ -176,11 +168,6 @@ def fuse_shares(samples: dict, shares: dict):
     safe = np.where(alpha_f > 0, alpha_f, 1.0)
     colour = np.where(alpha_f[..., None] > 0, premult / safe[..., None], 0.0)
     return alpha_f, colour
-
-
-def fuse(alpha_ct, rgb_ct, alpha_pet, rgb_pet, ratio: float):
-    """SPEC 5 per-sample fusion of CT and PET. Returns (alpha_f, C_f); C_f = 0 where alpha_f = 0."""
-    return fuse_shares({"pet": (alpha_pet, rgb_pet), "ct": (alpha_ct, rgb_ct)}, fusion_shares(ratio))
 
 
 def region_alpha_colour(fl, fh, regions):

@@ -14,10 +14,8 @@ import numpy as np
 from . import limits, safe_write
 from .errors import InputError
 from .grid import Grid, empty_volume
+from .modality import stored_key
 
-from .modality import BY_CODE
-
-GRID_NAMES = {code: m.key for code, m in BY_CODE.items() if code != "SEG"}
 FORMAT_VERSION = 1
 # VDB transforms are in millimetres (patient space as DICOM gives it); the Volume object
 # scales by 0.001 to metres. Cycles mis-samples grids whose voxels are a few thousandths
@@ -63,7 +61,7 @@ def to_vdb_grid(grid: Grid, name: str | None = None, sample_offset_voxels: float
     g = openvdb.FloatGrid(float(grid.background))
     fill(g, grid)
     g.prune(tolerance=0.0)  # leaves that hold only background collapse to inactive tiles
-    g.name = name or GRID_NAMES.get(grid.modality, grid.modality.lower())
+    g.name = name or grid.modality
     # openvdb takes row vectors (translation in the last row): the transpose of ours.
     g.transform = openvdb.createLinearTransform(
         vdb_transform_mm(grid.affine, sample_offset_voxels).T.tolist())
@@ -173,7 +171,7 @@ def read_vdb(path: str, names=None) -> dict[str, Grid]:
         extra = {k[6:]: v for k, v in meta.items() if k.startswith("petct_")
                  and k[6:] not in ("modality", "units", "shape", "empty_below", "affine", "format",
                                       "sample_offset")}
-        out[g.name] = Grid(arr, affine, meta["petct_modality"], meta["petct_units"],
+        out[g.name] = Grid(arr, affine, stored_key(meta["petct_modality"]), meta["petct_units"],
                            float(g.background), float(meta["petct_empty_below"]), extra)
     return out
 

@@ -14,9 +14,9 @@ from .errors import InputError
 from .grid import DEFAULT_BACKGROUND, DEFAULT_EMPTY_BELOW, Grid
 
 RAS_TO_LPS = np.diag([-1.0, -1.0, 1.0, 1.0])
-from .modality import BY_CODE
+from .modality import BY_KEY, PET
 
-UNITS = {code: m.units for code, m in BY_CODE.items()}
+UNITS = {key: m.units for key, m in BY_KEY.items()}
 
 
 def _grid(values, affine_mm_lps, modality, meta) -> Grid:
@@ -53,12 +53,12 @@ def load_nifti(path: str, modality: str) -> tuple[Grid, list[str]]:
     except Exception as e:
         raise InputError(f"cannot read the voxels of {path}: {e}") from None
     form = "sform" if int(img.header["sform_code"]) > 0 else "qform"
-    notes = [f"{modality}: NIfTI {shape[0]}x{shape[1]}x{shape[2]}, geometry from the {form}"]
-    if modality == "PT":
+    notes = [f"{BY_KEY[modality].label}: NIfTI {shape[0]}x{shape[1]}x{shape[2]}, geometry from the {form}"]
+    if modality == PET.key:
         notes.append("PET units: NIfTI carries none; values taken as SUVbw")
     grid = _grid(values, RAS_TO_LPS @ img.affine, modality, {"source_format": "NIfTI", "affine_form": form})
     if grid.metadata.get("non_finite_voxels"):
-        notes.append(f"{modality}: {grid.metadata['non_finite_voxels']} NaN/infinite voxels treated as empty")
+        notes.append(f"{BY_KEY[modality].label}: {grid.metadata['non_finite_voxels']} NaN/infinite voxels treated as empty")
     return grid, notes
 
 
@@ -223,7 +223,7 @@ def load_nrrd(path: str, modality: str, allow_outside_data: bool = False) -> tup
         raise InputError(f"cannot read NRRD {limits.printable(path)}: {limits.printable(e)}") from None
     if data.ndim != 3:
         raise InputError(f"NRRD {path} is not a 3D volume (shape {data.shape})")
-    notes = [f"{modality}: NRRD {data.shape[0]}x{data.shape[1]}x{data.shape[2]}"]
+    notes = [f"{BY_KEY[modality].label}: NRRD {data.shape[0]}x{data.shape[1]}x{data.shape[2]}"]
     space = str(header.get("space", "")).lower()
     if "space directions" in header:
         dirs = np.asarray(header["space directions"], float)
@@ -231,7 +231,7 @@ def load_nrrd(path: str, modality: str, allow_outside_data: bool = False) -> tup
         dirs = np.diag(np.asarray(header["spacings"], float))
     else:
         dirs = np.eye(3)
-        notes.append(f"{modality}: NRRD gives no spacing; 1 mm voxels assumed")
+        notes.append(f"{BY_KEY[modality].label}: NRRD gives no spacing; 1 mm voxels assumed")
     origin = np.asarray(header.get("space origin", np.zeros(3)), float)
     a = np.eye(4)
     a[:3, :3] = dirs.T  # NRRD lists one direction vector per axis
@@ -239,8 +239,8 @@ def load_nrrd(path: str, modality: str, allow_outside_data: bool = False) -> tup
     if space in ("right-anterior-superior", "ras"):
         a = RAS_TO_LPS @ a
     elif space not in ("left-posterior-superior", "lps"):
-        notes.append(f"{modality}: NRRD space '{space or 'none'}' has no patient orientation; taken as LPS")
-    if modality == "PT":
+        notes.append(f"{BY_KEY[modality].label}: NRRD space '{space or 'none'}' has no patient orientation; taken as LPS")
+    if modality == PET.key:
         notes.append("PET units: NRRD carries none; values taken as SUVbw")
     return _grid(data, a, modality, {"source_format": "NRRD"}), notes
 
@@ -317,9 +317,9 @@ def load_tiff_stack(path: str, modality: str, spacing_mm) -> tuple[Grid, list[st
     native = _tiff_native_scale(files[0])
     values = values * native
     a = np.diag([*spacing, 1.0])
-    notes = [f"{modality}: TIFF stack {values.shape[0]}x{values.shape[1]}x{values.shape[2]}, "
+    notes = [f"{BY_KEY[modality].label}: TIFF stack {values.shape[0]}x{values.shape[1]}x{values.shape[2]}, "
              f"spacing {spacing.tolist()} mm as given; no patient position or orientation in TIFF"]
-    if modality == "PT":
+    if modality == PET.key:
         notes.append("PET units: TIFF carries none; values taken as SUVbw")
     return _grid(values, a, modality, {"source_format": "TIFF"}), notes
 

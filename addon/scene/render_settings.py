@@ -27,6 +27,9 @@ import numpy as np
 from mathutils import Vector
 
 from ..host import bundled, engines, reports
+from ..core.clipping import object_box
+from .study import clip_of
+from ..core.slicing import LH_PLANES_FACTOR
 
 EEVEE_MAX_DEPTH_SAMPLES = 256     # Blender's hard limit for volumetric_samples
 EEVEE_FROXEL_BUDGET = 1 << 24     # froxels (pixels / tile^2 x depth samples) EEVEE may allocate
@@ -81,8 +84,6 @@ def camera_depth_range(scene, studies, depsgraph=None):
     camera's clip range, with the matrices `depsgraph` evaluated (by default the view layer's,
     updated first; a depsgraph handler passes its own: the objects' own matrices are not
     evaluated yet there, nor in a load handler)."""
-    from ..core.clipping import object_box
-    from .study import clip_of
     if depsgraph is None:
         bpy.context.view_layer.update()
         depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -121,7 +122,6 @@ def volume_settings(scene, depsgraph=None) -> dict:
     studies = studies_of(scene)
     if not studies or scene.camera is None:
         return {}
-    from ..core.slicing import LH_PLANES_FACTOR
     near, far = camera_depth_range(scene, studies, depsgraph)
     spacing_mm = min(o.petct.min_spacing_mm / (LH_PLANES_FACTOR if o.petct.lh_active() else 1.0)
                      for o in studies)   # LH regions need finer depth sampling

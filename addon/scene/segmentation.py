@@ -15,6 +15,13 @@ import numpy as np
 from ..core import segments as core_segments
 from ..core import vdb, voi
 from ..core.errors import InputError
+from ..host import bundled
+from .study import add_grids
+from ...nodes.surface_clip import SURFACE_CLIP_MODIFIER, sync_surface_clip
+from ..core.clipping import object_box
+from . import study
+from ..core.modality import KEYS
+from ..core import probe
 
 MESH_THRESHOLD = 0.5      # the surface: where the mask is half inside (the VOI rule's edge)
 SMOOTH_FACTOR = 0.5       # a light Laplacian pass takes the voxel steps off the surface
@@ -25,7 +32,6 @@ SURFACE_GLOW = 0.6        # emission strength of a segment's surface (see sync_s
 def patient_grids(obj, names=None) -> dict:
     """The study's grids (all, or those named) in patient space (as imported, before the
     object's transform)."""
-    from ..host import bundled
     bundled.ensure_bundled_modules("openvdb")
     return vdb.read_vdb(bpy.path.abspath(obj.data.filepath), names)
 
@@ -58,7 +64,6 @@ def add_segments(obj, segs: list, vdb_out: str) -> list[str]:
     """The segments as mask grids in vdb_out (with every grid the study has; a segment of
     the same name as one the study has replaces it) and as items and meshes of the study.
     Returns the grid names given."""
-    from .study import add_grids
     names = grid_names(obj.petct, segs)
     add_grids(obj, {n: s.mask for s, n in zip(segs, names)}, vdb_out)
     attach_segments(obj, segs, names)
@@ -131,8 +136,6 @@ def ensure_mesh(obj, item):
 def sync_surface_cut(obj, mesh_obj):
     """The study's clip on the surface (nodes/surface_clip.py), in the study's object space
     where the surface is meshed; the modifier stays last, after the smoothing."""
-    from ...nodes.surface_clip import SURFACE_CLIP_MODIFIER, sync_surface_clip
-    from ..core.clipping import object_box
     box = object_box(obj.petct.index_maps())
     if box is None:
         return
@@ -144,7 +147,6 @@ def sync_surface_cut(obj, mesh_obj):
 
 def sync_surface_cuts(obj):
     """Every segment surface of the study cut by its clip (a file saved before surfaces had it)."""
-    from ...nodes.surface_clip import SURFACE_CLIP_MODIFIER
     for item in obj.petct.segments:
         mesh_obj = item.mesh
         if mesh_obj is not None and mesh_obj.modifiers.get(SURFACE_CLIP_MODIFIER) is None:
@@ -220,7 +222,6 @@ def sync_segment(item):
 
 def remove_segment(obj, index: int, vdb_out: str):
     """Drop a segment: its grid from the VDB (written anew), its mesh and its item."""
-    from .study import add_grids
     props = obj.petct
     item = props.segments[index]
     add_grids(obj, {}, vdb_out, drop=(item.grid,))
@@ -273,8 +274,6 @@ class ProbeScene:
     probe calls it on every mouse move)."""
 
     def __init__(self, obj):
-        from . import study
-        from ..core.modality import KEYS
         grids = study.study_grids(obj)
         self.images = {k: grids[k] for k in KEYS if k in grids}
         names = {i.grid: i.name for i in obj.petct.segments}
@@ -283,11 +282,9 @@ class ProbeScene:
         self.clip = study.clip_of(obj)
 
     def ray(self, origin_m, direction, near=0.0, far=np.inf) -> dict:
-        from ..core import probe
         return probe.probe_ray(origin_m, direction, self.images, self.params, near, far, self.masks, self.clip)
 
     def pixel(self, camera, x: int, y: int) -> dict:
-        from ..core import probe
         try:
             return probe.probe_pixel(camera, x, y, self.images, self.params, self.masks, self.clip)
         except ValueError as e:

@@ -18,9 +18,14 @@ from ..core import reference, vdb
 from ..core.camera import CameraModel
 from ..core.errors import InputError
 from ..core.grid import Grid
-from ..core.modality import KEYS, of_code
+from ..core.modality import KEYS
 from ..core.presets import study_params
 from ..state import clip_of  # noqa: F401 - the study's cut, where callers look for it
+from ...nodes.material import build_study_material
+from ...nodes.viewport import sync_viewport_proxy
+from ..core import clipping
+from ..core.camera import framed
+from ..core import safe_write
 
 STUDY_NAME = "PET/CT Study"
 
@@ -125,17 +130,16 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     """Write grids (and `extra`, more grids by name: a new study's segment masks) to
     vdb_path in one file and load them as one Volume object (linked to `scene`, the current
     one by default) with the fused material."""
-    from ...nodes.material import build_study_material
     bundled.ensure_bundled_modules("openvdb")
     params = study_params(grids)
-    styles = params.styles()
+    styles = params.styles
     for g in grids:  # the grid's display window travels in its metadata (scanner's, else ours)
-        style = styles[of_code(g.modality).key]
+        style = styles[g.modality]
         g.metadata.setdefault("window_lo", style.window_lo)
         g.metadata.setdefault("window_hi", style.window_hi)
     extra = extra or {}
     vdb.write_vdb(vdb_path, [*grids, *extra.values()], sample_offset_voxels(),
-                  [vdb.GRID_NAMES[g.modality] for g in grids] + list(extra))
+                  [g.modality for g in grids] + list(extra))
     vol = bpy.data.volumes.new(name)
     vol.filepath = vdb_path
     _session_vdbs.add(os.path.normcase(os.path.abspath(vdb_path)))
@@ -146,10 +150,10 @@ def create_study_object(grids: list[Grid], vdb_path: str, name: str = STUDY_NAME
     vol.grids.load()
     props = obj.petct
     props.is_study = True
-    props.index_maps_json = json.dumps({vdb.GRID_NAMES[g.modality]: index_map(g) for g in grids})
+    props.set_index_maps({g.modality: index_map(g) for g in grids})
     props.set_params(params)
     for g in grids:
-        mod = getattr(props, of_code(g.modality).key)
+        mod = getattr(props, g.modality)
         mod.empty_below = float(max(g.empty_below, -1e30))
         mod.units = g.units
     props.min_spacing_mm = float(min(g.spacing_mm.min() for g in grids))
@@ -165,8 +169,14 @@ def migrate_id_properties(obj):
     props = obj.petct
     old = obj.get("petct_index_from_object")
     if old is not None:
-        props.index_maps_json = json.dumps(old.to_dict() if hasattr(old, "to_dict") else dict(old))
+        props.set_index_maps(old.to_dict() if hasattr(old, "to_dict") else dict(old))
         del obj["petct_index_from_object"]
+    if props.index_maps_json:   # the manifest as JSON, before it was typed
+        try:
+            props.set_index_maps(json.loads(props.index_maps_json))
+        except (ValueError, KeyError, TypeError):
+            pass   # unreadable: the study's box stays unknown, as it was
+        props.index_maps_json = ""
     if "petct_lh" in obj:
         props.lh_record = str(obj["petct_lh"])
         del obj["petct_lh"]
@@ -216,7 +226,6 @@ def sync_viewport_display(obj):
     """With the preview on, the viewport shows the study through the preview only: the
     viewport proxy (nodes/viewport.py) stands in for the volume there, displayed as its
     bounds; with it off, Blender's own display. Final renders do not depend on this."""
-    from ...nodes.viewport import sync_viewport_proxy
     if obj is not None and getattr(obj, "petct", None) is not None and obj.petct.is_study:
         on = obj.petct.preview_enabled
         sync_viewport_proxy(obj, on)
@@ -264,7 +273,6 @@ def studies_box(scene):
 def world_box(studies):
     """World box (metres) around the studies' voxel-centre boxes (their objects' transforms
     included, from their index maps: no VDB read), or None."""
-    from ..core import clipping
     corners = []
     for obj in studies:
         box = clipping.object_box(obj.petct.index_maps())
@@ -282,7 +290,6 @@ def world_box(studies):
 def frame_camera(scene, cam_obj=None):
     """Move the camera (the scene's by default), keeping its direction, so that the scene's
     studies fill its frame, with a clip range around them only (core/camera.framed)."""
-    from ..core.camera import framed
     cam_obj = cam_obj or scene.camera
     if cam_obj is None or cam_obj.type != "CAMERA":
         raise InputError("the scene has no camera to frame the study with")
@@ -357,12 +364,12 @@ def reference_job(scene, obj, size=None, step_m=None, coarse=False):
     cam = camera_model(scene, size=size)
     if coarse:
         step_m = 4.0 * reference.default_step_m([g for k, g in grids.items() if k in KEYS])
-    lh = {grids[k].modality: pair for k, pair in lh_grids(grids).items() if k in grids}
+    lh = {k: pair for k, pair in lh_grids(grids).items() if k in grids}
+    images = {k: g for k, g in grids.items() if k in KEYS}
     params, clip = obj.petct.to_params(), clip_of(obj)
 
     def work(progress=None):
-        return reference.render(grids.get("ct"), grids.get("pet"), params, cam, step_m, lh=lh, clip=clip,
-                                mr=grids.get("mr"), progress=progress)
+        return reference.render(images, params, cam, step_m, lh=lh, clip=clip, progress=progress)
     return work
 
 
@@ -374,7 +381,6 @@ def save_blend(path: str):
     for vol in bpy.data.volumes:
         if vol.filepath and not vol.filepath.startswith("//"):
             vol.filepath = "//" + os.path.relpath(bpy.path.abspath(vol.filepath), folder).replace(os.sep, "/")
-    from ..core import safe_write
     # Saved under a temporary name in the same folder (so relative paths hold), checked,
     # then renamed: a full disk never replaces a good study with a truncated one.
     with safe_write.replacing(path, safe_write.check_blend, ".blend") as tmp:

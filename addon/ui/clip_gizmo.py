@@ -7,6 +7,7 @@ Shown with the viewport's gizmos, for the active study, while its Handles settin
 import bpy
 import numpy as np
 from mathutils import Matrix, Vector
+from ..core.clipping import object_box
 
 AXIS_COLOURS = ((1.0, 0.2, 0.32), (0.54, 0.86, 0.0), (0.16, 0.56, 1.0))   # Blender's theme axes
 MIN_GAP = 0.01   # a face stops this fraction short of the opposite one: the box never inverts
@@ -24,7 +25,6 @@ def handle_frames(obj) -> list:
     arrow's offset along the direction from the base is the face's fraction times the extent.
     The max face's base is the box's low face (offset = clip_max x extent); the min face's
     base is its high face, pointing back (offset = (1 - clip_min) x extent): both point out."""
-    from ..core.clipping import object_box
     box = object_box(obj.petct.index_maps())
     if box is None:
         return []
@@ -54,7 +54,6 @@ def plane_frame(obj):
     or None without a plane. The plane keeps n . p <= n . centre + offset x half (SPEC of
     core/clipping, object space); the arrow runs along n from centre - n half, so its offset
     (offset + 1) x half puts its start on the plane."""
-    from ..core.clipping import object_box
     p = obj.petct
     n = np.asarray(p.clip_plane_normal, float)
     box = object_box(p.index_maps())

@@ -10,6 +10,8 @@ from ..core.modality import enum_items as _modality_items
 from ..host import caches
 from ..core import histogram
 from ..core.errors import InputError
+from ..scene.study import require_grid, study_grids
+from ..scene.study import is_study
 
 HEIGHT = 96
 _counts = caches.cache("histogram counts")   # (grid, file) -> the log value histogram
@@ -20,7 +22,6 @@ def image_name(modality: str) -> str:
 
 
 def _histogram_of(obj, modality):
-    from ..scene.study import require_grid, study_grids
     key = (obj.name, bpy.path.abspath(obj.data.filepath), modality)
     if key not in _counts:
         g = require_grid(study_grids(obj), modality)
@@ -70,7 +71,6 @@ class PETCT_OT_show_histogram(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        from ..scene.study import is_study
         return is_study(context.active_object)
 
     def execute(self, context):

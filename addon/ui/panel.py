@@ -6,12 +6,18 @@ undoable and keyframes work."""
 import bpy
 
 from ..core.modality import IMAGES
+from ..scene.study import is_study
+from ..host import engines
+from ..scene import render_settings
+from .presets import draw_preset_row
+from ..host.bundled import missing_message, missing_modules
+from ..render.preview import texture_summary
+from ..scene.segmentation import stored_record
 
 CATEGORY = "PET/CT"
 
 
 def _study(context):
-    from ..scene.study import is_study
     obj = context.active_object
     return obj if is_study(obj) else None
 
@@ -25,8 +31,6 @@ class PETCT_PT_study(bpy.types.Panel):
     bl_category = CATEGORY
 
     def draw(self, context):
-        from ..scene import render_settings
-        from ..host.bundled import missing_message, missing_modules
         layout = self.layout
         missing = missing_modules()
         if missing:
@@ -81,8 +85,6 @@ def _draw_engine_alert(layout, context):
     """The scene renders its studies with a Cycles that renders no volume grids: say so first,
     with the one-click way out. Drawing never probes: an unknown answer asks for a probe on a
     timer, and the panel is redrawn when it is known."""
-    from ..host import engines
-    from ..scene import render_settings
     scene = context.scene
     if scene.render.engine != "CYCLES" or not render_settings.studies_of(scene):
         return
@@ -109,7 +111,6 @@ class _StudySubPanel:
 def _draw_modality(layout, context, obj, key: str):
     """A modality's look as a user reaches for it: its preset, its lookup table and window,
     the histogram; the raw spike parameters are in its Advanced sub-panel."""
-    from .presets import draw_preset_row
     mod = getattr(obj.petct, key)
     row = layout.row(align=True)
     draw_preset_row(row, key)
@@ -227,7 +228,6 @@ class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):
             layout.prop(props, "clip_plane_normal", text="")
             layout.prop(props, "clip_plane_offset", slider=True)
         layout.operator("petct.clear_clip", icon="X")
-        from ..render.preview import texture_summary
         summary = texture_summary(_study(context))
         if summary:
             for part in summary.split("; "):
@@ -302,7 +302,6 @@ class PETCT_PT_segments(_StudySubPanel, bpy.types.Panel):
     bl_options = {"DEFAULT_CLOSED"}
 
     def draw(self, context):
-        from ..scene.segmentation import stored_record
         layout, props = self.layout, _study(context).petct
         row = layout.row(align=True)
         row.operator("petct.add_segmentation", text="Add", icon="ADD")

@@ -11,6 +11,7 @@ from bl_operators.presets import AddPresetBase
 from bpy.props import StringProperty
 
 from ..core import presets
+from ..scene.study import is_study
 
 MODALITY_VALUES = ("centre", "left_width", "right_width", "alpha_min", "alpha_max", "lut", "window_lo",
                    "window_hi")
@@ -30,7 +31,6 @@ class PETCT_OT_apply_preset(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        from ..scene.study import is_study
         return is_study(context.active_object)
 
     def execute(self, context):

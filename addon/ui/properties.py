@@ -5,10 +5,12 @@ reads them through ``fusion_params``.
 """
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
-                       IntProperty, PointerProperty, StringProperty)
+                       IntProperty, IntVectorProperty, PointerProperty, StringProperty)
 
-from ..core.modality import enum_items
+from ..core.modality import IMAGES, enum_items
 from ..core.transfer import LUTS, MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle, SpikeTF
+from ..scene.study import sync_viewport_display
+from ..scene.segmentation import sync_segment
 
 LUT_ITEMS = [(name, name.replace("_", " ").title(), f"{name} lookup table") for name in LUTS]
 
@@ -42,7 +44,6 @@ def _clip_changed(self, context):
 
 
 def _preview_toggled(self, context):
-    from ..scene.study import sync_viewport_display
     sync_viewport_display(self.id_data)
 
 
@@ -92,7 +93,6 @@ class PETCT_LHRegionProps(bpy.types.PropertyGroup):
 
 
 def _segment_changed(self, context):
-    from ..scene.segmentation import sync_segment
     sync_segment(self)
 
 
@@ -111,6 +111,19 @@ class PETCT_SegmentProps(bpy.types.PropertyGroup):
     mesh: PointerProperty(name="Surface", type=bpy.types.Object, description="The segment's surface mesh object")
     measurements: StringProperty(name="Measurements", default="",
                                  description="The last VOI measurements (JSON record, core/voi.py)")
+
+
+class PETCT_GridMapProps(bpy.types.PropertyGroup):
+    """One image grid's object-space (mm) -> voxel index map, set at import (study.index_map):
+    index = rows @ p + offset, for the material's In Grid masks and the cutaway's box."""
+    key: StringProperty(name="Modality", description="The grid's modality key (ct, pet, mr)")
+    rows: FloatVectorProperty(name="Rows", size=9, description="The 3x3 matrix, row by row")
+    offset: FloatVectorProperty(name="Offset", size=3)
+    size: IntVectorProperty(name="Voxels", size=3, min=1)
+
+    def to_map(self) -> dict:
+        r = list(self.rows)
+        return {"rows": [r[0:3], r[3:6], r[6:9]], "offset": list(self.offset), "size": [float(n) for n in self.size]}
 
 
 class PETCT_StudyProps(bpy.types.PropertyGroup):
@@ -174,16 +187,23 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     lh_image: PointerProperty(name="LH Histogram", type=bpy.types.Image,
                               description="The LH histogram image of the last classification")
 
-    # Each image grid's object-space (mm) -> voxel index map (JSON, set at import: study.index_map),
-    # for the material's In Grid masks and the cutaway's box.
-    index_maps_json: StringProperty(name="Index Maps", default="{}")
+    # The study's image grids, each with its object -> index map: the manifest every layer reads.
+    grid_maps: CollectionProperty(type=PETCT_GridMapProps, name="Grids")
+    # Files saved before the manifest was typed kept it as JSON here; read once (study.migrate_properties).
+    index_maps_json: StringProperty(name="Index Maps (old files)", default="", options={"HIDDEN"})
 
     def index_maps(self) -> dict:
-        import json
-        try:
-            return json.loads(self.index_maps_json or "{}")
-        except ValueError:
-            return {}
+        """Modality key -> {"rows", "offset", "size"} of each image grid the study holds."""
+        return {m.key: m.to_map() for m in self.grid_maps}
+
+    def set_index_maps(self, maps: dict):
+        self.grid_maps.clear()
+        for key, m in maps.items():
+            item = self.grid_maps.add()
+            item.key = key
+            item.rows = [float(v) for row in m["rows"] for v in row]
+            item.offset = [float(v) for v in m["offset"]]
+            item.size = [int(round(float(n))) for n in m["size"]]
 
     def classified(self) -> bool:
         """Whether the study holds FL/FH grids from a classification (lh_record is set)."""
@@ -211,25 +231,28 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
     def has_mr(self) -> bool:
         return self.has("mr")
 
+    def styled_keys(self) -> tuple:
+        """The images the study has, each styled by its property group (an MR's share
+        counts only where there is one: transfer.fusion_shares)."""
+        return tuple(m.key for m in IMAGES if self.has(m.key))
+
     def to_params(self) -> FusionParams:
-        mr = self.mr.to_style() if self.has_mr() else None
-        params = FusionParams(self.ct.to_style(), self.pet.to_style(), self.fusion_ratio, self.unit_distance_mm,
-                              mr, self.mr_weight)
-        classified = params.styles().get(self.lh_modality)
+        styles = {key: getattr(self, key).to_style() for key in self.styled_keys()}
+        params = FusionParams(styles, self.fusion_ratio, self.unit_distance_mm, self.mr_weight)
+        classified = params.styles.get(self.lh_modality)
         if self.lh_active() and classified is not None:
             classified.regions = self.lh_tfs()
         return params
 
     def set_params(self, p: FusionParams):
-        self.ct.set_style(p.ct)
-        self.pet.set_style(p.pet)
-        if p.mr is not None:   # parameters without an MR leave the study's MR as it is
-            self.mr.set_style(p.mr)
+        for key, style in p.styles.items():   # a modality the parameters lack keeps its style
+            getattr(self, key).set_style(style)
+        if "mr" in p.styles:
             self.mr_weight = p.mr_weight
         self.fusion_ratio, self.unit_distance_mm = p.ratio, p.unit_distance_mm
 
 
-CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_SegmentProps, PETCT_StudyProps)
+CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_SegmentProps, PETCT_GridMapProps, PETCT_StudyProps)
 
 
 def _render_from_data_toggled(self, context):

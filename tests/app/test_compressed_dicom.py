@@ -44,7 +44,7 @@ def studies(app):
 
 def test_jpeg_lossless_ct_and_pet_import_with_the_bundled_decoder(studies):
     plain, jpeg = studies["plain"], studies["jpeg"]
-    assert jpeg["import"]["grids"] == plain["import"]["grids"] == {"CT": [198, 202, 59], "PT": [41, 43, 59]}
+    assert jpeg["import"]["grids"] == plain["import"]["grids"] == {"ct": [198, 202, 59], "pet": [41, 43, 59]}
     assert "no decoder" not in jpeg["stderr"] and "unreadable" not in jpeg["stderr"]
 
 

@@ -10,10 +10,10 @@ from petct_fusion.addon.core.grid import Grid, scaled_affine
 
 def _blob_study(blender, tmp_path, pet_offset_mm):
     from petct_fusion.addon.scene import study
-    ct = Grid(np.full((20, 20, 20), 100.0), scaled_affine((2, 2, 2), (-19, -19, -19)), "CT", "HU", -1000, -975)
+    ct = Grid(np.full((20, 20, 20), 100.0), scaled_affine((2, 2, 2), (-19, -19, -19)), "ct", "HU", -1000, -975)
     p = np.zeros((5, 5, 5))
     p[1:4, 1:4, 1:4] = 10.0
-    pet = Grid(p, scaled_affine((4, 4, 4), np.asarray(pet_offset_mm) - 8), "PT", "SUVbw", 0, 0.05)
+    pet = Grid(p, scaled_affine((4, 4, 4), np.asarray(pet_offset_mm) - 8), "pet", "SUVbw", 0, 0.05)
     obj = study.create_study_object([ct, pet], str(tmp_path / "blob.vdb"))
     props = obj.petct
     props.ct.alpha_min = props.ct.alpha_max = 0.0
@@ -64,7 +64,7 @@ def test_vdb_round_trip_is_sparse_and_anonymous(blender, tmp_path):
     v[4:8, 4:8, 4:8] = 40.0
     v[0, 0, 0] = np.nan
     v[1, 1, 1] = -1010.0  # air noise: empty space
-    ct = Grid(v, scaled_affine((1, 1, 2)), "CT", "HU", -1000, -975,
+    ct = Grid(v, scaled_affine((1, 1, 2)), "ct", "HU", -1000, -975,
               {"series_uid_hash": "abc123", "suv_rule": "n/a"})
     path = str(tmp_path / "s.vdb")
     counts = vdb.write_vdb(path, [ct])
@@ -89,7 +89,7 @@ def test_vdb_fill_slab_by_slab_keeps_every_value_and_empties_the_rest(blender, t
     rng = np.random.default_rng(3)
     v = rng.uniform(-1100.0, 400.0, (21, 13, 9)).astype(np.float32)
     v[0, 0, 0], v[8, 1, 2], v[20, 12, 8], v[9, 3, 4] = np.nan, np.inf, -np.inf, -975.0
-    ct = Grid(v, scaled_affine((1, 1, 2)), "CT", "HU", -1000, -975)
+    ct = Grid(v, scaled_affine((1, 1, 2)), "ct", "HU", -1000, -975)
     kept = np.isfinite(v) & (v >= -975.0)
     path = str(tmp_path / "fill.vdb")
     assert vdb.write_vdb(path, [ct]) == {"ct": int(kept.sum())}

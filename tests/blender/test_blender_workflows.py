@@ -172,7 +172,7 @@ def test_a_folder_brings_its_ct_pet_mr_and_segmentations(blender, tmp_path):
     assert set(sources) == {"ct", "pet", "mr"} and len(segs) == 3
     assert "searched 180 file(s)" in notes[0] and "3 segmentation(s)" in notes[0]
     record = commands.import_folder(root, str(tmp_path / "f.blend"), log=lambda m: None)
-    assert set(record["grids"]) == {"CT", "PT", "MR"} and len(record["segments"]) == 3
+    assert set(record["grids"]) == {"ct", "pet", "mr"} and len(record["segments"]) == 3
 
 
 def test_the_search_of_a_folder_is_bounded_and_says_how_far_it_went(tmp_path):

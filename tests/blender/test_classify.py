@@ -177,7 +177,13 @@ def test_state_of_older_files_moves_into_the_property_group(blender, classified)
     maps, record = obj.petct.index_maps(), obj.petct.lh_record
     obj["petct_index_from_object"] = maps
     obj["petct_lh"] = record
-    obj.petct.index_maps_json, obj.petct.lh_record = "{}", ""
+    obj.petct.grid_maps.clear()
+    obj.petct.lh_record = ""
     study.migrate_id_properties(obj)
     assert obj.petct.index_maps() == maps and json.loads(obj.petct.lh_record) == json.loads(record)
     assert "petct_index_from_object" not in obj and "petct_lh" not in obj
+    obj.petct.grid_maps.clear()                      # later files: the manifest as a JSON string
+    obj.petct.index_maps_json = json.dumps(maps)
+    study.migrate_id_properties(obj)
+    assert obj.petct.index_maps() == maps and obj.petct.index_maps_json == ""
+    assert [m.key for m in obj.petct.grid_maps] == list(maps)    # typed: one entry per image grid

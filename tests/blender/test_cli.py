@@ -44,8 +44,8 @@ def test_import_then_render_reference_and_cycles(tmp_path):
     proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "ct"),
                        "--pet", str(tmp_path / "pet"), "--out", blend])
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout.strip().splitlines()[-1])["grids"] == {"CT": list(ph.ct.shape),
-                                                                         "PT": list(ph.pet.shape)}
+    assert json.loads(proc.stdout.strip().splitlines()[-1])["grids"] == {"ct": list(ph.ct.shape),
+                                                                         "pet": list(ph.pet.shape)}
     logged = proc.stderr + proc.stdout
     assert dicom_write.PATIENT_NAME.split("^")[0] not in logged and dicom_write.PATIENT_ID not in logged
     assert not [f for f in os.listdir(tmp_path) if "DOE" in f or dicom_write.PATIENT_ID in f]
@@ -73,8 +73,8 @@ def test_import_list_and_choose_a_series(tmp_path):
     proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "mixed"), "--list"])
     assert proc.returncode == 0, proc.stderr
     listing = json.loads(proc.stdout.strip().splitlines()[-1])["ct"]["series"]
-    assert sorted(s["modality"] for s in listing) == ["CT", "PT"]
-    ct_id = next(s["id"] for s in listing if s["modality"] == "CT")
+    assert sorted(s["modality"] for s in listing) == ["ct", "pet"]
+    ct_id = next(s["id"] for s in listing if s["modality"] == "ct")
     blend = str(tmp_path / "s.blend")
     proc = run_python(["-m", "petct_fusion", "import", "--ct", str(tmp_path / "mixed"), "--ct-series", ct_id[:6],
                        "--pet", str(tmp_path / "mixed"), "--out", blend])

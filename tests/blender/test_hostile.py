@@ -133,12 +133,12 @@ def test_a_vdb_write_on_a_full_disk_is_an_error_and_keeps_the_old_file(tmp_path,
     disk = tmp_path / "disk"
     with small_disk(disk, 1024):
         rng = np.random.default_rng(0)
-        small = Grid(rng.normal(0, 100, (16, 16, 16)).astype(np.float32), np.diag([1e-3, 1e-3, 1e-3, 1.0]), "CT", "HU",
+        small = Grid(rng.normal(0, 100, (16, 16, 16)).astype(np.float32), np.diag([1e-3, 1e-3, 1e-3, 1.0]), "ct", "HU",
                      -1000.0, -975.0, {})
         path = str(disk / "s.vdb")
         vdb.write_vdb(path, [small])
         before = snapshot(disk)
-        big = Grid(rng.normal(0, 100, (96, 96, 96)).astype(np.float32), np.diag([1e-3, 1e-3, 1e-3, 1.0]), "CT", "HU",
+        big = Grid(rng.normal(0, 100, (96, 96, 96)).astype(np.float32), np.diag([1e-3, 1e-3, 1e-3, 1.0]), "ct", "HU",
                    -1000.0, -975.0, {})
         with pytest.raises(InputError, match="writing VDB .* failed"):
             vdb.write_vdb(path, [big])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import import_phantom, run_python, shared_data_path
-from petct_fusion.addon.core import jobs, lh, phantom
+from petct_fusion.addon.core import jobs, lh, lh_histogram, phantom
 from petct_fusion.addon.core.grid import Grid
 
 
@@ -39,7 +39,7 @@ def test_gpu_tracks_like_the_reference_on_the_lh_phantom(gpu_tracker, method):
     inner_equal, d = _agreement(cpu, gpu)
     assert inner_equal and len(d) > 1000
     assert d.max() < 0.01                      # float32 on both sides: round-off only
-    assert lh.pair_accuracy(gpu, truth, dist) == pytest.approx(lh.pair_accuracy(cpu, truth, dist), abs=1e-3)
+    assert lh_histogram.pair_accuracy(gpu, truth, dist) == pytest.approx(lh_histogram.pair_accuracy(cpu, truth, dist), abs=1e-3)
 
 
 def test_gpu_tracks_like_the_reference_on_a_real_ct(gpu_tracker):

@@ -108,7 +108,7 @@ def test_every_panel_property_reaches_the_node_inputs_and_the_preview(study_blen
     nodes = mat.evaluated_get(bpy.context.evaluated_depsgraph_get()).node_tree.nodes
     params = obj.petct.to_params()
     for key, label in cases.items():
-        style = getattr(params, key)
+        style = params.styles[key]
         for name, value in new.items():
             node, sock = sockets[name]
             assert nodes[f"{label} {node}"].inputs[sock].default_value == pytest.approx(value), (key, name)

@@ -54,7 +54,7 @@ def test_error_falls_as_planes_get_closer(phantom):
     pytest.importorskip("bpy").context.view_layer.update()
     cam = study.camera_model(scene, size=(64, 64))
     textures = preview.study_textures(obj)
-    ref = reference.render(textures.grids.get("ct"), textures.grids.get("pet"), obj.petct.to_params(), cam)
+    ref = reference.render(textures.grids, obj.petct.to_params(), cam)
     errors = []
     for planes_per_voxel in (0.25, 1.0, 4.0):
         q = slicing.Quality("test", planes_per_voxel, 4096, 1.0)
@@ -172,7 +172,7 @@ def test_preintegration_shows_a_spike_thinner_than_the_value_step(blender):
     from petct_fusion.addon.core import reference
     ct, params, cam = thin_spike_case()
     textures = preview.StudyTextures({"ct": ct})
-    ref = reference.render(ct, None, params, cam, step_m=2e-3 / 64)
+    ref = reference.render({"ct": ct}, params, cam, step_m=2e-3 / 64)
     plain, _ = preview.render_array(textures, params, cam, "full")
     builds = textures.table_builds
     pre, _ = preview.render_array(textures, params, cam, "full", preintegrate=True)
@@ -182,7 +182,7 @@ def test_preintegration_shows_a_spike_thinner_than_the_value_step(blender):
     params.ratio = 0.5  # a fusion change reuses the table; a TF change rebuilds it
     preview.render_array(textures, params, cam, "full", preintegrate=True)
     assert textures.table_builds == builds + 1
-    params.ct.spike.centre += 50
+    params.styles["ct"].spike.centre += 50
     preview.render_array(textures, params, cam, "full", preintegrate=True)
     assert textures.table_builds == builds + 2
 
@@ -262,7 +262,7 @@ def test_views_close_to_a_grid_axis_show_no_bands(ibsi_textures, axis):
     grids = textures.grids
     for tilt in (2.0, 5.0):
         cam = _tilted_camera(grids.values(), axis, tilt)
-        ref = reference.render(grids.get("ct"), grids.get("pet"), params, cam)
+        ref = reference.render(grids, params, cam)
         image, _plan = preview.render_array(textures, params, cam, "full", **preview._draw_options(obj))
         assert ref.max() > 0.1
         assert compare(image, ref)["rmse"] <= 0.003, (axis, tilt)

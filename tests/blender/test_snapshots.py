@@ -45,9 +45,9 @@ def test_node_group_topology(blender):
 
 
 def test_lh_proposal_on_the_phantom():
-    from petct_fusion.addon.core import lh, phantom
+    from petct_fusion.addon.core import lh, lh_histogram, phantom
     grid, _, _ = phantom.nested_spheres(n=32, noise=2.0, seed=1)
-    regions = lh.propose(lh.classify(grid, lh.LHSettings(method="region")))
+    regions = lh_histogram.propose(lh.classify(grid, lh.LHSettings(method="region")))
     text = "".join(f"{r.kind} FL {r.fl_lo:.0f}..{r.fl_hi:.0f} FH {r.fh_lo:.0f}..{r.fh_hi:.0f} "
                    f"opacity {r.opacity:.2f}\n" for r in regions)
     check("lh_proposal_nested_spheres.txt", text)
@@ -57,7 +57,7 @@ def test_stats_record_keys():
     import numpy as np
     from petct_fusion.addon.core import segments, voi
     from petct_fusion.addon.core.grid import Grid, scaled_affine
-    pet = Grid(np.ones((12, 12, 12), np.float32) * 3, scaled_affine((2.0, 2.0, 2.0)), "PT", "SUVbw", 0.0, 0.05)
-    ct = Grid(np.zeros((12, 12, 12), np.float32), scaled_affine((2.0, 2.0, 2.0)), "CT", "HU", -1000.0, -975.0)
+    pet = Grid(np.ones((12, 12, 12), np.float32) * 3, scaled_affine((2.0, 2.0, 2.0)), "pet", "SUVbw", 0.0, 0.05)
+    ct = Grid(np.zeros((12, 12, 12), np.float32), scaled_affine((2.0, 2.0, 2.0)), "ct", "HU", -1000.0, -975.0)
     seg = segments.box_segment(pet, (4, 4, 4), (14, 14, 14), "box")
     check("stats_record_keys.json", json.dumps(sorted(voi.measure(seg, pet, ct)), indent=1) + "\n")

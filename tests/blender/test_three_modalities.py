@@ -11,9 +11,19 @@ from petct_fusion.addon.core.camera import CameraModel
 from petct_fusion.addon.core.grid import Grid
 from petct_fusion.addon.core.imageio import compare
 from petct_fusion.addon.core.presets import default_params, mr_style
-from petct_fusion.addon.core.transfer import FusionParams, fuse, fuse_shares, fusion_shares
+from petct_fusion.addon.core.transfer import FusionParams, fuse_shares, fusion_shares
 
 SIZE = (96, 96)
+
+
+def spec5_fuse(alpha_ct, rgb_ct, alpha_pet, rgb_pet, ratio: float):
+    """SPEC 5's two-image fusion written out as the spec states it (the oracle for the
+    renderers' fusion by shares): w = (1 - r, r) * alpha, alpha_f = sum w, C_f = sum w C / alpha_f."""
+    w_ct, w_pet = (1.0 - ratio) * np.asarray(alpha_ct, float), ratio * np.asarray(alpha_pet, float)
+    alpha_f = w_ct + w_pet
+    premult = w_ct[..., None] * np.asarray(rgb_ct) + w_pet[..., None] * np.asarray(rgb_pet)
+    safe = np.where(alpha_f > 0, alpha_f, 1.0)
+    return alpha_f, np.where(alpha_f[..., None] > 0, premult / safe[..., None], 0.0)
 
 
 def test_the_shares_are_spec_5_without_an_mr_and_sum_to_one():
@@ -24,7 +34,7 @@ def test_the_shares_are_spec_5_without_an_mr_and_sum_to_one():
         shares = fusion_shares(r, 0.0)
         assert shares == {"ct": 1.0 - r, "pet": r, "mr": 0.0}
         alpha, rgb = fuse_shares({"ct": (a_ct, c_ct), "pet": (a_pet, c_pet), "mr": (a_mr, c_mr)}, shares)
-        alpha2, rgb2 = fuse(a_ct, c_ct, a_pet, c_pet, r)
+        alpha2, rgb2 = spec5_fuse(a_ct, c_ct, a_pet, c_pet, r)
         assert np.allclose(alpha, alpha2) and np.allclose(rgb, rgb2)
         for m in (0.0, 0.25, 1.0):
             shares = fusion_shares(r, m)
@@ -33,14 +43,13 @@ def test_the_shares_are_spec_5_without_an_mr_and_sum_to_one():
             assert alpha.max() <= 1.0
 
 
-def test_parameters_with_an_mr_round_trip_and_old_records_still_read():
+def test_parameters_with_an_mr_round_trip_and_its_share_counts_only_with_its_style():
     p = default_params()
-    old = p.to_dict()
-    del old["mr"], old["mr_weight"]      # a record written before the MR
-    assert FusionParams.from_dict(old).mr is None
-    p.mr, p.mr_weight = mr_style(_mr_grid()), 0.4
+    p.mr_weight = 0.4
+    assert "mr" not in p.styles and p.shares()["mr"] == 0.0   # no MR image: SPEC 5 as it is
+    p.styles["mr"] = mr_style(_mr_grid())
     back = FusionParams.from_dict(p.to_dict())
-    assert back == p and set(back.styles()) == {"ct", "pet", "mr"}
+    assert back == p and set(back.styles) == {"ct", "pet", "mr"}
     assert back.shares()["mr"] == 0.4
 
 
@@ -54,7 +63,7 @@ def _mr_grid() -> Grid:
     affine = np.diag([2e-3, 2e-3, 2e-3, 1.0])
     affine[:3, 3] = -(n - 1) * 1e-3
     mr = modality.MR
-    return Grid(values.astype(np.float32), affine, mr.code, mr.units, mr.background, mr.empty_below, {})
+    return Grid(values.astype(np.float32), affine, mr.key, mr.units, mr.background, mr.empty_below, {})
 
 
 def _camera() -> CameraModel:
@@ -70,13 +79,13 @@ def test_an_mr_at_full_share_renders_as_its_grid_alone_would():
     style = mr_style(g)
     assert style.window_lo < 400 < style.spike.centre <= 1000 <= style.window_hi
     params = default_params()
-    params.mr, params.mr_weight = style, 1.0
-    as_mr = reference.render(None, None, params, _camera(), mr=g)
-    as_ct = reference.render(g, None, FusionParams(style, params.pet, 0.0, params.unit_distance_mm), _camera())
+    params.styles["mr"], params.mr_weight = style, 1.0
+    as_mr = reference.render({"mr": g}, params, _camera())
+    as_ct = reference.render({"ct": g}, FusionParams({"ct": style}, 0.0, params.unit_distance_mm), _camera())
     assert as_mr.max() > 0.05
     assert np.abs(as_mr - as_ct).max() < 1e-12
     params.mr_weight = 0.0                         # no share: nothing shows
-    assert reference.render(None, None, params, _camera(), mr=g).max() == 0.0
+    assert reference.render({"mr": g}, params, _camera()).max() == 0.0
 
 
 # ---------------------------------------------------------------- in Blender, on the IBSI study
@@ -105,14 +114,14 @@ def test_the_mr_is_the_studys_third_grid(blender, three):
     from petct_fusion.addon.scene import study
     from petct_fusion.addon.core import vdb
     blend, record = three
-    assert record["grids"] == {"CT": [198, 202, 59], "PT": [41, 43, 59], "MR": [174, 158, 59]}
+    assert record["grids"] == {"ct": [198, 202, 59], "pet": [41, 43, 59], "mr": [174, 158, 59]}
     obj = study.find_study(commands.open_blend(blend))
     grids = vdb.read_vdb(blender.path.abspath(obj.data.filepath))
     assert sorted(grids) == ["ct", "mr", "pet"] and grids["mr"].units == "a.u."
     p = obj.petct
     assert p.has_mr() and p.mr_weight == pytest.approx(0.3) and p.mr.units == "a.u."
     assert 0.0 < p.mr.window_lo < p.mr.centre < p.mr.window_hi   # from the MR's own signal
-    assert p.to_params().mr is not None
+    assert "mr" in p.to_params().styles
     nodes = obj.data.materials[0].node_tree.nodes
     assert nodes.get("MR Spike") is not None and nodes.get("MR LUT") is not None
 
@@ -151,7 +160,7 @@ def test_ct_and_mr_without_a_pet(blender, tmp_path):
     blend = str(tmp_path / "ct_mr.blend")
     record = commands.import_study(_ibsi("CT", "image"), None, blend, log=lambda m: None,
                                    mr_path=_ibsi("MR_T1", "image"))
-    assert sorted(record["grids"]) == ["CT", "MR"]
+    assert sorted(record["grids"]) == ["ct", "mr"]
     images = _renders(commands.open_blend(blend))
     ref = images["reference"]
     assert ref.max() > 0.05

@@ -9,7 +9,7 @@ import numpy as np
 import pydicom
 import pytest
 
-from petct_fusion.addon.core import dicom_read, dicom_write, grid as grid_mod, phantom
+from petct_fusion.addon.core import dicom_pixels, dicom_read, dicom_write, grid as grid_mod, phantom
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +42,8 @@ def _rewrite(folder, change):
 
 def test_raw_reads_equal_pydicom_and_take_the_fast_path(series, monkeypatch):
     calls = []
-    real = dicom_read._pixels
-    monkeypatch.setattr(dicom_read, "_pixels", lambda *a: calls.append(a[0]) or real(*a))
+    real = dicom_pixels._pixels
+    monkeypatch.setattr(dicom_pixels, "_pixels", lambda *a: calls.append(a[0]) or real(*a))
     grid = _load(series)
     assert np.array_equal(grid.values, _pydicom_volume(series).astype(np.float32))
     assert len(calls) == 1          # only the first slice, to check the raw read against pydicom
@@ -100,8 +100,8 @@ def test_other_encodings_read_as_pydicom_reads_them(series, tmp_path, case, monk
     _rewrite(folder, change)
     expected = _pydicom_volume(folder).astype(np.float32)
     calls = []
-    real = dicom_read._pixels
-    monkeypatch.setattr(dicom_read, "_pixels", lambda *a: calls.append(a[0]) or real(*a))
+    real = dicom_pixels._pixels
+    monkeypatch.setattr(dicom_pixels, "_pixels", lambda *a: calls.append(a[0]) or real(*a))
     assert np.array_equal(_load(folder).values, expected)
     raw = case in ("bits_stored_12", "implicit_vr")       # the others: pydicom for every slice
     assert len(calls) == (1 if raw else len(os.listdir(folder)))

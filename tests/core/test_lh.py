@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
-from petct_fusion.addon.core import filters, lh, phantom
+from petct_fusion.addon.core import filters, lh, lh_histogram, phantom
 from petct_fusion.addon.core.grid import Grid, scaled_affine
 
 
 nested_spheres = phantom.nested_spheres
-accuracy = lh.pair_accuracy
+accuracy = lh_histogram.pair_accuracy
 
 
 @pytest.mark.parametrize("method", ["gradient", "region"])
@@ -57,7 +57,7 @@ def test_hard_cases_are_finite(case):
     else:
         v = rng.normal(0, 10, (10, 10, 10)).astype(np.float32)
         v[3, 3, 3], v[4, 4, 4] = np.nan, np.inf
-    grid = Grid(v, scaled_affine(spacing), "CT", "HU", background=0.0)
+    grid = Grid(v, scaled_affine(spacing), "ct", "HU", background=0.0)
     res = lh.classify(grid)
     for a in (res.fl, res.fh):
         assert np.isfinite(a).all()
@@ -67,15 +67,15 @@ def test_hard_cases_are_finite(case):
     if case == "leaving":
         b = res.boundary
         assert b.any() and res.fh[b].max() <= 220.0 + 1e-3 and res.fl[b].min() >= -1e-3
-    hist = lh.histogram(res, bins=16, depth=lh.depth_mm(grid), groups=3)
-    assert np.isfinite(lh.log_image(hist)).all()
-    assert isinstance(lh.propose(res), list)
+    hist = lh_histogram.histogram(res, bins=16, depth=lh_histogram.depth_mm(grid), groups=3)
+    assert np.isfinite(lh_histogram.log_image(hist)).all()
+    assert isinstance(lh_histogram.propose(res), list)
 
 
 def test_proposal_finds_the_materials_and_both_boundaries():
     grid, truth, dist = nested_spheres(noise=2.0)
     res = lh.classify(grid)
-    regions = lh.propose(res)
+    regions = lh_histogram.propose(res)
     materials = [r for r in regions if r.kind == "material"]
     boundaries = [r for r in regions if r.kind == "boundary"]
     for value in (0.0, 100.0, 200.0):
@@ -87,7 +87,7 @@ def test_proposal_finds_the_materials_and_both_boundaries():
 
 
 def test_depth_grows_along_the_view():
-    grid = Grid(np.zeros((4, 5, 6), np.float32), scaled_affine((2.0, 3.0, 4.0)), "CT", "HU")
-    d = lh.depth_mm(grid, (0, 1, 0))
+    grid = Grid(np.zeros((4, 5, 6), np.float32), scaled_affine((2.0, 3.0, 4.0)), "ct", "HU")
+    d = lh_histogram.depth_mm(grid, (0, 1, 0))
     assert d[0, 0, 0] == 0 and d[0, 4, 0] == pytest.approx(12.0)
     assert np.allclose(d[:, 2, :], 6.0)

@@ -3,7 +3,7 @@ renderer with FL/FH grids, cancel, and depth groups that separate overlapping bo
 import numpy as np
 
 from conftest import front_ortho_camera
-from petct_fusion.addon.core import lh, phantom, reference
+from petct_fusion.addon.core import lh, lh_histogram, phantom, reference
 from petct_fusion.addon.core.grid import Grid, scaled_affine
 from petct_fusion.addon.core.jobs import Cancelled, Job
 from petct_fusion.addon.core.transfer import (MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle,
@@ -34,7 +34,7 @@ def test_region_tf_clamps_opacity_and_ignores_slots_beyond_the_gpu_limit():
 
 def test_regions_survive_the_params_round_trip():
     style = ModalityStyle(SpikeTF(0, 1, 1), regions=(LHRegionTF(1, 2, 3, 4, (0.1, 0.2, 0.3), 0.4),))
-    p = FusionParams(style, ModalityStyle(SpikeTF(0, 1, 1)))
+    p = FusionParams({"ct": style, "pet": ModalityStyle(SpikeTF(0, 1, 1))})
     assert FusionParams.from_dict(p.to_dict()) == p
 
 
@@ -46,24 +46,24 @@ def _shell_study():
 
 def test_reference_renders_the_regions_from_the_fl_fh_grids():
     grid, res = _shell_study()
-    fl = Grid(res.fl, grid.affine, "CT", "HU")
-    fh = Grid(res.fh, grid.affine, "CT", "HU")
+    fl = Grid(res.fl, grid.affine, "ct", "HU")
+    fh = Grid(res.fh, grid.affine, "ct", "HU")
     outer = LHRegionTF(-20, 30, 70, 130, (1.0, 0.2, 0.1), 0.5)   # the 0 -> 100 boundary
     spike = SpikeTF(100, 20, 20, 0.0, 0.5)
     cam = front_ortho_camera(24, 24, 0.11)
-    plain = FusionParams(ModalityStyle(spike, window_lo=0, window_hi=200), ModalityStyle(spike), 0.0)
-    with_regions = FusionParams(ModalityStyle(spike, window_lo=0, window_hi=200, regions=(outer,)),
-                                ModalityStyle(spike), 0.0)
-    lh_grids = {"CT": (fl, fh)}
-    a = reference.render(grid, None, plain, cam)
-    b = reference.render(grid, None, with_regions, cam, lh=lh_grids)
+    plain = FusionParams({"ct": ModalityStyle(spike, window_lo=0, window_hi=200), "pet": ModalityStyle(spike)}, 0.0)
+    with_regions = FusionParams({"ct": ModalityStyle(spike, window_lo=0, window_hi=200, regions=(outer,)),
+                                 "pet": ModalityStyle(spike)}, 0.0)
+    lh_grids = {"ct": (fl, fh)}
+    a = reference.render({"ct": grid}, plain, cam)
+    b = reference.render({"ct": grid}, with_regions, cam, lh=lh_grids)
     assert np.isfinite(b).all() and b.max() > 0.2
     # Only the region's colour reaches the image (red over green over blue).
     lit = b.sum(axis=2) > 0.05
     assert np.all(b[lit][:, 0] >= b[lit][:, 1]) and np.all(b[lit][:, 1] >= b[lit][:, 2] - 1e-9)
     assert not np.allclose(a, b)
     # Regions without FL/FH grids fall back to the spike: the same image as without them.
-    np.testing.assert_allclose(reference.render(grid, None, with_regions, cam), a)
+    np.testing.assert_allclose(reference.render({"ct": grid}, with_regions, cam), a)
 
 
 def test_cancel_stops_classification_at_its_next_report():
@@ -89,11 +89,11 @@ def test_depth_groups_separate_boundaries_that_overlap_in_lh_space():
     g, _ = gaussian_kernels(1.0)
     for axis in range(3):
         v = shift_sum(v, g, axis)
-    grid = Grid(v.astype(np.float32), scaled_affine((1.0, 1.0, 1.0)), "CT", "HU")
+    grid = Grid(v.astype(np.float32), scaled_affine((1.0, 1.0, 1.0)), "ct", "HU")
     res = lh.classify(grid, lh.LHSettings(method="gradient"))
-    depth = lh.depth_mm(grid, (0, 1, 0))   # front view: j is depth
-    one = lh.histogram(res, bins=32, depth=depth, groups=1, include_inner=False)
-    two = lh.histogram(res, bins=32, depth=depth, groups=2, include_inner=False)
+    depth = lh_histogram.depth_mm(grid, (0, 1, 0))   # front view: j is depth
+    one = lh_histogram.histogram(res, bins=32, depth=depth, groups=1, include_inner=False)
+    two = lh_histogram.histogram(res, bins=32, depth=depth, groups=2, include_inner=False)
     cluster = np.unravel_index(np.argmax(one.counts[0]), one.counts[0].shape)
     front_back = two.counts[:, cluster[0], cluster[1]]
     assert front_back.sum() == one.counts[0][cluster]

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import pytest
 
-from petct_fusion.addon.core import filters, jobs, lh, phantom
+from petct_fusion.addon.core import filters, jobs, lh, lh_histogram, phantom
 from petct_fusion.addon.core.grid import Grid
 
 
@@ -93,10 +93,10 @@ def test_chunked_histogram_is_numpys(monkeypatch):
 
 def test_depth_is_the_distance_along_the_view():
     grid = phantom.torso_phantom((6, 5, 4), spacing_mm=(2.0, 3.0, 4.0), noise_hu=0.0)
-    d = lh.depth_mm(grid, (0.0, 1.0, 0.0))
+    d = lh_histogram.depth_mm(grid, (0.0, 1.0, 0.0))
     assert d.dtype == np.float32 and d.shape == grid.shape
     np.testing.assert_allclose(d[0, :, 0], np.arange(5) * 3.0)
-    np.testing.assert_allclose(lh.depth_mm(grid, (1.0, 1.0, 0.0))[:, 0, 0], np.arange(6) * 2.0 / np.sqrt(2), rtol=1e-6)
+    np.testing.assert_allclose(lh_histogram.depth_mm(grid, (1.0, 1.0, 0.0))[:, 0, 0], np.arange(6) * 2.0 / np.sqrt(2), rtol=1e-6)
 
 
 def test_torso_phantom_has_the_tissues_of_a_whole_body_ct():
@@ -144,7 +144,7 @@ def test_texture_factors_fit_the_limit_and_the_budget():
 def test_block_mean_keeps_positions_and_means():
     from petct_fusion.addon.core.grid import Grid, block_mean, scaled_affine
     i, j, k = np.meshgrid(np.arange(9.0), np.arange(6.0), np.arange(10.0), indexing="ij")
-    grid = Grid((2 * i + 3 * j - k).astype(np.float32), scaled_affine((1.0, 2.0, 3.0), (5.0, 6.0, 7.0)), "CT", "HU")
+    grid = Grid((2 * i + 3 * j - k).astype(np.float32), scaled_affine((1.0, 2.0, 3.0), (5.0, 6.0, 7.0)), "ct", "HU")
     small = block_mean(grid, (3, 2, 4))          # k: 10 slices -> 3 blocks, the last one padded
     assert small.shape == (3, 3, 3) and small.metadata["reduced_by"] == [3, 2, 4]
     centre_index = np.array([1.0, 0.5, 1.5])      # block (0, 0, 0): voxels 0-2, 0-1, 0-3
@@ -160,10 +160,10 @@ def test_block_mean_keeps_positions_and_means():
 def test_depth_groups_hold_every_voxel_once(groups):
     grid, _, _ = phantom.nested_spheres(n=24, noise=3.0, seed=2)
     res = lh.classify(grid, lh.LHSettings(method="gradient"))
-    depth = lh.depth_mm(grid, (0.0, 1.0, 0.0))
+    depth = lh_histogram.depth_mm(grid, (0.0, 1.0, 0.0))
     for inner in (True, False):
-        one = lh.histogram(res, bins=16, depth=depth, groups=1, include_inner=inner)
-        split = lh.histogram(res, bins=16, depth=depth, groups=groups, include_inner=inner)
+        one = lh_histogram.histogram(res, bins=16, depth=depth, groups=1, include_inner=inner)
+        split = lh_histogram.histogram(res, bins=16, depth=depth, groups=groups, include_inner=inner)
         np.testing.assert_array_equal(split.counts.sum(axis=0), one.counts[0])
         assert one.counts.sum() == (res.fl.size if inner else res.boundary.sum())
 
@@ -182,19 +182,19 @@ def test_boundary_pairs_only_give_what_the_dense_volumes_give(monkeypatch, chunk
     assert np.array_equal(np.sort(res.index), np.flatnonzero(b)) and (fl[b] <= fh[b]).all()
     assert res.values is grid.values or np.array_equal(res.values, grid.values)   # the input, unchanged
     dense = lh.LHResult.from_dense(fl, fh, b, res.settings, res.thresholds)
-    depth = lh.depth_mm(grid)
+    depth = lh_histogram.depth_mm(grid)
     for inner in (True, False):
         lo, hi = (min(fl.min(), fh.min()), max(fl.max(), fh.max())) if inner else (fl[b].min(), fh[b].max())
         for groups in (1, 3):
-            h = lh.histogram(res, bins=32, depth=depth if groups > 1 else None, groups=groups, include_inner=inner)
+            h = lh_histogram.histogram(res, bins=32, depth=depth if groups > 1 else None, groups=groups, include_inner=inner)
             assert (h.edges[0], h.edges[-1]) == (lo, hi)
             m = np.ones(b.shape, bool) if inner else b
             want, _, _ = np.histogram2d(fl[m], fh[m], bins=[h.edges, h.edges])
             np.testing.assert_array_equal(h.counts.sum(axis=0), want)
             np.testing.assert_array_equal(
-                lh.histogram(dense, bins=32, depth=depth if groups > 1 else None, groups=groups,
+                lh_histogram.histogram(dense, bins=32, depth=depth if groups > 1 else None, groups=groups,
                              include_inner=inner).counts, h.counts)
-    for r in lh.propose(res):
+    for r in lh_histogram.propose(res):
         a, c = r.fl
         if r.kind == "material":   # FL = FH in the interval (the ends padded by a bin)
             count = int(((fl == fh) & (fl >= a) & (fl <= c)).sum())
@@ -208,10 +208,10 @@ def test_a_non_contiguous_grid_is_copied_once_and_a_contiguous_one_not_at_all():
     grid = phantom.torso_phantom((20, 18, 24), spacing_mm=(8.0, 8.0, 2.0), noise_hu=10.0)
     res = lh.classify(grid, lh.LHSettings(method="region"))
     assert res.values is grid.values                      # read in place, not copied
-    flipped = Grid(grid.values[::-1], grid.affine, "CT", "HU")
+    flipped = Grid(grid.values[::-1], grid.affine, "ct", "HU")
     res_flipped = lh.classify(flipped, lh.LHSettings(method="region"))
     assert res_flipped.values.flags.c_contiguous and np.array_equal(res_flipped.values, flipped.values)
-    copied = lh.classify(Grid(np.ascontiguousarray(flipped.values), grid.affine, "CT", "HU"), lh.LHSettings(method="region"))
+    copied = lh.classify(Grid(np.ascontiguousarray(flipped.values), grid.affine, "ct", "HU"), lh.LHSettings(method="region"))
     np.testing.assert_array_equal(res_flipped.boundary, copied.boundary)
     np.testing.assert_array_equal(res_flipped.fl, copied.fl)
 

@@ -46,11 +46,11 @@ def test_camera_rays_follow_blender_conventions():
 def test_single_voxel_blob_renders_where_its_affine_puts_it():
     vals = np.zeros((5, 5, 5), np.float32)
     vals[2, 2, 2] = 10.0
-    pet = Grid(vals, scaled_affine((4, 4, 4), (0.0, 0.0, -14.0)), "PT", "SUVbw", 0.0, 0.05)
+    pet = Grid(vals, scaled_affine((4, 4, 4), (0.0, 0.0, -14.0)), "pet", "SUVbw", 0.0, 0.05)
     p = default_params()
     p.ratio = 1.0
-    p.pet = ModalityStyle(SpikeTF(10, 10, 0, 0, 0.5), "grayscale", 0, 10)
-    img = reference.render(None, pet, p, front_ortho_camera(48, 48, 0.048))
+    p.styles["pet"] = ModalityStyle(SpikeTF(10, 10, 0, 0, 0.5), "grayscale", 0, 10)
+    img = reference.render({"pet": pet}, p, front_ortho_camera(48, 48, 0.048))
     w = img.sum(-1)
     ys, xs = np.mgrid[0:48, 0:48]
     cx, cy = (xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()
@@ -65,8 +65,8 @@ def test_halving_the_default_step_changes_the_image_little(small_phantom):
     grids = [small_phantom.ct, small_phantom.pet]
     step = reference.default_step_m(grids)
     assert step == pytest.approx(0.25 * 3e-3)
-    a = reference.render(small_phantom.ct, small_phantom.pet, p, cam)
-    b = reference.render(small_phantom.ct, small_phantom.pet, p, cam, step_m=step / 2)
+    a = reference.render(small_phantom.grids(), p, cam)
+    b = reference.render(small_phantom.grids(), p, cam, step_m=step / 2)
     assert a.max() > 0.1, "the phantom should be visible"
     assert compare(a, b)["rmse"] < 1e-3
 
@@ -79,17 +79,17 @@ def test_hard_cases_are_finite(case):
     if case == "anisotropic":
         kw["ct_spacing_mm"] = (2.0, 3.0, 7.0)
     ph = phantom.make_phantom(**kw)
-    img = reference.render(ph.ct, ph.pet, default_params(), oblique_camera(inside=case == "camera_inside"))
+    img = reference.render(ph.grids(), default_params(), oblique_camera(inside=case == "camera_inside"))
     assert np.isfinite(img).all()
     assert img.max() > 0.01
 
 
 def test_pet_outside_ct_contributes_only_within_its_own_grid():
-    ct = Grid(np.full((4, 4, 4), 500.0), scaled_affine((10, 10, 10), (-15, -15, -15)), "CT", "HU", -1000, -975)
-    pet = Grid(np.full((4, 4, 4), 5.0), scaled_affine((10, 10, 10), (100, -15, -15)), "PT", "SUVbw", 0, 0.05)
-    p = FusionParams(ModalityStyle(SpikeTF(500, 100, 100, 0, 0.5)), ModalityStyle(SpikeTF(5, 1, 1, 0, 0.5), "hot", 0, 5),
-                     ratio=0.5)
-    img = reference.render(ct, pet, p, front_ortho_camera(60, 20, 0.3))
+    ct = Grid(np.full((4, 4, 4), 500.0), scaled_affine((10, 10, 10), (-15, -15, -15)), "ct", "HU", -1000, -975)
+    pet = Grid(np.full((4, 4, 4), 5.0), scaled_affine((10, 10, 10), (100, -15, -15)), "pet", "SUVbw", 0, 0.05)
+    p = FusionParams({"ct": ModalityStyle(SpikeTF(500, 100, 100, 0, 0.5)),
+                      "pet": ModalityStyle(SpikeTF(5, 1, 1, 0, 0.5), "hot", 0, 5)}, ratio=0.5)
+    img = reference.render({"ct": ct, "pet": pet}, p, front_ortho_camera(60, 20, 0.3))
     cols = img.sum(axis=(0, 2))
     x_mm = ((np.arange(60) + 0.5) / 60 - 0.5) * 300
     assert cols[(x_mm > 40) & (x_mm < 75)].max() == 0  # the gap between the grids is empty
@@ -100,9 +100,9 @@ def test_nan_and_extreme_voxels_stay_finite():
     v = np.full((6, 6, 6), 100.0, np.float32)
     v[1, 1, 1], v[2, 2, 2], v[3, 3, 3] = np.nan, np.inf, -np.inf
     v[4, 4, 4], v[0, 0, 0] = 32767, -32768
-    ct = Grid(v, scaled_affine((5, 5, 5), (-12.5, -12.5, -12.5)), "CT", "HU", -1000, -975)
-    p = FusionParams(ModalityStyle(SpikeTF(100, 0, 0, 0.2, 1.0)), ModalityStyle(SpikeTF(1, 1, 1)), ratio=0)
-    img = reference.render(ct, None, p, front_ortho_camera(16, 16, 0.05))
+    ct = Grid(v, scaled_affine((5, 5, 5), (-12.5, -12.5, -12.5)), "ct", "HU", -1000, -975)
+    p = FusionParams({"ct": ModalityStyle(SpikeTF(100, 0, 0, 0.2, 1.0)), "pet": ModalityStyle(SpikeTF(1, 1, 1))}, ratio=0)
+    img = reference.render({"ct": ct}, p, front_ortho_camera(16, 16, 0.05))
     assert np.isfinite(img).all() and img.max() > 0
 
 
@@ -111,7 +111,7 @@ def test_sanitized_replaces_only_non_finite_values_and_copies_only_then(bad):
     v = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
     if bad is not None:
         v[1, 2, 3] = bad
-    g = Grid(v, scaled_affine((1, 1, 1)), "CT", "HU", -1000, -975)
+    g = Grid(v, scaled_affine((1, 1, 1)), "ct", "HU", -1000, -975)
     s = g.sanitized()
     assert np.isfinite(s).all() and (s is v) == (bad is None)
     expected = np.arange(24, dtype=np.float32).reshape(2, 3, 4)
@@ -119,7 +119,7 @@ def test_sanitized_replaces_only_non_finite_values_and_copies_only_then(bad):
         expected[1, 2, 3] = -1000
         assert not np.isfinite(v[1, 2, 3])          # the grid's own values untouched
     assert np.array_equal(s, expected)
-    assert Grid(np.zeros((0, 2, 2), np.float32), scaled_affine((1, 1, 1)), "CT", "HU").sanitized().size == 0
+    assert Grid(np.zeros((0, 2, 2), np.float32), scaled_affine((1, 1, 1)), "ct", "HU").sanitized().size == 0
 
 
 @pytest.mark.parametrize("kind", ["axial", "flipped_and_permuted", "sheared"])
@@ -133,7 +133,7 @@ def test_the_extent_as_a_unit_box_is_the_samplers_extent(kind):
               "sheared": np.array([[0.7, 0, 0], [0, 0.7, 0.4], [0, 0, 2.0]])}[kind]
     affine = np.eye(4)
     affine[:3, :3], affine[:3, 3] = linear, (-30.0, 12.0, 5.0)
-    grid = Grid(np.zeros((20, 30, 9), np.float32), affine, "CT", "HU", -1000.0, -975.0)
+    grid = Grid(np.zeros((20, 30, 9), np.float32), affine, "ct", "HU", -1000.0, -975.0)
     inv = np.linalg.inv(affine)
     index_map = {"rows": inv[:3, :3].tolist(), "offset": inv[:3, 3].tolist(), "size": [20.0, 30.0, 9.0]}
     centre, rows, limit = reference.extent_unit_box(index_map)

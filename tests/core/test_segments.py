@@ -21,7 +21,7 @@ IBSI = ("ibsi_sts001_petct_mr",)
 # --- helpers -------------------------------------------------------------------------------
 
 def image_grid(shape=(64, 64, 40), spacing_mm=(1.0, 1.0, 2.0), origin_mm=(-32.0, -32.0, -40.0), frame=FRAME_UID):
-    return Grid(np.zeros(shape, np.float32), scaled_affine(spacing_mm, origin_mm), "CT", "HU", -1000.0, -975.0,
+    return Grid(np.zeros(shape, np.float32), scaled_affine(spacing_mm, origin_mm), "ct", "HU", -1000.0, -975.0,
                 {"frame_of_reference_hash": short_hash(frame)})
 
 
@@ -231,8 +231,8 @@ def test_measurements_match_simpleitk_on_the_same_voxels(ibsi):
     from petct_fusion.addon.core import volume_files
     root = ibsi[0]
     nifti = os.path.join(root, "nifti")
-    pet, _ = volume_files.load_nifti(os.path.join(nifti, "PET_image.nii.gz"), "PT")
-    ct, _ = volume_files.load_nifti(os.path.join(nifti, "CT_image.nii.gz"), "CT")
+    pet, _ = volume_files.load_nifti(os.path.join(nifti, "PET_image.nii.gz"), "pet")
+    ct, _ = volume_files.load_nifti(os.path.join(nifti, "CT_image.nii.gz"), "ct")
     (pet_seg,), _ = segments.load_segmentation(os.path.join(nifti, "PET_mask.nii.gz"), pet)
     (ct_seg,), _ = segments.load_segmentation(os.path.join(nifti, "CT_mask.nii.gz"), ct)
     ours_pet = voi.measure(pet_seg, pet, None)
@@ -278,7 +278,7 @@ def test_a_ct_lattice_mask_measures_pet_by_lookup(ibsi):
 # --- SUVpeak, MTV, TLG on synthetic uptake ---------------------------------------------------
 
 def pet_grid(values, spacing_mm=(2.0, 2.0, 2.0)):
-    return Grid(values, scaled_affine(spacing_mm, (0, 0, 0)), "PT", "SUVbw", 0.0, 0.05, {})
+    return Grid(values, scaled_affine(spacing_mm, (0, 0, 0)), "pet", "SUVbw", 0.0, 0.05, {})
 
 
 def box_segment(grid, lo, hi):
@@ -372,7 +372,7 @@ def test_dicom_seg_lands_on_the_voxels_of_its_source_mask(ibsi, tmp_path, modali
 def test_seg_from_another_frame_of_reference_is_refused(ibsi, tmp_path):
     root, ct, pet = ibsi
     path, _ = _highdicom_seg(root, "PET", "BINARY", tmp_path)
-    other = Grid(pet.values, pet.affine, "PT", "SUVbw", 0.0, 0.05, {"frame_of_reference_hash": "0123456789ab"})
+    other = Grid(pet.values, pet.affine, "pet", "SUVbw", 0.0, 0.05, {"frame_of_reference_hash": "0123456789ab"})
     with pytest.raises(InputError, match="FrameOfReferenceUID"):
         segments.load_segmentation(path, other)
 
@@ -387,16 +387,16 @@ def test_probe_reports_the_first_visible_sample_and_the_suv_maximum():
     from petct_fusion.addon.core.presets import default_params
     ct_values = np.full((40, 40, 40), -1000.0, np.float32)
     ct_values[10:30, 10:30, 10:30] = 400.0
-    ct = Grid(ct_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "CT", "HU", -1000.0, -975.0)
+    ct = Grid(ct_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "ct", "HU", -1000.0, -975.0)
     pet_values = np.zeros((20, 20, 20), np.float32)
     pet_values[10, 8:16, 10] = np.linspace(1.0, 3.0, 8)          # y = -8 to 20 mm, inside the cube
     pet_values[10, 12, 10] = 9.0
-    pet = Grid(pet_values, scaled_affine((4.0, 4.0, 4.0), (-40.0, -40.0, -40.0)), "PT", "SUVbw", 0.0, 0.05)
+    pet = Grid(pet_values, scaled_affine((4.0, 4.0, 4.0), (-40.0, -40.0, -40.0)), "pet", "SUVbw", 0.0, 0.05)
     params = default_params()
-    params.ct.spike.centre, params.ct.spike.left_width, params.ct.spike.right_width = 400.0, 50.0, 50.0
-    params.ct.spike.alpha_max = 0.5
+    params.styles["ct"].spike.centre, params.styles["ct"].spike.left_width, params.styles["ct"].spike.right_width = 400.0, 50.0, 50.0
+    params.styles["ct"].spike.alpha_max = 0.5
     cam = front_ortho_camera(33, 33, 0.1)          # looks along +y (anterior to posterior)
-    scene_masks = {"line": Grid((pet_values > 0).astype(np.float32), pet.affine, "SEG", "fraction", 0.0, 1e-6)}
+    scene_masks = {"line": Grid((pet_values > 0).astype(np.float32), pet.affine, "seg", "fraction", 0.0, 1e-6)}
     record = probe.probe_pixel(cam, 16, 16, {"ct": ct, "pet": pet}, params, masks=scene_masks)
     first, hottest = record["first_visible"], record["max_suv"]
     # The cube's front face (voxel centres y = -20 mm, trilinear edge half a voxel before).
@@ -421,14 +421,14 @@ def test_probe_finds_the_first_visible_sample_by_the_shares_every_renderer_draws
     from petct_fusion.addon.core.transfer import ModalityStyle, SpikeTF
     ct_values = np.full((40, 40, 40), -1000.0, np.float32)
     ct_values[10:30, 10:30, 10:30] = 400.0                     # y from -20 mm
-    ct = Grid(ct_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "CT", "HU", -1000.0, -975.0)
+    ct = Grid(ct_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "ct", "HU", -1000.0, -975.0)
     mr_values = np.zeros((40, 40, 40), np.float32)
     mr_values[:, 4:8, :] = 500.0                                # y from -32 to -26 mm
-    mr = Grid(mr_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "MR", "a.u.", 0.0, 1.0)
+    mr = Grid(mr_values, scaled_affine((2.0, 2.0, 2.0), (-40.0, -40.0, -40.0)), "mr", "a.u.", 0.0, 1.0)
     params = default_params()
-    params.ct.spike.centre, params.ct.spike.left_width, params.ct.spike.right_width = 400.0, 50.0, 50.0
-    params.ct.spike.alpha_max = 0.5
-    params.mr = ModalityStyle(SpikeTF(500.0, 50.0, 50.0, 0.0, 0.5), "grayscale", 0.0, 1000.0)
+    params.styles["ct"].spike.centre, params.styles["ct"].spike.left_width, params.styles["ct"].spike.right_width = 400.0, 50.0, 50.0
+    params.styles["ct"].spike.alpha_max = 0.5
+    params.styles["mr"] = ModalityStyle(SpikeTF(500.0, 50.0, 50.0, 0.0, 0.5), "grayscale", 0.0, 1000.0)
     cam = front_ortho_camera(33, 33, 0.1)
     grids = {"ct": ct, "mr": mr}
     params.mr_weight = 0.5

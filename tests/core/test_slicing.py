@@ -7,7 +7,7 @@ from petct_fusion.addon.core.camera import CameraModel
 from petct_fusion.addon.core.grid import Grid, scaled_affine
 
 
-def _grid(shape=(10, 10, 10), spacing=(2.0, 2.0, 2.0), origin=(0.0, 0.0, 0.0), modality="CT"):
+def _grid(shape=(10, 10, 10), spacing=(2.0, 2.0, 2.0), origin=(0.0, 0.0, 0.0), modality="ct"):
     return Grid(np.zeros(shape, np.float32), scaled_affine(spacing, origin), modality, "HU")
 
 

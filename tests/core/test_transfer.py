@@ -2,8 +2,12 @@
 import numpy as np
 import pytest
 
-from petct_fusion.addon.core.transfer import (ALPHA_CLAMP, SpikeTF, extinction_per_m, fuse,
+from petct_fusion.addon.core.transfer import (ALPHA_CLAMP, SpikeTF, extinction_per_m, fuse_shares, fusion_shares,
                                               lut_colour, spike_alpha)
+
+
+def fuse(alpha_ct, rgb_ct, alpha_pet, rgb_pet, ratio):
+    return fuse_shares({"ct": (alpha_ct, rgb_ct), "pet": (alpha_pet, rgb_pet)}, fusion_shares(ratio))
 
 
 def test_spike_shape():

@@ -17,6 +17,8 @@ from ...core.transfer import MAX_LH_REGIONS
 from .occluders import _draw_occluder_depth
 from .programs import LH_SLOTS, UBO_ARRAYS, UBO_MATRICES, UBO_VECTORS, _matrix, slice_shader
 from .textures import StudyTextures, ensure_gpu, study_textures
+from ...scene.study import camera_model
+from ...state import clip_of
 
 
 class View:
@@ -50,7 +52,7 @@ def _ubo_buffer(u: dict):
 
 def lh_key_of(textures: "StudyTextures", params):
     """The modality drawn by its LH regions (a modality key), or None."""
-    return next((k for k, style in params.styles().items() if style.regions and textures.lh(k)), None)
+    return next((k for k, style in params.styles.items() if style.regions and textures.lh(k)), None)
 
 
 def frame_quality(textures: "StudyTextures", params, q) -> slicing.Quality:
@@ -98,7 +100,7 @@ class SliceFrame:
             self._uniforms(textures, params, view, clip, preintegrate)
 
     def _uniforms(self, textures, params, view, clip, preintegrate):
-        styles = params.styles()
+        styles = params.styles
         lh_key = lh_key_of(textures, params)
         lh_slot = LH_SLOTS.get(lh_key, 0)
         preintegrate = preintegrate and not lh_slot   # LH regions are not pre-integrated
@@ -109,7 +111,7 @@ class SliceFrame:
             _set_lh_regions(samplers, u, textures.lh(lh_key), styles[lh_key].regions)
         for key in KEYS:
             tex = textures.modalities.get(key) if key in styles else None
-            style = styles.get(key, params.ct)   # an image the study lacks: its slot draws nothing
+            style = styles.get(key) or next(iter(styles.values()))   # an image the study lacks: its slot draws nothing
             if tex is None:
                 _set(u, f"{key}Size", (1.0, 1.0, 1.0, 0.0))
                 _set(u, f"{key}IndexFromWorld", np.eye(4))
@@ -240,7 +242,6 @@ def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
 
 def render_object(scene, obj, size=None, q="full", bits="16"):
     """The preview of a study object from the scene camera, as a reference-like array."""
-    from ...scene.study import camera_model
     bpy.context.view_layer.update()
     cam = camera_model(scene, size=size)
     p = obj.petct
@@ -249,7 +250,6 @@ def render_object(scene, obj, size=None, q="full", bits="16"):
 
 def _draw_options(obj) -> dict:
     """The study's clipping and pre-integration settings as draw_slices keywords."""
-    from ...state import clip_of
     p = obj.petct
     return dict(clip=clip_of(obj), preintegrate=p.preview_preintegrated)
 

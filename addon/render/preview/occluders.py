@@ -7,6 +7,7 @@ from gpu_extras.batch import batch_for_shader
 
 from ...host import caches
 from .programs import _matrix, depth_shader
+from ...scene.study import world_box
 
 
 def _draw_occluder_depth(occluders, view_projection):
@@ -39,7 +40,6 @@ def occluder_batches(context, studies) -> list:
         return []
     names = {o.name for o in studies}
     depsgraph = context.evaluated_depsgraph_get()
-    from ...scene.study import world_box
     box = world_box(studies)
     out = []
     for obj in context.visible_objects:

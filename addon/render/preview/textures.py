@@ -15,6 +15,9 @@ from ...core.grid import block_mean, empty_volume, texture_factors, transpose_in
 from ...core.modality import KEYS
 from ...core.transfer import LUTS, lut_colour
 from .programs import LUT_TEXELS
+from ...host.engines import blender_id
+from ...scene.study import study_grids
+from ...scene.study import lh_grids
 
 BIT_DEPTHS = ("16", "8")
 LH_BITS = "32"             # FL/FH are compared against region edges: full float, as the reference
@@ -47,7 +50,6 @@ def _initialise_with_eevee():
     import os
     import tempfile
 
-    from ...host.engines import blender_id
     scene = bpy.data.scenes.new("petct_gpu_init")
     try:
         scene.render.engine = blender_id("eevee")
@@ -167,7 +169,7 @@ class StudyTextures:
     def visible_box(self, params):
         """World box where some modality with a nonzero fusion weight can show (the union
         of bricks.visible_box), or None: the planes need not go anywhere else."""
-        shares, styles = params.shares(), params.styles()
+        shares, styles = params.shares(), params.styles
         boxes = [bricks.visible_box(self.grids[key], mod.brick_ranges, styles[key])
                  for key, mod in self.modalities.items() if key in styles and shares[key] > 0]
         boxes = [b for b in boxes if b is not None]
@@ -222,14 +224,12 @@ def texture_summary(obj) -> str | None:
 
 def study_textures(obj, bits: str = "16") -> StudyTextures:
     """The study's textures, uploaded once per VDB file, object transform and bit depth."""
-    from ...scene.study import study_grids
     key = (obj.name, bpy.path.abspath(obj.data.filepath), bits,
            tuple(round(v, 9) for row in obj.matrix_world for v in row))
     cached = _study_cache.get(obj.name)
     if cached is not None and cached[0] == key:
         return cached[1]
     ensure_gpu()
-    from ...scene.study import lh_grids
     all_grids = study_grids(obj)
     grids = {k: g for k, g in all_grids.items() if k in KEYS}
     textures = StudyTextures(grids, bits, lh_grids(all_grids))

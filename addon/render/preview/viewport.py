@@ -17,6 +17,7 @@ from .frame import SliceFrame, Target, View, _draw_options, frame_quality
 from .occluders import _forget_changed_geometry, occluder_batches
 from .programs import composite_shader
 from .textures import study_textures
+from ...host.bundled import missing_modules
 
 INTERACTION_SETTLE_S = 0.25   # a view unchanged this long is "still": draw at full quality
 _handle = None
@@ -51,7 +52,6 @@ def _draw_viewport():
     region, rv3d = context.region, context.region_data
     if region is None or rv3d is None:
         return
-    from ...host.bundled import missing_modules
     studies = _studies(context)
     if not studies or missing_modules():   # the panel says what is missing, once
         return
