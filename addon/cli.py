@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .core.modality import IMAGES
     from .core.modality import KEYS as MODALITY_KEYS
     from .core.camera import PIXELS
+    from .core.transfer import PROJECTIONS
     from .core import engines
     p = _Parser(prog=PROG, description="PET/CT Fusion: import, render and explore fused PET/CT studies.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -95,6 +96,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preview quality (engine preview only; default full)")
     _size(r)
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
+    r.add_argument("--projection", choices=tuple(PROJECTIONS), default="composite",
+                   help="how a ray becomes a pixel: composite (emission-absorption, default), mip, minip or "
+                        "mean of each modality's values along the ray (engine reference; auto picks it)")
     r.add_argument("--pixels", choices=PIXELS, default="point",
                    help="point: the ray through each pixel's centre (default); area: the mean over "
                         "the pixel (anti-aliased edges; Cycles' one-pixel box, the others 4x4 rays)")
@@ -214,7 +218,7 @@ def run(args) -> dict:
                                progress=_stderr_line)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
-                                    args.quality, args.pixels, log=_stderr_line)
+                                    args.quality, args.pixels, log=_stderr_line, projection=args.projection)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
 
 

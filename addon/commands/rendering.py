@@ -24,8 +24,8 @@ from ..core import safe_write
 PREVIEW_QUALITIES = ("interactive", "full")
 
 
-def render_image(scene, engine: str, size=None, samples=None,
-                 quality: str = "full", pixels: str = "point") -> tuple[np.ndarray, float]:
+def render_image(scene, engine: str, size=None, samples=None, quality: str = "full", pixels: str = "point",
+                 projection: str = "composite") -> tuple[np.ndarray, float]:
     """Render the scene's study with one engine; (linear RGB, seconds). `engine` may be
     "auto" (Cycles where this build renders volume grids, else EEVEE). `quality` is the
     preview's (interactive or full); the other engines ignore it. `pixels`: "point" (each
@@ -34,15 +34,17 @@ def render_image(scene, engine: str, size=None, samples=None,
     picture of an edge sharper than a pixel (an opaque spike's iso-surface) needs. The scene's
     settings are as they were afterwards (render_settings.kept)."""
     with render_settings.kept(scene):
-        return render_frame(scene, engines.resolve(engine)[0], size, samples, quality, pixels)
+        return render_frame(scene, engines.resolve(engine, projection)[0], size, samples, quality, pixels,
+                            projection)
 
 
-def render_frame(scene, engine: str, size=None, samples=None,
-                 quality: str = "full", pixels: str = "point") -> tuple[np.ndarray, float]:
+def render_frame(scene, engine: str, size=None, samples=None, quality: str = "full", pixels: str = "point",
+                 projection: str = "composite") -> tuple[np.ndarray, float]:
     """render_image without putting the scene's settings back: the frames of an animation
     render inside one render_settings.kept, so that Cycles keeps its prepared scene from frame to
     frame (an assignment of a setting, even unchanged, makes it prepare the volumes again)."""
     record = engine_table.get(engine)
+    engine_table.require_projection(engine, projection)
     if quality not in PREVIEW_QUALITIES:
         raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
     if pixels not in PIXELS:
@@ -57,7 +59,7 @@ def render_frame(scene, engine: str, size=None, samples=None,
     n = AREA_SUPERSAMPLE if pixels == "area" and not record.pixels_by_filter else 1
     fine = (full_size[0] * n, full_size[1] * n)
     if engine == "reference":
-        image = study.render_reference(scene, obj, size=fine)
+        image = study.render_reference(scene, obj, size=fine, projection=projection)
     elif engine == "preview":
         from ..render import preview
         image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits)
@@ -84,17 +86,17 @@ def check_not_empty(scene, obj, engine: str, image: np.ndarray):
 
 
 def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None, samples=None,
-                quality: str = "full", pixels: str = "point", log=print) -> dict:
+                quality: str = "full", pixels: str = "point", log=print, projection: str = "composite") -> dict:
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
     safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(study.find_study(scene)))
-    engine, note = engines.resolve(engine)
+    engine, note = engines.resolve(engine, projection)
     if note:
         log(note)
-    image, seconds = render_image(scene, engine, size, samples, quality, pixels)
+    image, seconds = render_image(scene, engine, size, samples, quality, pixels, projection)
     write_image(image, out)
     record = {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
-              "size": [image.shape[1], image.shape[0]], "pixels": pixels}
+              "size": [image.shape[1], image.shape[0]], "pixels": pixels, "projection": projection}
     if engine == "preview":
         record["quality"] = quality
     return record

@@ -12,8 +12,8 @@ import numpy as np
 
 from .camera import CameraModel
 from .grid import Grid
-from .transfer import (FusionParams, ModalityStyle, extinction_per_m, fuse_shares, lut_colour, region_alpha_colour,
-                       spike_alpha)
+from .transfer import (PROJECTIONS, FusionParams, ModalityStyle, extinction_per_m, fuse_shares, lut_colour,
+                       region_alpha_colour, spike_alpha)
 
 TRANSMITTANCE_CUTOFF = 1e-6  # rays this opaque are finished (error <= 1e-6 of the background)
 # A grid's extent: its voxel centres' box grown by this many voxels on every side (SPEC 1:
@@ -112,6 +112,8 @@ def render(grids: dict, params: FusionParams, camera: CameraModel, step_m: float
     (region_alpha_colour). `clip` (core/clipping.Clip) cuts each ray's interval to what the
     cutaway keeps, exactly. progress(fraction) is told before each step along the rays (it
     may raise to cancel)."""
+    if params.projection != "composite":
+        return render_projection(grids, params, camera, step_m, background, clip, progress)
     styles = params.styles
     keyed = [(key, g, styles[key]) for key, g in grids.items() if g is not None and key in styles]
     if not keyed:
@@ -164,3 +166,72 @@ def render(grids: dict, params: FusionParams, camera: CameraModel, step_m: float
         live = live[keep]
     radiance += transmittance[:, None] * np.asarray(background, float)
     return radiance.reshape(camera.height, camera.width, 3)
+
+
+# Tolerances of the projections' sample rule, far below any voxel: float round-off must not
+# drop the samples that lie exactly on a grid's first or last voxel centre.
+ON_EDGE_VOXELS = 1e-9
+ON_EXIT_STEPS = 1e-6
+PROJECTED = {"mip": (np.maximum, -np.inf), "minip": (np.minimum, np.inf), "mean": (np.add, 0.0)}
+
+
+def render_projection(grids: dict, params: FusionParams, camera: CameraModel, step_m: float | None = None,
+                      background=(0.0, 0.0, 0.0), clip=None, progress=None) -> np.ndarray:
+    """The projections of the numeric contract: along each ray, samples at t0 + k * step
+    (k = 0, 1, ... while within t1) over the interval where the ray is inside a sampled
+    modality's extent and the clip; each modality's projected value is the max / min / mean of
+    its own samples (those inside its extent), shown through its window and LUT without
+    opacity, and the pixel is the share-weighted sum of the modalities the ray sampled plus
+    the background times the shares of those it did not. A modality with share 0 is not
+    sampled. LH regions define opacity only: a projection shows values."""
+    if params.projection not in PROJECTED:
+        raise ValueError(f"unknown projection {params.projection!r}; choose one of {', '.join(PROJECTIONS)}")
+    reduce, start = PROJECTED[params.projection]
+    shares = params.shares()
+    keyed = [(key, g, params.styles[key]) for key, g in grids.items()
+             if g is not None and key in params.styles and shares.get(key, 0.0) > 0.0]
+    if not keyed:
+        raise ValueError("nothing to project: no image grid with a share of the fusion above 0")
+    step = step_m or default_step_m([g for _key, g, _style in keyed])
+    if not step > 0:
+        raise ValueError("ray-marching step must be > 0")
+    origins, dirs, near, far = camera.rays()
+    samplers = [GridSampler(g) for _key, g, _style in keyed]
+    t0, t1 = np.full(len(origins), np.inf), np.full(len(origins), -np.inf)
+    for sampler in samplers:
+        a, b = sampler.ray_interval(origins, dirs)
+        t0, t1 = np.minimum(t0, a), np.maximum(t1, b)
+    t0, t1 = np.maximum(t0, near), np.minimum(t1, far)
+    if clip is not None:
+        c0, c1 = clip.ray_interval(origins, dirs)
+        t0, t1 = np.maximum(t0, c0), np.minimum(t1, c1)
+    projected = [np.full(len(origins), start) for _ in keyed]
+    counts = [np.zeros(len(origins), np.int64) for _ in keyed]
+    live = np.nonzero(t1 >= t0)[0]
+    n_steps = int(np.floor(np.max(t1[live] - t0[live]) / step + ON_EXIT_STEPS)) + 1 if len(live) else 0
+    for k in range(n_steps):
+        if progress is not None:
+            progress(k / n_steps)
+        t = t0[live] + k * step
+        within = t <= t1[live] + ON_EXIT_STEPS * step
+        live, t = live[within], t[within]
+        if not len(live):
+            break
+        pts = origins[live] + dirs[live] * t[:, None]
+        for sampler, acc, count in zip(samplers, projected, counts):
+            q = sampler.index_of(pts)
+            hi = np.array(sampler.grid.shape, float) - 1.0
+            inside = np.all((q >= -ON_EDGE_VOXELS) & (q <= hi + ON_EDGE_VOXELS), axis=1)
+            values = sampler.sample(pts[inside])
+            rays = live[inside]
+            acc[rays] = reduce(acc[rays], values)
+            count[rays] += 1
+    image = np.zeros((len(origins), 3))
+    covered = np.zeros(len(origins))
+    for (key, _g, style), acc, count in zip(keyed, projected, counts):
+        seen = count > 0
+        value = acc[seen] / count[seen] if params.projection == "mean" else acc[seen]
+        image[seen] += shares[key] * lut_colour(value, style.lut, style.window_lo, style.window_hi)
+        covered[seen] += shares[key]
+    image += (1.0 - covered)[:, None] * np.asarray(background, float)
+    return image.reshape(camera.height, camera.width, 3)

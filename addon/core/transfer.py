@@ -55,6 +55,16 @@ class ModalityStyle:
     regions: tuple = ()               # of LHRegionTF, at most MAX_LH_REGIONS
 
 
+# How a ray becomes a pixel (SPEC 6 and the projections section): emission-absorption, or the
+# maximum / minimum / mean of each modality's samples along the ray through its window and LUT.
+PROJECTIONS = {
+    "composite": ("Composite", "Emission-absorption through the transfer functions (the default)"),
+    "mip": ("MIP", "Maximum intensity projection: each modality's largest value along the ray"),
+    "minip": ("MinIP", "Minimum intensity projection: each modality's smallest value (airways)"),
+    "mean": ("Mean", "Average intensity projection: each modality's mean value along the ray"),
+}
+
+
 @dataclass
 class FusionParams:
     """Everything SPEC 2-6 needs besides the grids themselves: each modality's style by its
@@ -64,6 +74,7 @@ class FusionParams:
     ratio: float = 0.5              # PET weight r (SPEC 5)
     unit_distance_mm: float = 1.0   # opacity unit distance d0 (SPEC 4)
     mr_weight: float = 0.0          # MR share m of the fusion, in [0, 1]
+    projection: str = "composite"   # a key of PROJECTIONS
 
     def shares(self) -> dict[str, float]:
         return fusion_shares(self.ratio, self.mr_weight if "mr" in self.styles else 0.0)
@@ -77,7 +88,8 @@ class FusionParams:
             regions = tuple(LHRegionTF(**r) for r in s.get("regions", ()))
             return ModalityStyle(SpikeTF(**s["spike"]), s["lut"], s["window_lo"], s["window_hi"], regions)
         styles = {key: style(s) for key, s in d["styles"].items()}
-        return cls(styles, d["ratio"], d["unit_distance_mm"], d.get("mr_weight", 0.0))
+        return cls(styles, d["ratio"], d["unit_distance_mm"], d.get("mr_weight", 0.0),
+                   d.get("projection", "composite"))
 
 
 def _srgb_to_linear(c: float) -> float:

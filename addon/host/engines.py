@@ -87,11 +87,16 @@ def probe_later(name: str = "cycles", then=None):
 _waiting = {"scheduled": False, "then": []}    # a probe waiting for its timer, and who waits for it
 
 
-def resolve(name: str) -> tuple[str, str | None]:
-    """(the engine to render with, a note naming the choice when `name` was "auto")."""
+def resolve(name: str, projection: str = "composite") -> tuple[str, str | None]:
+    """(the engine to render with, a note naming the choice when `name` was "auto"); a
+    projection that Blender's engines cannot draw goes to the first engine that can."""
     if name != table.AUTO:
-        table.get(name)
+        table.require_projection(name, projection)
         return name, None
+    if projection != "composite":
+        table.require_projection(table.REFERENCE.name, projection)   # a known projection
+        candidate = table.drawing(projection)[0]
+        return candidate, f"engine auto: {candidate} (the {projection} projection)"
     for candidate in table.AUTO_ORDER:
         if renders_volumes(candidate):
             note = None if candidate == table.AUTO_ORDER[0] else \
