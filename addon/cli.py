@@ -96,9 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preview quality (engine preview only; default full)")
     _size(r)
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
-    r.add_argument("--projection", choices=tuple(PROJECTIONS), default="composite",
-                   help="how a ray becomes a pixel: composite (emission-absorption, default), mip, minip or "
-                        "mean of each modality's values along the ray (engine reference; auto picks it)")
+    r.add_argument("--projection", choices=tuple(PROJECTIONS),
+                   help="how a ray becomes a pixel: composite (emission-absorption), mip, minip or mean of "
+                        "each modality's values along the ray (engines preview and reference; auto picks the "
+                        "preview); default: the study's own setting")
     r.add_argument("--pixels", choices=PIXELS, default="point",
                    help="point: the ray through each pixel's centre (default); area: the mean over "
                         "the pixel (anti-aliased edges; Cycles' one-pixel box, the others 4x4 rays)")

@@ -25,7 +25,7 @@ PREVIEW_QUALITIES = ("interactive", "full")
 
 
 def render_image(scene, engine: str, size=None, samples=None, quality: str = "full", pixels: str = "point",
-                 projection: str = "composite") -> tuple[np.ndarray, float]:
+                 projection: str | None = None) -> tuple[np.ndarray, float]:
     """Render the scene's study with one engine; (linear RGB, seconds). `engine` may be
     "auto" (Cycles where this build renders volume grids, else EEVEE). `quality` is the
     preview's (interactive or full); the other engines ignore it. `pixels`: "point" (each
@@ -34,22 +34,24 @@ def render_image(scene, engine: str, size=None, samples=None, quality: str = "fu
     picture of an edge sharper than a pixel (an opaque spike's iso-surface) needs. The scene's
     settings are as they were afterwards (render_settings.kept)."""
     with render_settings.kept(scene):
+        projection = projection or study.find_study(scene).petct.projection
         return render_frame(scene, engines.resolve(engine, projection)[0], size, samples, quality, pixels,
                             projection)
 
 
 def render_frame(scene, engine: str, size=None, samples=None, quality: str = "full", pixels: str = "point",
-                 projection: str = "composite") -> tuple[np.ndarray, float]:
+                 projection: str | None = None) -> tuple[np.ndarray, float]:
     """render_image without putting the scene's settings back: the frames of an animation
     render inside one render_settings.kept, so that Cycles keeps its prepared scene from frame to
     frame (an assignment of a setting, even unchanged, makes it prepare the volumes again)."""
     record = engine_table.get(engine)
+    obj = study.find_study(scene)
+    projection = projection or obj.petct.projection     # None: the study's own
     engine_table.require_projection(engine, projection)
     if quality not in PREVIEW_QUALITIES:
         raise InputError(f"unknown preview quality {quality!r}; choose one of {', '.join(PREVIEW_QUALITIES)}")
     if pixels not in PIXELS:
         raise InputError(f"unknown pixels {pixels!r}; choose one of {', '.join(PIXELS)}")
-    obj = study.find_study(scene)
     for key, style in obj.petct.to_params().styles.items():
         label = BY_KEY[key].label
         for warning in style.spike.warnings():
@@ -62,7 +64,7 @@ def render_frame(scene, engine: str, size=None, samples=None, quality: str = "fu
         image = study.render_reference(scene, obj, size=fine, projection=projection)
     elif engine == "preview":
         from ..render import preview
-        image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits)
+        image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits, projection)
     else:
         study.ensure_vdb_convention(obj)
         sync_clip(obj)   # a cut set where no update reached the material (fcurves written by a script)
@@ -86,10 +88,11 @@ def check_not_empty(scene, obj, engine: str, image: np.ndarray):
 
 
 def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None, samples=None,
-                quality: str = "full", pixels: str = "point", log=print, projection: str = "composite") -> dict:
+                quality: str = "full", pixels: str = "point", log=print, projection: str | None = None) -> dict:
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
     safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(study.find_study(scene)))
+    projection = projection or study.find_study(scene).petct.projection
     engine, note = engines.resolve(engine, projection)
     if note:
         log(note)

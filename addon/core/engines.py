@@ -29,7 +29,8 @@ class Engine:
 CYCLES = Engine("cycles", "Cycles", "Blender's path tracer, through the study's material",
                 blender=True, needs_volume_grids=True, pixels_by_filter=True)
 EEVEE = Engine("eevee", "EEVEE", "Blender's real-time engine, volume settings from the data", blender=True)
-PREVIEW = Engine("preview", "Preview", "The GPU slicing preview the viewport draws (fast)")
+PREVIEW = Engine("preview", "Preview", "The GPU slicing preview the viewport draws (fast)",
+                 projections=tuple(PROJECTIONS))
 REFERENCE = Engine("reference", "Reference", "The numpy ray marcher the others are measured against (slow)",
                    projections=tuple(PROJECTIONS))
 

@@ -27,6 +27,7 @@ import numpy as np
 from mathutils import Vector
 
 from ..host import bundled, engines, reports
+from ..core import engines as table
 from ..core.clipping import object_box
 from .study import clip_of
 from ..core.slicing import LH_PLANES_FACTOR
@@ -308,9 +309,16 @@ def _on_render_init(scene, *_args):
     """Runs in the render thread (F12, Ctrl+F12) or the caller's (bpy.ops.render.render): a
     Cycles render of a study on a build whose Cycles renders no volume grids is an error the
     user must see (reports.post hands it to the main loop)."""
-    if scene is None or scene.render.engine != "CYCLES" or not studies_of(scene):
+    engine = engines.of_scene(scene) if scene is not None else None
+    if engine is None or not studies_of(scene):
         return
-    if engines.known_to_render_volumes("cycles") is False:
+    projected = [o for o in studies_of(scene) if o.petct.projection != "composite"]
+    if projected:
+        label = table.get(engine).label
+        reports.post("ERROR", f"{label} composites along the ray: its render shows {projected[0].name} composited, "
+                              f"not as its {projected[0].petct.projection} projection (drawn by the viewport's preview "
+                              "and Render Reference); set Projection to Composite for this engine")
+    if engine == "cycles" and engines.known_to_render_volumes("cycles") is False:
         reports.post("ERROR", f"{engines.NO_VOLUMES}; {engines.NO_VOLUMES_FIX}")
 
 

@@ -349,13 +349,13 @@ def lh_grids(grids: dict) -> dict:
             if f"{k}_fl" in grids and f"{k}_fh" in grids}
 
 
-def render_reference(scene, obj, size=None, step_m=None, coarse=False, projection: str = "composite") -> np.ndarray:
+def render_reference(scene, obj, size=None, step_m=None, coarse=False, projection: str | None = None) -> np.ndarray:
     """The reference ray marcher from the scene camera; `coarse` marches at a voxel per
     step (a quick look, not SPEC 7's quarter voxel)."""
     return reference_job(scene, obj, size, step_m, coarse, projection)()
 
 
-def reference_job(scene, obj, size=None, step_m=None, coarse=False, projection: str = "composite"):
+def reference_job(scene, obj, size=None, step_m=None, coarse=False, projection: str | None = None):
     """The reference render of the study from the scene camera as work(progress=None): what
     it needs of Blender is read here (on the main thread), the work touches no bpy (a worker
     thread may run it; progress(fraction) may raise to cancel it)."""
@@ -367,7 +367,7 @@ def reference_job(scene, obj, size=None, step_m=None, coarse=False, projection: 
     lh = {k: pair for k, pair in lh_grids(grids).items() if k in grids}
     images = {k: g for k, g in grids.items() if k in KEYS}
     params, clip = obj.petct.to_params(), clip_of(obj)
-    params.projection = projection
+    params.projection = projection or params.projection    # None: the study's own
 
     def work(progress=None):
         return reference.render(images, params, cam, step_m, lh=lh, clip=clip, progress=progress)

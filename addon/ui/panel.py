@@ -5,6 +5,7 @@ of truth that drivers carry to the node inputs and the preview reads), so edits 
 undoable and keyframes work."""
 import bpy
 
+from ..core import engines as engine_table
 from ..core.modality import IMAGES
 from ..scene.study import is_study
 from ..host import engines
@@ -201,6 +202,11 @@ class PETCT_PT_fusion(_StudySubPanel, bpy.types.Panel):
         if props.has_mr():
             col.prop(props, "mr_weight", slider=True)
         col.prop(props, "unit_distance_mm")
+        self.layout.prop(props, "projection")
+        engine = engines.of_scene(context.scene)
+        if props.projection != "composite" and engine is not None:
+            labels(self.layout, context, f"{engine_table.get(engine).label} composites only: the "
+                   f"{props.projection} shows in the viewport and in Render Reference", icon="INFO")
 
 
 class PETCT_PT_preview(_StudySubPanel, bpy.types.Panel):

@@ -8,7 +8,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, IntVectorProperty, PointerProperty, StringProperty)
 
 from ..core.modality import IMAGES, enum_items
-from ..core.transfer import LUTS, MAX_LH_REGIONS, FusionParams, LHRegionTF, ModalityStyle, SpikeTF
+from ..core.transfer import LUTS, MAX_LH_REGIONS, PROJECTIONS, FusionParams, LHRegionTF, ModalityStyle, SpikeTF
 from ..scene.study import sync_viewport_display
 from ..scene.segmentation import sync_segment
 
@@ -137,6 +137,12 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
                              description="MR share of the fusion: CT and PET share the rest by the fusion ratio")
     unit_distance_mm: FloatProperty(update=_driven_changed, name="Unit Distance (mm)", min=1e-4, default=1.0,
                                     description="Thickness whose opacity the spike gives")
+    projection: EnumProperty(update=_driven_changed, name="Projection", default="composite",
+                             items=[(key, label, text) for key, (label, text) in PROJECTIONS.items()],
+                             description="How a ray becomes a pixel: the transfer functions' emission and "
+                                         "absorption, or each modality's maximum, minimum or mean along it "
+                                         "(drawn by the viewport's preview and Render Reference; Cycles and "
+                                         "EEVEE composite only)")
     min_spacing_mm: FloatProperty(name="Smallest Voxel (mm)", default=1.0, min=1e-6,
                                   description="Smallest voxel spacing of the study's grids (set at import)")
     warning: StringProperty(name="Warning", default="",
@@ -238,7 +244,7 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
 
     def to_params(self) -> FusionParams:
         styles = {key: getattr(self, key).to_style() for key in self.styled_keys()}
-        params = FusionParams(styles, self.fusion_ratio, self.unit_distance_mm, self.mr_weight)
+        params = FusionParams(styles, self.fusion_ratio, self.unit_distance_mm, self.mr_weight, self.projection)
         classified = params.styles.get(self.lh_modality)
         if self.lh_active() and classified is not None:
             classified.regions = self.lh_tfs()
@@ -249,7 +255,7 @@ class PETCT_StudyProps(bpy.types.PropertyGroup):
             getattr(self, key).set_style(style)
         if "mr" in p.styles:
             self.mr_weight = p.mr_weight
-        self.fusion_ratio, self.unit_distance_mm = p.ratio, p.unit_distance_mm
+        self.fusion_ratio, self.unit_distance_mm, self.projection = p.ratio, p.unit_distance_mm, p.projection
 
 
 CLASSES = (PETCT_ModalityProps, PETCT_LHRegionProps, PETCT_SegmentProps, PETCT_GridMapProps, PETCT_StudyProps)

@@ -415,3 +415,15 @@ def open_all_panels():
             bpy.utils.unregister_class(cls)
             cls.bl_options = set(cls.bl_options) - {"DEFAULT_CLOSED"}
             bpy.utils.register_class(cls)
+
+
+def close_render_window():
+    """The render window F12 opened, closed as its own close button would."""
+    wm = bpy.context.window_manager
+    for win in list(wm.windows)[1:]:
+        with bpy.context.temp_override(window=win):
+            bpy.ops.wm.window_close()
+    # No window manager here: the keyboard focus went with the closed window. A click on the
+    # top bar's empty stretch gives it back to the main window, as a user's click would.
+    xdotool("mousemove", 1250, 13)
+    xdotool("click", "1")

@@ -56,19 +56,19 @@ def test_import_then_render_reference_and_cycles(tmp_path):
         assert proc.returncode == 0, proc.stderr
         assert os.path.getsize(out) > 100
         assert json.loads(proc.stdout.strip().splitlines()[-1])["size"] == [32, 24]
-    # A MIP: engine auto takes the reference, the one engine that draws it; Cycles refuses it.
+    # A MIP: engine auto takes the preview, the first engine that draws it; Cycles refuses it.
     out = str(tmp_path / "mip.npy")
     proc = run_python(["-m", "petct_fusion", "render", blend, "--out", out, "--projection", "mip", "--size", "32", "24"])
     assert proc.returncode == 0, proc.stderr
     record = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert (record["engine"], record["projection"]) == ("reference", "mip") and "engine auto: reference" in proc.stderr
+    assert (record["engine"], record["projection"]) == ("preview", "mip") and "engine auto: preview" in proc.stderr
     import numpy as np
     mip = np.load(out)
     assert mip.shape == (24, 32, 3) and mip.max() > 0.05 and np.isfinite(mip).all()
     proc = run_python(["-m", "petct_fusion", "render", blend, "--out", str(tmp_path / "no.png"), "--engine", "cycles",
                        "--projection", "mip", "--size", "32", "24"])
     assert proc.returncode != 0 and not os.path.exists(tmp_path / "no.png")
-    assert "the mip projection is drawn by --engine reference only" in proc.stderr and "Traceback" not in proc.stderr
+    assert "the mip projection is drawn by --engine preview or reference only" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_blender_cli_command_handler_runs_the_same_main(blender, capsys):

@@ -317,3 +317,47 @@ def test_the_glsl_ships_as_files_and_a_compile_error_names_the_file(blender):
             shaders.create(info, {"vertex": "composite.vert.glsl", "fragment": "broken.frag.glsl"})
     finally:
         del shaders._sources["broken.frag.glsl"]
+
+
+@pytest.mark.parametrize("projection", ["mip", "minip", "mean"])
+def test_the_preview_draws_each_projection_as_the_reference_does(phantom, projection):
+    """The preview's projection pass (one ray-marching fragment per pixel at the reference's
+    sample positions) against the reference, the phantom's PET alone and fused with its CT,
+    from the scene camera (perspective). Measured at 64x64: RMSE 3e-5 (MIP), 0 to 2.6e-4 (MinIP),
+    7e-5 to 8e-5 (mean); interactive quality (half the samples) 4e-4 to 2.1e-3."""
+    from petct_fusion.addon import commands
+    scene, obj = phantom
+    for ratio in (1.0, 0.7):
+        obj.petct.fusion_ratio = ratio
+        ref, _ = commands.render_image(scene, "reference", (64, 64), projection=projection)
+        gpu, _ = commands.render_image(scene, "preview", (64, 64), quality="full", projection=projection)
+        assert ref.max() > (0.01 if projection == "minip" else 0.1) and np.isfinite(gpu).all()
+        assert compare(gpu, ref)["rmse"] <= 0.001, (projection, ratio, compare(gpu, ref))
+
+
+def test_the_studys_projection_reaches_every_path_and_blenders_engines_refuse_it(phantom, capsys):
+    """The study's Projection setting is what the preview (viewport and offscreen) and the
+    reference draw when no command overrides it; a Cycles or EEVEE render of it is refused in
+    one line (the CLI's path), and F12 posts an error report naming what to do."""
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.core.errors import InputError
+    from petct_fusion.addon.host import reports
+    from petct_fusion.addon.scene import render_settings
+    scene, obj = phantom
+    obj.petct.fusion_ratio = 1.0
+    composite, _ = commands.render_image(scene, "preview", (32, 32))
+    obj.petct.projection = "mip"
+    assert obj.petct.to_params().projection == "mip"
+    study_mip, _ = commands.render_image(scene, "preview", (32, 32))
+    told_mip, _ = commands.render_image(scene, "preview", (32, 32), projection="mip")
+    assert np.array_equal(study_mip, told_mip) and not np.allclose(study_mip, composite, atol=0.01)
+    reference_mip, _ = commands.render_image(scene, "reference", (32, 32))
+    assert compare(study_mip, reference_mip)["rmse"] <= 0.001
+    with pytest.raises(InputError, match="drawn by --engine preview or reference only: EEVEE composites"):
+        commands.render_image(scene, "eevee", (32, 32))
+    scene.render.engine = "CYCLES"
+    capsys.readouterr()
+    render_settings._on_render_init(scene)      # in the application: an ERROR report (popup, Info log)
+    told = reports.pending() or capsys.readouterr().err     # without a window: standard error
+    assert "not as its mip projection" in str(told) and "set Projection to Composite" in str(told)
+    obj.petct.projection = "composite"

@@ -5,17 +5,19 @@ A frame can be drawn whole or a few planes at a time (SliceFrame); render_array 
 offscreen path of tests, benchmarks and `render --engine preview`."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 import bpy
 import gpu
 import numpy as np
 from gpu_extras.batch import batch_for_shader
 
-from ...core import slicing
+from ...core import reference, slicing
 from ...core.camera import CameraModel
 from ...core.modality import KEYS
 from ...core.transfer import MAX_LH_REGIONS
 from .occluders import _draw_occluder_depth
-from .programs import LH_SLOTS, UBO_ARRAYS, UBO_MATRICES, UBO_VECTORS, _matrix, slice_shader
+from .programs import LH_SLOTS, UBO_ARRAYS, UBO_MATRICES, UBO_VECTORS, _matrix, projection_shader, slice_shader
 from .textures import StudyTextures, ensure_gpu, study_textures
 from ...scene.study import camera_model
 from ...state import clip_of
@@ -65,11 +67,18 @@ def draw_slices(textures: StudyTextures, params, view: View, q="full", clip=None
                 preintegrate=False, occluders=()):
     """Draw the planes into the bound framebuffer (premultiplied, back to front), behind
     the occluders' depth (drawn first: (batch, 4x4 world matrix) pairs, see
-    occluder_batches). `q` is used as given (see frame_quality). Returns the slicing plan
-    (plane count and spacing) for reports."""
-    frame = SliceFrame(textures, params, view, q, clip, spacing_m, preintegrate, occluders)
+    occluder_batches), or a projection's one pass. `q` is used as given (see frame_quality).
+    Returns the slicing plan (plane count and spacing) for reports."""
+    frame = make_frame(textures, params, view, q, clip, spacing_m, preintegrate, occluders)
     frame.draw(0, frame.plan.planes)
     return frame.plan
+
+
+def make_frame(textures: StudyTextures, params, view: View, q="full", clip=None, spacing_m=None,
+               preintegrate=False, occluders=()):
+    """The frame of the parameters' projection: slices for composite, else one ray-marching pass."""
+    kind = ProjectionFrame if params.projection != "composite" else SliceFrame
+    return kind(textures, params, view, q, clip, spacing_m, preintegrate, occluders)
 
 
 class SliceFrame:
@@ -166,6 +175,50 @@ class SliceFrame:
         gpu.state.depth_test_set("NONE")
 
 
+def projection_step_m(grids, q) -> float:
+    """A projection's step along the rays: the contract's (a quarter of the smallest spacing of
+    the sampled grids, so that still frames take the reference's samples) at full quality and
+    above; coarser below in proportion to the quality's planes per voxel."""
+    contract = reference.default_step_m(grids)
+    return contract / min(1.0, slicing.quality(q).planes_per_voxel)
+
+
+class ProjectionFrame(SliceFrame):
+    """One preview frame of a projection (the contract's section 6a): a single full-screen
+    pass in which each fragment marches its ray (project.frag.glsl), since the GPU's blend
+    modes hold no maximum for slices. Drawn whole (one "plane"); scene meshes do not cut
+    its rays; LH regions, which define opacity, play no part."""
+
+    def __init__(self, textures: StudyTextures, params, view: View, q="full", clip=None, spacing_m=None,
+                 preintegrate=False, occluders=()):
+        self.occluders = ()
+        self.projection = params.projection
+        self.view_projection = view.projection @ view.view_matrix
+        shares = params.shares()
+        grids = [g for key, g in textures.grids.items() if key in params.styles and shares.get(key, 0.0) > 0.0]
+        lo, hi = slicing.frame_box(grids or list(textures.grids.values()), clip)
+        step = spacing_m or (projection_step_m(grids, q) if grids else 1.0)
+        self.plan = slicing.SlicePlan(np.zeros((0, 3), np.float32), step, 1 if grids else 0, lo, hi)
+        if grids:
+            plain = replace(params, styles={k: replace(st, regions=()) for k, st in params.styles.items()})
+            self._uniforms(textures, plain, view, clip, False)
+
+    def draw(self, first: int, stop: int):
+        if first > 0 or stop < 1 or not self.plan.planes:
+            return
+        shader, batch = projection_shader(self.projection)
+        shader.bind()
+        shader.uniform_float("WorldFromClip", _matrix(np.linalg.inv(self.view_projection)))
+        for name, texture in self.samplers:
+            shader.uniform_sampler(name, texture)
+        shader.uniform_block("P", self.ubo)
+        gpu.state.blend_set("ALPHA_PREMULT")
+        gpu.state.depth_test_set("NONE")
+        gpu.state.depth_mask_set(False)
+        batch.draw(shader)
+        gpu.state.blend_set("NONE")
+
+
 def _set_lh_regions(samplers: list, u, fl_fh, regions):
     fl_tex, fh_tex = fl_fh
     samplers += [("flVolume", fl_tex.texture), ("fhVolume", fh_tex.texture)]
@@ -240,12 +293,13 @@ def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
     return rgb.astype(np.float64), plan
 
 
-def render_object(scene, obj, size=None, q="full", bits="16"):
+def render_object(scene, obj, size=None, q="full", bits="16", projection: str | None = None):
     """The preview of a study object from the scene camera, as a reference-like array."""
     bpy.context.view_layer.update()
     cam = camera_model(scene, size=size)
-    p = obj.petct
-    return render_array(study_textures(obj, bits), p.to_params(), cam, q, **_draw_options(obj))
+    params = obj.petct.to_params()
+    params.projection = projection or params.projection    # None: the study's own
+    return render_array(study_textures(obj, bits), params, cam, q, **_draw_options(obj))
 
 
 def _draw_options(obj) -> dict:

@@ -84,9 +84,60 @@ def slice_shader(preintegrate: bool = False, lh_slot: int = 0):
     info.define("LUT_TEXELS", f"{float(LUT_TEXELS):.1f}")
     info.define("PRE_TEXELS", f"{float(preintegration.TABLE_SIZE):.1f}")
     info.fragment_out(0, "VEC4", "fragColor")
-    shader = shaders.create(info, {"vertex": "slice.vert.glsl", "fragment": ("slice.frag.glsl", _slice_fragment())})
+    shader = shaders.create(info, {"vertex": "slice.vert.glsl",
+                                   "fragment": ["volume_common.glsl", ("slice.frag.glsl", _slice_fragment())]})
     _programs[key] = shader
     return shader
+
+
+PROJECTION_CODES = {"mip": 1, "minip": 2, "mean": 3}   # project.frag.glsl's PROJECTION_*
+PROJECT_MAX_SAMPLES = 16384   # a ray's samples at most (a 0.6 m ray at the finest step of 0.25 mm voxels: 2400)
+PROJECT_ON_EDGE_VOXELS = 1e-3  # float32 positions: a sample on a face still counts (reference: 1e-9)
+PROJECT_ON_EXIT_STEPS = 1e-3
+
+
+def _project_fragment() -> str:
+    """project.frag.glsl with, at its PROJECT_* lines, one block per image modality (KEYS
+    order, its share in the same channel of P.shares) of the interval, sample and colour
+    templates; a #line after each keeps the file's own numbering."""
+    lines = shaders.source("project.frag.glsl").split("\n")
+    for marker, template in (("PROJECT_INTERVALS", "project_interval.glsl"), ("PROJECT_SAMPLES", "project_sample.glsl"),
+                             ("PROJECT_COLOURS", "project_colour.glsl")):
+        at = next(n for n, line in enumerate(lines) if line.strip() == marker)
+        block = "".join(shaders.source(template).format(k=k, channel="xyzw"[n]) for n, k in enumerate(KEYS))
+        lines[at] = block + f"\n#line {at + 2}"
+    return "\n".join(lines)
+
+
+def projection_shader(projection: str):
+    """The projection pass of one kind (mip, minip, mean): a full-screen triangle pair whose
+    fragments march their rays (project.frag.glsl), built once per session and kind."""
+    key = ("projection", projection)
+    if key in _programs:
+        return _programs[key]
+    iface = gpu.types.GPUStageInterfaceInfo("petct_project_iface")
+    iface.smooth("VEC2", "ndc")
+    info = gpu.types.GPUShaderCreateInfo()
+    info.vertex_in(0, "VEC2", "pos")
+    info.vertex_out(iface)
+    info.push_constant("MAT4", "WorldFromClip")
+    info.typedef_source(_UBO_SOURCE)
+    info.uniform_buf(0, "PetctSliceParams", "P")
+    for n, k in enumerate(KEYS):
+        info.sampler(2 * n, "FLOAT_3D", f"{k}Volume")
+        info.sampler(2 * n + 1, "FLOAT_2D", f"{k}Lut")
+    info.define("PROJECTION", str(PROJECTION_CODES[projection]))
+    info.define("MAX_SAMPLES", str(PROJECT_MAX_SAMPLES))
+    info.define("ON_EDGE_VOXELS", f"{PROJECT_ON_EDGE_VOXELS:.9e}")
+    info.define("ON_EXIT_STEPS", f"{PROJECT_ON_EXIT_STEPS:.9e}")
+    info.define("WIDTH_EPS", f"{WIDTH_EPS:.9e}")
+    info.define("LUT_TEXELS", f"{float(LUT_TEXELS):.1f}")
+    info.fragment_out(0, "VEC4", "fragColor")
+    shader = shaders.create(info, {"vertex": "project.vert.glsl",
+                                   "fragment": ["volume_common.glsl", ("project.frag.glsl", _project_fragment())]})
+    quad = np.array([[-1, -1], [1, -1], [1, 1], [-1, -1], [1, 1], [-1, 1]], np.float32)
+    _programs[key] = (shader, batch_for_shader(shader, "TRIS", {"pos": quad}))
+    return _programs[key]
 
 
 def depth_shader():

@@ -13,7 +13,7 @@ import numpy as np
 from ...host import caches
 from ...core import slicing
 from ...core.errors import InputError
-from .frame import SliceFrame, Target, View, _draw_options, frame_quality
+from .frame import Target, View, _draw_options, frame_quality, make_frame
 from .occluders import _forget_changed_geometry, occluder_batches
 from .programs import composite_shader
 from .textures import study_textures
@@ -205,7 +205,7 @@ def _start_refinement(job: _FrameJob) -> _Refinement:
     target = _viewport_target((job.slot, "refined"), job.width, job.height)
     with target.offscreen.bind():
         gpu.state.active_framebuffer_get().clear(color=(0.0, 0.0, 0.0, 0.0), depth=1.0)
-        frame = SliceFrame(job.textures, job.params, job.view, q, occluders=job.occluders, **job.options)
+        frame = make_frame(job.textures, job.params, job.view, q, occluders=job.occluders, **job.options)
     return _Refinement(job.key, target, frame, q)
 
 

@@ -28,14 +28,18 @@ def numbered(text: str) -> str:
 
 def create(info, files: dict):
     """gpu.shader.create_from_info(info), the stage sources set from files ({"vertex": name,
-    "fragment": name} or {"compute": name}, or name -> text already expanded); a compile
-    error is raised naming the files (Blender's console has the line and the message)."""
+    "fragment": name} or {"compute": name}; a (name, text already expanded) pair for a name;
+    a list of those for a stage made of several files, each numbered from its line 1); a
+    compile error is raised naming the files (Blender's console has the line and the message)."""
     setters = {"vertex": info.vertex_source, "fragment": info.fragment_source, "compute": info.compute_source}
     names = []
-    for stage, item in files.items():
-        name, text = item if isinstance(item, tuple) else (item, source(item))
-        setters[stage](numbered(text))
-        names.append(f"addon/render/shaders/{name}")
+    for stage, items in files.items():
+        parts = []
+        for item in (items if isinstance(items, list) else [items]):
+            name, text = item if isinstance(item, tuple) else (item, source(item))
+            parts.append(numbered(text))
+            names.append(f"addon/render/shaders/{name}")
+        setters[stage]("\n".join(parts))
     try:
         return gpu.shader.create_from_info(info)
     except Exception as e:

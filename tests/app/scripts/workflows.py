@@ -79,18 +79,6 @@ def file_browser():
     return None, None
 
 
-def close_render_window():
-    """The render window F12 opened, closed as its own close button would."""
-    wm = bpy.context.window_manager
-    for win in list(wm.windows)[1:]:
-        with bpy.context.temp_override(window=win):
-            bpy.ops.wm.window_close()
-    # No window manager here: the keyboard focus went with the closed window. A click on the
-    # top bar's empty stretch gives it back to the main window, as a user's click would.
-    d.xdotool("mousemove", 1250, 13)
-    d.xdotool("click", "1")
-
-
 def import_module():
     return d.extension_module("operators.import_study")
 
@@ -244,7 +232,7 @@ def save_render():
     out = os.path.join(d.OUT, "f12_eevee.exr")
     bpy.data.images["Render Result"].save_render(out, scene=bpy.context.scene)
     d.RESULT["f12_eevee"] = d.save_array("f12_eevee", d.read_screen(out))    # linear RGB, row 0 on top
-    close_render_window()
+    d.close_render_window()
     blend = os.path.join(d.OUT, "saved", "study.blend")
     os.makedirs(os.path.dirname(blend), exist_ok=True)
     bpy.ops.wm.save_as_mainfile(filepath=blend)
@@ -270,7 +258,7 @@ def reference_done():
     d.window_shot("reference_shown")
     d.RESULT["reference"] = {"result": S["reference_result"], "modal": S["reference_modal"],
                              "png": os.path.isfile(S["reference_png"]), "shown": shown}
-    close_render_window()
+    d.close_render_window()
     if os.path.isfile(S["reference_png"]):
         os.remove(S["reference_png"])
     return 0.5
@@ -369,7 +357,7 @@ def cycles_f12_shown():
 
 
 def after_cycles_f12():
-    close_render_window()
+    d.close_render_window()
     log = d.report_log()
     d.RESULT["cycles_f12_reports"] = log[S["log_before_f12"]:]
     return 0.5
