@@ -31,13 +31,14 @@ import time
 from .core import safe_write
 from .core.errors import InputError
 from .core.limits import printable
+from .core.animation import KINDS as animation_kinds
 from .core.modality import KEYS
 from .core.engines import choices as engine_choices
 
 DEFAULT_OUTPUTS = "still:preview"
 # The measurements the summary carries per segment (stats.csv has them all).
 SUMMARY_STATS = ("segment", "volume_ml", "suv_max", "suv_peak", "suv_mean", "mtv_abs_ml", "tlg_abs")
-ANIMATION_KINDS = ("turntable", "fusion-sweep", "clip", "tf-sweep")
+ANIMATION_KINDS = tuple(animation_kinds)
 DEFAULT_SIZE = (256, 256)
 FRAMES_PER_CHUNK = 4
 RECORD_SUFFIX = ".batch.json"

@@ -33,6 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .core.modality import IMAGES
     from .core.modality import KEYS as MODALITY_KEYS
     from .core.camera import PIXELS
+    from .core.animation import KINDS as ANIMATION_KINDS
     from .core.transfer import PROJECTIONS
     from .core import engines
     p = _Parser(prog=PROG, description="PET/CT Fusion: import, render and explore fused PET/CT studies.")
@@ -122,7 +123,9 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--out", help="the study .blend with the denoised grid (default: overwrite the input)")
     a = sub.add_parser("animate", help="render an animation: PNG frames and an MP4 (resumes an interrupted run)")
     a.add_argument("blend", help="the study .blend")
-    a.add_argument("--kind", choices=("turntable", "tf-sweep", "fusion-sweep", "clip"), required=True)
+    a.add_argument("--kind", choices=tuple(ANIMATION_KINDS), required=True,
+                   help="mip-cine: the rotating MIP of the PET in inverse grey; turntable with --projection: "
+                        "the same orbit with the study's look")
     a.add_argument("--frames", type=int, required=True, help="number of frames")
     a.add_argument("--out", required=True, help="folder for frame_0001.png ... and <kind>.mp4")
     a.add_argument("--engine", choices=engines.choices(), default="preview")
@@ -132,6 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--to", dest="end", type=float, help="tf-sweep: last spike centre (default: window high)")
     a.add_argument("--modality", choices=MODALITY_KEYS, default="ct", help="tf-sweep: whose spike moves")
     a.add_argument("--axis", choices=("x", "y", "z"), default="y", help="clip: the axis flown along")
+    a.add_argument("--projection", choices=tuple(PROJECTIONS),
+                   help="turntable: a projection instead of the study's own (engines preview and reference)")
     a.add_argument("--fps", type=int, default=24)
     a.add_argument("--no-mp4", action="store_true", help="PNG frames only")
     b = sub.add_parser("batch", help="a cohort on Dask: import, stills, animations per manifest row (resumable)")
@@ -212,7 +217,7 @@ def run(args) -> dict:
         from .commands import animate
         return animate.animate_file(args.blend, args.kind, args.frames, args.out, args.engine, args.size,
                                     args.samples, args.start, args.end, args.modality, args.axis, args.fps,
-                                    not args.no_mp4, progress=_stderr_progress("animate"))
+                                    not args.no_mp4, progress=_stderr_progress("animate"), projection=args.projection)
     if args.command == "batch":
         from . import batch
         return batch.run_batch(args.manifest, args.out, args.scheduler, args.workers, args.retries,

@@ -8,19 +8,15 @@ import time
 import bpy
 from bpy.props import BoolProperty, EnumProperty, FloatProperty, IntProperty, StringProperty
 
-from ..addon.core import engines
+from ..addon.core import animation, engines
 from ..addon.core.errors import InputError
 from ..addon.core.modality import enum_items as _modality_items
 from .common import StudyOperator, report_from_modal
 from ..addon.scene import render_settings
 from ..addon.commands import animate
 
-KINDS = [("turntable", "Turntable", "Orbit the camera once around the study"),
-         ("tf-sweep", "TF Sweep", "Move one modality's spike centre from one value to another"),
-         ("fusion-sweep", "Fusion Sweep", "Fusion ratio from CT (0) to PET (1)"),
-         ("clip", "Clip Fly-through", "Move the box clip through the study")]
-# The fields each kind has (besides frames, engine, size and folder).
-KIND_FIELDS = {"turntable": (), "tf-sweep": ("modality", "start", "end"), "fusion-sweep": (), "clip": ("axis",)}
+KINDS = [(name, label, text) for name, (label, text) in animation.KINDS.items()]
+KIND_FIELDS = animation.FIELDS    # the fields each kind has (besides frames, engine, size and folder)
 
 
 class PETCT_OT_animate(StudyOperator, bpy.types.Operator):

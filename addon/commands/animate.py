@@ -27,10 +27,10 @@ from ..core import safe_write
 
 def animate_file(blend: str, kind: str, frames: int, out_dir: str, engine: str = "preview", size=None,
                  samples=None, start=None, end=None, modality: str = "ct", axis: str = "y", fps: int = 24,
-                 mp4: bool = True, progress=None) -> dict:
+                 mp4: bool = True, progress=None, projection: str | None = None) -> dict:
     scene = commands.open_blend(blend)
     return animate_scene(scene, kind, frames, out_dir, engine, size, samples, start, end, modality, axis,
-                         fps, mp4, progress)
+                         fps, mp4, progress, projection)
 
 
 def check_request(kind, frames, engine, modality, axis, fps):
@@ -44,22 +44,28 @@ def check_request(kind, frames, engine, modality, axis, fps):
 
 
 def animate_scene(scene, kind, frames, out_dir, engine="preview", size=None, samples=None, start=None,
-                  end=None, modality="ct", axis="y", fps=24, mp4=True, progress=None) -> dict:
+                  end=None, modality="ct", axis="y", fps=24, mp4=True, progress=None, projection=None) -> dict:
     settings, todo = plan_animation(scene, kind, frames, out_dir, engine, size, samples, start, end,
-                                    modality, axis, fps)
+                                    modality, axis, fps, projection)
     out_dir = os.path.abspath(out_dir)
     render_frames(scene, settings, out_dir, todo, progress)
     return finish(settings, out_dir, len(todo), fps, mp4)
 
 
 def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, samples=None, start=None,
-                   end=None, modality="ct", axis="y", fps=24) -> tuple[dict, list[int]]:
-    """Check the request, fix its settings (a tf-sweep's default ends are the window) and
+                   end=None, modality="ct", axis="y", fps=24, projection=None) -> tuple[dict, list[int]]:
+    """Check the request, fix its settings (a tf-sweep's default ends are the window; a MIP
+    cine's projection is the MIP; otherwise the projection is the study's unless given) and
     prepare the folder; returns (settings, the 1-based frames still to render). The batch
     command splits those frames over workers (render_frames)."""
-    engine = engines.resolve(engine)[0]
-    check_request(kind, frames, engine, modality, axis, fps)
     obj = study.find_study(scene)
+    if kind == "mip-cine":
+        if not obj.petct.has("pet"):
+            raise InputError("the study has no PET grid for a MIP cine")
+        projection = "mip"
+    projection = projection or obj.petct.projection
+    engine = engines.resolve(engine, projection)[0]
+    check_request(kind, frames, engine, modality, axis, fps)
     size = tuple(size or render_settings.render_size(scene))
     if modality == "mr" and not obj.petct.has_mr():
         raise InputError("the study has no MR grid to sweep (import one with --mr)")
@@ -68,7 +74,7 @@ def plan_animation(scene, kind, frames, out_dir, engine="preview", size=None, sa
         start = style.window_lo if start is None else start
         end = style.window_hi if end is None else end
     settings = {"kind": kind, "frames": frames, "engine": engine, "size": list(size), "samples": samples,
-                "start": start, "end": end, "modality": modality, "axis": axis}
+                "start": start, "end": end, "modality": modality, "axis": axis, "projection": projection}
     return settings, animation.prepare_folder(os.path.abspath(out_dir), settings)
 
 
@@ -89,7 +95,12 @@ def frame_steps(scene, settings: dict, out_dir: str, indices):
         obj = study.find_study(scene)
         kind, modality, axis = settings["kind"], settings["modality"], settings["axis"]
         values = animation.schedule(kind, settings["frames"], settings["start"], settings["end"])
+        projection = settings.get("projection") or "composite"
         saved = _save_state(scene, obj, modality)
+        if kind in animation.ORBITS and projection != "composite":
+            saved["camera"] = _projected_orbit_camera(scene, obj, settings["size"])
+        if kind == "mip-cine":    # the reader's look: the PET alone, inverse grey, its window kept
+            obj.petct.fusion_ratio, obj.petct.pet.lut = 1.0, "inverse_grayscale"
         # Cycles keeps its scene, volume images and majorant octree from frame to frame, so a
         # frame that moves only the camera (a turntable) skips that preparation; a frame that
         # changes the transfer function or the fusion builds the octree again (its density changed).
@@ -98,7 +109,7 @@ def frame_steps(scene, settings: dict, out_dir: str, indices):
             for n, index in enumerate(indices):
                 _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
                 image, _ = commands.render_frame(scene, settings["engine"], tuple(settings["size"]),
-                                                 settings["samples"])
+                                                 settings["samples"], projection=projection)
                 _write_frame(image, out_dir, index)
                 yield (n + 1) / len(indices)
         finally:
@@ -118,11 +129,27 @@ def finish(settings: dict, out_dir: str, rendered: int, fps: int = 24, mp4: bool
     return record
 
 
+CAMERA_FIELDS = ("type", "ortho_scale", "clip_start", "clip_end", "sensor_fit", "shift_x", "shift_y")
+
+
 def _save_state(scene, obj, modality):
     p = obj.petct
     return {"camera": np.array(scene.camera.matrix_world), "centre": getattr(p, modality).centre,
-            "ratio": p.fusion_ratio, "clip_min": tuple(p.clip_min),
+            "ratio": p.fusion_ratio, "clip_min": tuple(p.clip_min), "pet_lut": p.pet.lut,
+            "camera_data": {k: getattr(scene.camera.data, k) for k in CAMERA_FIELDS},
+            "original_camera": np.array(scene.camera.matrix_world),
             "study_centre": np.mean([obj.matrix_world @ _vec(c) for c in obj.bound_box], axis=0)}
+
+
+def _projected_orbit_camera(scene, obj, size) -> np.ndarray:
+    """The scene camera set to a projected orbit's first view (animation.projection_orbit,
+    over the study's world box); returns its matrix, the one the orbit turns."""
+    corners = np.array([obj.matrix_world @ _vec(c) for c in obj.bound_box])
+    start = animation.projection_orbit(corners.min(axis=0), corners.max(axis=0), *size)
+    cam = scene.camera.data
+    cam.type, cam.ortho_scale, cam.sensor_fit = "ORTHO", start["ortho_scale"], "AUTO"
+    cam.clip_start, cam.clip_end, cam.shift_x, cam.shift_y = start["clip_start"], start["clip_end"], 0.0, 0.0
+    return start["matrix_world"]
 
 
 def _vec(c):
@@ -133,16 +160,21 @@ def _vec(c):
 def _restore_state(scene, obj, modality, saved):
     from mathutils import Matrix
     p = obj.petct
-    scene.camera.matrix_world = Matrix(saved["camera"].tolist())
+    scene.camera.matrix_world = Matrix(saved["original_camera"].tolist())
+    for key, value in saved["camera_data"].items():
+        if getattr(scene.camera.data, key) != value:
+            setattr(scene.camera.data, key, value)
     getattr(p, modality).centre = saved["centre"]
     p.fusion_ratio = saved["ratio"]
     p.clip_min = saved["clip_min"]
+    if p.pet.lut != saved["pet_lut"]:
+        p.pet.lut = saved["pet_lut"]
 
 
 def _apply(scene, obj, kind, value, modality, axis, saved):
     from mathutils import Matrix
     p = obj.petct
-    if kind == "turntable":
+    if kind in animation.ORBITS:
         scene.camera.matrix_world = Matrix(animation.orbit(saved["camera"], saved["study_centre"], value).tolist())
     elif kind == "tf-sweep":
         getattr(p, modality).centre = value

@@ -1,9 +1,12 @@
 """What each frame of a rendered animation changes (bpy-free), and the frame files.
 
-Kinds:
+Kinds (KINDS: name -> label, description; FIELDS: what each takes besides frames, engine, size):
 - "turntable": the camera orbits the study's centre about the vertical (world Z) axis,
   360 degrees over the N frames (the last frame stops one step short of the first, so the
-  loop has no repeated frame);
+  loop has no repeated frame); with a projection (MIP, MinIP, mean) the orbit is the clinical
+  one: orthographic, from the anterior view, about the patient's long axis (projection_orbit);
+- "mip-cine": the rotating MIP a PET reader opens first: that orbit with the MIP of the PET
+  alone in inverse grey (its window kept);
 - "tf-sweep": the spike centre of one modality from A to B (both ends included);
 - "fusion-sweep": the fusion ratio from 0 (CT) to 1 (PET);
 - "clip": a fly-through: the box clip's lower bound along one axis from 0 to 0.95 of the study
@@ -21,7 +24,19 @@ import os
 
 import numpy as np
 
-KINDS = ("turntable", "tf-sweep", "fusion-sweep", "clip")
+KINDS = {
+    "turntable": ("Turntable", "Orbit the camera once around the study (with a projection: orthographic, "
+                               "from the anterior view, about the patient's long axis)"),
+    "mip-cine": ("MIP Cine", "The rotating MIP: the PET alone in inverse grey, orthographic, from the anterior "
+                             "view about the patient's long axis"),
+    "tf-sweep": ("TF Sweep", "Move one modality's spike centre from one value to another"),
+    "fusion-sweep": ("Fusion Sweep", "Fusion ratio from CT (0) to PET (1)"),
+    "clip": ("Clip Fly-through", "Move the box clip through the study"),
+}
+FIELDS = {"turntable": (), "mip-cine": (), "tf-sweep": ("modality", "start", "end"), "fusion-sweep": (),
+          "clip": ("axis",)}
+ORBITS = ("turntable", "mip-cine")     # kinds that turn the camera
+ORBIT_MARGIN = 1.05                    # the projected orbit's frame: 5 % around the study's box
 MANIFEST = "animation.json"
 CLIP_AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -38,7 +53,7 @@ def schedule(kind: str, frames: int, start: float | None = None, end: float | No
         raise ValueError(f"unknown animation kind {kind!r}; choose one of {', '.join(KINDS)}")
     if frames < 1:
         raise ValueError("an animation needs at least 1 frame")
-    if kind == "turntable":
+    if kind in ORBITS:
         return 360.0 * np.arange(frames) / frames
     if kind == "tf-sweep":
         if start is None or end is None:
@@ -58,6 +73,21 @@ def orbit(camera_matrix: np.ndarray, centre, degrees: float) -> np.ndarray:
     to_centre[:3, 3] = -np.asarray(centre, float)
     back[:3, 3] = np.asarray(centre, float)
     return back @ rot @ to_centre @ np.asarray(camera_matrix, float)
+
+
+def projection_orbit(box_lo, box_hi, width: int, height: int) -> dict:
+    """The first camera of a projected orbit: orthographic, looking along +Y (the anterior
+    view: the patient's left on the image's right, superior up), centred on the box; its
+    scale holds the box's horizontal diagonal (every angle of the orbit) and its height, with
+    ORBIT_MARGIN. Returns matrix_world (4x4), ortho_scale, clip_start and clip_end (metres)."""
+    lo, hi = np.asarray(box_lo, float), np.asarray(box_hi, float)
+    centre, size = (lo + hi) / 2, hi - lo
+    reach = float(np.hypot(size[0], size[1])) / 2          # the box's farthest corner from the axis
+    scale = ORBIT_MARGIN * max(2 * reach, float(size[2]) * width / height)
+    distance = reach * 2 + 0.1
+    pose = np.array([[1, 0, 0, centre[0]], [0, 0, -1, centre[1] - distance], [0, 1, 0, centre[2]],
+                     [0, 0, 0, 1]], float)
+    return {"matrix_world": pose, "ortho_scale": scale, "clip_start": 1e-3, "clip_end": 2 * distance}
 
 
 def prepare_folder(out_dir: str, settings: dict) -> list[int]:

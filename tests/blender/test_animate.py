@@ -173,3 +173,58 @@ def test_the_panel_s_animation_takes_the_scene_s_size_and_shows_each_kind_s_fiel
     assert {"start", "end", "modality"} <= drawn["tf-sweep"]
     assert not {"start", "end", "modality", "axis"} & drawn["turntable"]
     assert "axis" in drawn["clip"] and "start" not in drawn["fusion-sweep"]
+
+
+def test_the_mip_cine_turns_about_the_long_axis_from_the_anterior_view(study_blend, tmp_path):
+    """The rotating MIP: the PET alone in inverse grey, orthographic, frame 1 the anterior
+    view (the reference's MIP from animation.projection_orbit's camera), frame 3 the posterior
+    view, its mirror image (parallel rays through the same columns, a maximum either way), as
+    the two lateral views are each other's; the scene's camera and the study's look are as
+    they were afterwards."""
+    pytest.importorskip("bpy")
+    import imageio.v3 as iio
+    from mathutils import Matrix
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.commands import animate
+    from petct_fusion.addon.scene import study
+    scene = commands.open_blend(study_blend)
+    obj = study.find_study(scene)
+    camera_before = (scene.camera.data.type, np.array(scene.camera.matrix_world))
+    look_before = (obj.petct.pet.lut, obj.petct.fusion_ratio, obj.petct.projection)
+    size = (40, 32)
+    out = tmp_path / "cine"
+    record = animate.animate_scene(scene, "mip-cine", 4, str(out), "reference", size, mp4=False)
+    assert record["kind"] == "mip-cine" and record["engine"] == "reference"
+    frames = [iio.imread(out / animation.frame_name(i))[..., :3].astype(int) for i in range(1, 5)]
+    assert np.abs(frames[2] - frames[0][:, ::-1]).max() <= 1
+    assert np.abs(frames[3] - frames[1][:, ::-1]).max() <= 1
+    assert np.abs(frames[1] - frames[0]).mean() > 1.0          # the side view is not the front view
+    assert scene.camera.data.type == camera_before[0]
+    np.testing.assert_allclose(np.array(scene.camera.matrix_world), camera_before[1])
+    assert (obj.petct.pet.lut, obj.petct.fusion_ratio, obj.petct.projection) == look_before
+    # Frame 1 is the anterior MIP itself.
+    corners = np.array([obj.matrix_world @ animate._vec(c) for c in obj.bound_box])
+    start = animation.projection_orbit(corners.min(axis=0), corners.max(axis=0), *size)
+    cam = scene.camera
+    cam.data.type, cam.data.ortho_scale = "ORTHO", start["ortho_scale"]
+    cam.data.clip_start, cam.data.clip_end = start["clip_start"], start["clip_end"]
+    cam.matrix_world = Matrix(start["matrix_world"].tolist())
+    obj.petct.fusion_ratio, obj.petct.pet.lut = 1.0, "inverse_grayscale"
+    image, _ = commands.render_image(scene, "reference", size, projection="mip")
+    commands.write_image(image, str(tmp_path / "anterior.png"))
+    assert np.abs(iio.imread(tmp_path / "anterior.png")[..., :3].astype(int) - frames[0]).max() <= 1
+    hot = image.mean(axis=-1)
+    assert hot.min() < 0.5 < np.median(hot[hot > 0])            # inverse grey: the body light, uptake dark
+
+
+def test_a_projected_turntable_from_the_command_line_and_cycles_refusing_the_mip_cine(study_blend, tmp_path):
+    out = tmp_path / "turn"
+    proc = run_python(["-m", "petct_fusion", "animate", study_blend, "--kind", "turntable", "--projection", "mean",
+                       "--frames", "2", "--out", str(out), "--size", "24", "24", "--no-mp4"])
+    assert proc.returncode == 0, proc.stderr
+    assert json.load(open(out / animation.MANIFEST))["projection"] == "mean"
+    assert sorted(n for n in os.listdir(out) if n.startswith("frame_")) == [animation.frame_name(i) for i in (1, 2)]
+    proc = run_python(["-m", "petct_fusion", "animate", study_blend, "--kind", "mip-cine", "--engine", "cycles",
+                       "--frames", "2", "--out", str(tmp_path / "no"), "--size", "24", "24", "--no-mp4"])
+    assert proc.returncode != 0 and "the mip projection is drawn by --engine preview or reference only" in proc.stderr
+    assert not os.path.exists(tmp_path / "no")
