@@ -34,6 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     from .core.modality import KEYS as MODALITY_KEYS
     from .core.camera import PIXELS
     from .core.animation import KINDS as ANIMATION_KINDS
+    from .core.slicing import VIEWS
     from .core.transfer import PROJECTIONS
     from .core import engines
     p = _Parser(prog=PROG, description="PET/CT Fusion: import, render and explore fused PET/CT studies.")
@@ -101,6 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="how a ray becomes a pixel: composite (emission-absorption), mip, minip or mean of "
                         "each modality's values along the ray (engines preview and reference; auto picks the "
                         "preview); default: the study's own setting")
+    r.add_argument("--view", choices=("camera", *VIEWS), default="camera",
+                   help="camera: the scene's (default); or an orthographic view framing the study, radiological: "
+                        "in the anterior view the patient's right is on the image's left and superior at the top "
+                        "(posterior: seen from behind; left, right: from that side of the patient; superior: from "
+                        "above the head; inferior: from the feet, the axial convention)")
+    r.add_argument("--fit", choices=MODALITY_KEYS, metavar="MOD",
+                   help="with --view: frame that modality's voxel centres exactly, one pixel per voxel, each "
+                        "pixel's ray through a voxel-centre column (the size is the grid's: no --size)")
     r.add_argument("--pixels", choices=PIXELS, default="point",
                    help="point: the ray through each pixel's centre (default); area: the mean over "
                         "the pixel (anti-aliased edges; Cycles' one-pixel box, the others 4x4 rays)")
@@ -224,7 +233,8 @@ def run(args) -> dict:
                                progress=_stderr_line)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
-                                    args.quality, args.pixels, log=_stderr_line, projection=args.projection)
+                                    args.quality, args.pixels, log=_stderr_line, projection=args.projection,
+                                    view=args.view, fit=args.fit)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
 
 

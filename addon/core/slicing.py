@@ -284,11 +284,30 @@ def projection_matrix(camera: CameraModel) -> np.ndarray:
 # Orthogonal views (SPEC 1 axes, LPS): the axis each slab is thin along and the direction
 # the camera looks, radiological convention (axial from the feet, coronal from the front,
 # sagittal from the patient's left).
-ORTHO_VIEWS = {
-    "axial": (2, np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0])),
-    "coronal": (1, np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])),
-    "sagittal": (0, np.array([-1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+# The views a reader names: where the camera looks (forward) and which way is up, in world
+# (LPS: +X the patient's left, +Y posterior, +Z superior). Radiological: in the anterior view the
+# patient's right is on the image's left and superior at the top; the inferior view is the
+# axial convention (from the feet, anterior up), the left view the sagittal one (anterior left).
+VIEWS = {
+    "anterior": (np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+    "posterior": (np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+    "left": (np.array([-1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+    "right": (np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])),
+    "superior": (np.array([0.0, 0.0, -1.0]), np.array([0.0, -1.0, 0.0])),
+    "inferior": (np.array([0.0, 0.0, 1.0]), np.array([0.0, -1.0, 0.0])),
 }
+# The panel's slabs: (the axis the slab is thin along, forward, up) of their views.
+ORTHO_VIEWS = {"axial": (2, *VIEWS["inferior"]), "coronal": (1, *VIEWS["anterior"]),
+               "sagittal": (0, *VIEWS["left"])}
+
+
+def view_axes(view: str) -> tuple[np.ndarray, np.ndarray]:
+    """(forward, up) of a named view (VIEWS or the slabs' ORTHO_VIEWS)."""
+    if view in VIEWS:
+        return VIEWS[view]
+    if view in ORTHO_VIEWS:
+        return ORTHO_VIEWS[view][1:]
+    raise ValueError(f"unknown view {view!r}; choose one of {', '.join((*VIEWS, *ORTHO_VIEWS))}")
 
 
 def slab_clip(view: str, centre: float = 0.5, thickness: float = 0.05):
@@ -303,8 +322,8 @@ def slab_clip(view: str, centre: float = 0.5, thickness: float = 0.05):
 
 
 def orthogonal_camera(lo, hi, view: str, width: int, height: int, margin: float = 1.05) -> CameraModel:
-    """An orthographic camera framing the box for an axial, coronal or sagittal view."""
-    _, forward, up = ORTHO_VIEWS[view]
+    """An orthographic camera framing the box for a named view (VIEWS, ORTHO_VIEWS)."""
+    forward, up = view_axes(view)
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     centre, size = (lo + hi) / 2, hi - lo
     right = np.cross(forward, up)
@@ -317,6 +336,37 @@ def orthogonal_camera(lo, hi, view: str, width: int, height: int, margin: float 
     m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, up, -forward, position
     return CameraModel(m, width, height, "ORTHO", ortho_scale=float(scale), clip_start=0.01,
                        clip_end=float(depth + 0.2))
+
+
+def fit_camera(grid, view: str) -> CameraModel:
+    """The orthographic camera of a named view that frames the grid's voxel centres exactly: one
+    pixel per voxel, each pixel's ray through a voxel-centre column (the size comes from the
+    grid). The grid's axes must lie along the view's and its voxels be square across it."""
+    from .errors import InputError
+    forward, up = view_axes(view)
+    right = np.cross(forward, up)
+    cols = grid.affine[:3, :3]
+    spacing = np.linalg.norm(cols, axis=0)
+    unit = cols / spacing
+
+    def along(direction) -> int:
+        axis = int(np.argmax(np.abs(unit.T @ direction)))
+        if abs(float(unit[:, axis] @ direction)) < 1.0 - 1e-6:
+            raise InputError(f"--fit needs the grid's axes along the {view} view's; this {grid.modality} grid "
+                             "is oblique to it: use --size")
+        return axis
+    u, v, w = along(right), along(up), along(forward)
+    if abs(spacing[u] - spacing[v]) > 1e-6 * spacing[u]:
+        raise InputError(f"--fit {grid.modality} gives one pixel per voxel only for square voxels across the "
+                         f"view: {spacing[u] * 1e3:.4g} x {spacing[v] * 1e3:.4g} mm in the {view} view; choose "
+                         "a view along another axis, or --size")
+    width, height = grid.shape[u], grid.shape[v]
+    depth = float(spacing[w]) * (grid.shape[w] - 1)
+    centre = grid.index_to_world((np.array(grid.shape, float) - 1) / 2)
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = right, up, -forward, centre - forward * (depth / 2 + 0.1)
+    return CameraModel(m, width, height, "ORTHO", sensor_fit="HORIZONTAL", ortho_scale=float(width * spacing[u]),
+                       clip_start=0.01, clip_end=depth + 0.2)
 
 
 @dataclass

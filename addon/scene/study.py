@@ -322,6 +322,21 @@ def camera_model(scene, cam_obj=None, size=None) -> CameraModel:
                        c.shift_x, c.shift_y, c.clip_start, c.clip_end)
 
 
+def set_camera_model(scene, cam: CameraModel):
+    """The scene camera made the camera model (the inverse of camera_model): its matrix, kind,
+    scale, fit, range and shift."""
+    if scene.camera is None:
+        raise InputError("the scene has no camera")
+    from mathutils import Matrix
+    c = scene.camera.data
+    c.type = cam.kind
+    c.lens, c.sensor_width, c.sensor_height, c.sensor_fit = cam.lens_mm, cam.sensor_width_mm, cam.sensor_height_mm, \
+        cam.sensor_fit
+    c.ortho_scale, c.shift_x, c.shift_y = cam.ortho_scale, cam.shift_x, cam.shift_y
+    c.clip_start, c.clip_end = cam.clip_start, cam.clip_end
+    scene.camera.matrix_world = Matrix(np.asarray(cam.matrix_world, float).tolist())
+
+
 def study_grids(obj) -> dict[str, Grid]:
     """The grids as Blender loads them: read back from the object's VDB file."""
     bundled.ensure_bundled_modules("openvdb")

@@ -69,6 +69,16 @@ def test_import_then_render_reference_and_cycles(tmp_path):
                        "--projection", "mip", "--size", "32", "24"])
     assert proc.returncode != 0 and not os.path.exists(tmp_path / "no.png")
     assert "the mip projection is drawn by --engine preview or reference only" in proc.stderr and "Traceback" not in proc.stderr
+    # An exact anterior view of the PET: one pixel per voxel column (x across, z up), the MIP numpy's max.
+    out = str(tmp_path / "fit.npy")
+    proc = run_python(["-m", "petct_fusion", "render", blend, "--out", out, "--view", "anterior", "--fit", "pet",
+                       "--projection", "mip", "--engine", "reference"])
+    assert proc.returncode == 0, proc.stderr
+    nx, _ny, nz = ph.pet.shape
+    assert np.load(out).shape == (nz, nx, 3) and json.loads(proc.stdout.strip().splitlines()[-1])["size"] == [nx, nz]
+    proc = run_python(["-m", "petct_fusion", "render", blend, "--out", str(tmp_path / "x.png"), "--view", "anterior",
+                       "--fit", "pet", "--size", "8", "8"])
+    assert proc.returncode != 0 and "--size is refused with --fit" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_blender_cli_command_handler_runs_the_same_main(blender, capsys):

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import shared_data_path
-from petct_fusion.addon.core import reference
-from petct_fusion.addon.core.camera import CameraModel
+from petct_fusion.addon.core import reference, slicing
 from petct_fusion.addon.core.clipping import Clip
 from petct_fusion.addon.core.grid import Grid, scaled_affine
 from petct_fusion.addon.core.transfer import FusionParams, ModalityStyle, SpikeTF
@@ -17,32 +16,23 @@ EXACT = 2e-7    # float32 values through a float64 LUT
 
 
 class ColumnView:
-    """An orthographic camera along index axis `axis` (toward +index) with one pixel per
-    voxel column of the two other axes (their spacings equal: square pixels), and the
-    arrangement of a per-column statistic as the image shows it."""
+    """slicing.fit_camera's view of a grid (one pixel per voxel column) and the arrangement of
+    a per-column statistic as the image shows it."""
 
-    def __init__(self, grid: Grid, axis: int):
-        self.axis = axis
-        self.u, self.v = [a for a in range(3) if a != axis]
-        cols = grid.affine[:3, :3]
-        s = float(np.linalg.norm(cols[:, self.u]))
-        assert abs(np.linalg.norm(cols[:, self.v]) - s) < 1e-9 * s, "square pixels need equal spacings"
-        x = cols[:, self.u] / s
-        ray = cols[:, axis] / np.linalg.norm(cols[:, axis])
-        z = -ray
-        y = np.cross(z, x)
-        self.v_up = float(np.dot(y, cols[:, self.v])) > 0      # image rows run against v
-        depth = float(np.linalg.norm(cols[:, axis])) * grid.shape[axis]
-        pose = np.eye(4)
-        pose[:3, 0], pose[:3, 1], pose[:3, 2] = x, y, z
-        pose[:3, 3] = grid.index_to_world((np.array(grid.shape, float) - 1) / 2) - ray * (depth + 0.1)
-        nu, nv = grid.shape[self.u], grid.shape[self.v]
-        self.camera = CameraModel(pose, nu, nv, "ORTHO", sensor_fit="HORIZONTAL", ortho_scale=nu * s,
-                                  clip_start=1e-3, clip_end=2 * depth + 1.0)
+    def __init__(self, grid: Grid, view: str):
+        self.camera = slicing.fit_camera(grid, view)
+        forward, up = slicing.view_axes(view)
+        right = np.cross(forward, up)
+        unit = grid.affine[:3, :3] / np.linalg.norm(grid.affine[:3, :3], axis=0)
+        along = lambda d: int(np.argmax(np.abs(unit.T @ d)))      # noqa: E731
+        self.u, self.v, self.axis = along(right), along(up), along(forward)
+        self.u_flip = float(unit[:, self.u] @ right) < 0           # image columns run against u
+        self.v_up = float(unit[:, self.v] @ up) > 0                # image rows (top first) run against v
 
     def image_of(self, values: np.ndarray, reduce) -> np.ndarray:
         stat = reduce(np.moveaxis(values, (self.u, self.v, self.axis), (0, 1, 2)), axis=2).T   # [v, u]
-        return stat[::-1] if self.v_up else stat
+        stat = stat[::-1] if self.v_up else stat
+        return stat[:, ::-1] if self.u_flip else stat
 
 
 def pet_only(lo: float, hi: float, projection: str) -> FusionParams:
@@ -60,7 +50,7 @@ def test_mip_along_the_long_axis_of_real_pet_is_numpys_max():
     if not os.path.isdir(folder):
         pytest.skip("the IBSI study is not in ../shared/data")
     pet, _ = loaders.load_volume(folder, "pet")
-    view = ColumnView(pet, axis=2)            # along the long axis: 4.69 mm square pixels in plane
+    view = ColumnView(pet, "superior")         # along the long axis: 4.69 mm square pixels in plane
     hi = float(pet.values.max())
     image = reference.render({"pet": pet}, pet_only(0.0, hi, "mip"), view.camera)
     np.testing.assert_allclose(image[..., 0], grey(view.image_of(pet.values, np.max), 0.0, hi), rtol=0, atol=EXACT)
@@ -71,7 +61,7 @@ def test_mip_and_minip_of_the_phantom_from_the_front_with_a_clip(small_phantom):
     pet = small_phantom.pet
     values = pet.values
     lo, hi = float(values.min()), float(values.max())
-    view = ColumnView(pet, axis=1)            # anterior view: rays from the front (-Y) to the back
+    view = ColumnView(pet, "anterior")        # rays from the front (-Y) to the back
     mip = reference.render({"pet": pet}, pet_only(lo, hi, "mip"), view.camera)
     np.testing.assert_allclose(mip[..., 0], grey(view.image_of(values, np.max), lo, hi), rtol=0, atol=EXACT)
     minip = reference.render({"pet": pet}, pet_only(lo, hi, "minip"), view.camera)
@@ -95,7 +85,7 @@ def _ramp(n=9, spacing_mm=2.0):
 
 def test_minip_and_mean_of_a_ramp_are_its_first_value_and_its_midpoint():
     grid = _ramp()
-    view = ColumnView(grid, axis=1)
+    view = ColumnView(grid, "anterior")
     lo, hi = 0.0, 100.0
     minip = reference.render({"pet": grid}, pet_only(lo, hi, "minip"), view.camera)
     mean = reference.render({"pet": grid}, pet_only(lo, hi, "mean"), view.camera)
@@ -108,7 +98,7 @@ def test_minip_and_mean_of_a_ramp_are_its_first_value_and_its_midpoint():
 def test_a_fused_mip_is_the_share_weighted_sum_and_share_zero_is_not_sampled():
     pet = _ramp()
     ct = Grid(np.full(pet.shape, 500.0, np.float32), pet.affine, "ct", "HU", -1000.0, -975.0)
-    view = ColumnView(pet, axis=1)
+    view = ColumnView(pet, "anterior")
     styles = {"ct": ModalityStyle(SpikeTF(0.0, 1.0, 1.0), "grayscale", 0.0, 1000.0),
               "pet": ModalityStyle(SpikeTF(1.0, 1.0, 1.0), "hot", 0.0, 40.0)}
     fused = reference.render({"ct": ct, "pet": pet}, FusionParams(styles, ratio=0.7, projection="mip"), view.camera,
@@ -125,7 +115,7 @@ def test_a_fused_mip_is_the_share_weighted_sum_and_share_zero_is_not_sampled():
 
 def test_a_ray_that_misses_every_grid_shows_the_background():
     grid = _ramp()
-    view = ColumnView(grid, axis=1)
+    view = ColumnView(grid, "anterior")
     view.camera.ortho_scale *= 3                      # the grid fills the middle third
     image = reference.render({"pet": grid}, pet_only(0.0, 100.0, "mip"), view.camera, background=(0.2, 0.4, 0.6))
     np.testing.assert_allclose(image[0, 0], (0.2, 0.4, 0.6))
@@ -135,4 +125,47 @@ def test_a_ray_that_misses_every_grid_shows_the_background():
 def test_an_unknown_projection_is_refused():
     grid = _ramp()
     with pytest.raises(ValueError, match="unknown projection"):
-        reference.render({"pet": grid}, pet_only(0.0, 1.0, "maximum"), ColumnView(grid, axis=1).camera)
+        reference.render({"pet": grid}, pet_only(0.0, 1.0, "maximum"), ColumnView(grid, "anterior").camera)
+
+
+def test_fit_refuses_voxels_that_are_not_square_across_the_view():
+    from petct_fusion.addon.core import loaders
+    from petct_fusion.addon.core.errors import InputError
+    folder = shared_data_path("ibsi_sts001_petct_mr", "dicom", "PET", "image")
+    if not os.path.isdir(folder):
+        pytest.skip("the IBSI study is not in ../shared/data")
+    pet, _ = loaders.load_volume(folder, "pet")
+    with pytest.raises(InputError, match="4.688 x 3.27 mm in the anterior view"):
+        slicing.fit_camera(pet, "anterior")
+
+
+# Where a marker near one face of the patient lands in each named view (row 0 on top):
+# radiological, the patient's right on the image's left in the anterior view, superior up.
+MARKERS = {"left": (0, +1), "anterior": (1, -1), "superior": (2, +1)}   # world axis, side
+LANDS = {
+    "anterior": {"left": "right", "superior": "top"},
+    "posterior": {"left": "left", "superior": "top"},
+    "left": {"anterior": "left", "superior": "top"},
+    "right": {"anterior": "right", "superior": "top"},
+    "superior": {"left": "left", "anterior": "top"},
+    "inferior": {"left": "right", "anterior": "top"},
+}
+
+
+@pytest.mark.parametrize("view", sorted(LANDS))
+def test_every_named_view_puts_the_patient_where_a_reader_expects(view):
+    n, spacing_mm = 16, 2.0
+    lo_mm = -(n - 1) / 2 * spacing_mm
+    for marker, where in LANDS[view].items():
+        axis, side = MARKERS[marker]
+        values = np.zeros((n, n, n), np.float32)
+        index = [slice(6, 10)] * 3
+        index[axis] = slice(n - 3, n) if side > 0 else slice(0, 3)
+        values[tuple(index)] = 10.0
+        grid = Grid(values, scaled_affine((spacing_mm,) * 3, (lo_mm,) * 3), "pet", "SUVbw", 0.0, 0.05)
+        cam = slicing.orthogonal_camera(*[np.array(c) for c in (grid.corners_world().min(0), grid.corners_world().max(0))],
+                                        view, 32, 32)
+        image = reference.render({"pet": grid}, pet_only(0.0, 10.0, "mip"), cam)[..., 0]
+        rows, cols = np.nonzero(image > 0.5)
+        centre = {"right": cols.mean() > 16, "left": cols.mean() < 15, "top": rows.mean() < 15}
+        assert len(rows) and centre[where], (view, marker, where, rows.mean(), cols.mean())
