@@ -1,52 +1,66 @@
-"""The reference's projections on a real study (IBSI STS-001 PET/CT), timed side by side with
-the composite render of the same camera in one run, as the image grows (the cost curve):
-PET-only MIP, MinIP and mean along the patient's front-to-back axis (orthographic, the
-anterior view), the fused CT+PET MIP, and the composite baseline. The step is the contract's
-(a quarter of the smallest spacing of the grids sampled)."""
+"""Projections on a real study (IBSI STS-001 CT+PET), the cost curve as the image grows, each
+figure with its baseline timed in the same run: the reference's MIP, MinIP and mean (the PET
+alone, and the fused MIP) against the reference's composite of the same camera; the preview's
+projection pass at full and interactive quality against the preview's composite, with its RMSE
+against the reference's projection. Orthographic anterior view framing the study (render
+--view anterior), Standard view transform, linear RGB."""
 import os
+import sys
+import tempfile
 
-import numpy as np
+import bpy  # noqa: F401 - the preview needs Blender's GPU module
 
-from petct_fusion.addon.core import loaders, reference
-from petct_fusion.addon.core.camera import CameraModel
-from petct_fusion.addon.core.presets import default_params
+import petct_fusion
+from petct_fusion.addon import commands
+from petct_fusion.addon.commands import rendering
+from petct_fusion.addon.core.imageio import compare
 from petct_fusion.addon.core.records import emit, median_seconds
+from petct_fusion.addon.scene import study
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 IBSI = os.path.join(os.path.dirname(ROOT), "shared", "data", "ibsi_sts001_petct_mr", "dicom")
-SIZES = (32, 64, 128)
-
-
-def anterior_camera(grids, size: int) -> CameraModel:
-    """Orthographic, looking along +Y (posterior) through the study's box, square image."""
-    corners = np.concatenate([g.corners_world() for g in grids])
-    lo, hi = corners.min(axis=0), corners.max(axis=0)
-    centre = (lo + hi) / 2
-    pose = np.array([[1, 0, 0, centre[0]], [0, 0, -1, lo[1] - 0.1], [0, 1, 0, centre[2]], [0, 0, 0, 1]], float)
-    scale = float(max(hi[0] - lo[0], hi[2] - lo[2])) * 1.05
-    return CameraModel(pose, size, size, "ORTHO", ortho_scale=scale, clip_start=1e-3,
-                       clip_end=float(hi[1] - lo[1]) + 0.2)
+SIZES = tuple(int(n) for n in os.environ.get("PETCT_BENCH_SIZES", "64,128,256").split(","))
+CASES = (("pet mip", 1.0, "mip"), ("pet minip", 1.0, "minip"), ("pet mean", 1.0, "mean"), ("fused mip", 0.7, "mip"))
 
 
 def main():
-    ct, _ = loaders.load_volume(os.path.join(IBSI, "CT", "image"), "ct")
-    pet, _ = loaders.load_volume(os.path.join(IBSI, "PET", "image"), "pet")
-    grids = {"ct": ct, "pet": pet}
-    for size in SIZES:
-        cam = anterior_camera([ct, pet], size)
-        base = default_params()
-        t_composite, _ = median_seconds(lambda: reference.render(grids, base, cam), repeats=1)
-        cases = [("pet mip", 1.0, "mip"), ("pet minip", 1.0, "minip"), ("pet mean", 1.0, "mean"),
-                 ("fused mip", base.ratio, "mip")]
-        for name, ratio, projection in cases:
-            params = default_params()
-            params.ratio, params.projection = ratio, projection
-            seconds, image = median_seconds(lambda: reference.render(grids, params, cam), repeats=1)
-            emit({"bench": "projections", "case": f"IBSI STS-001 {name}, anterior, {size}x{size}",
-                  "size": size, "projection": projection, "seconds": round(seconds, 3),
-                  "composite_seconds": round(t_composite, 3), "ratio_to_composite": round(seconds / t_composite, 3),
-                  "finite": bool(np.isfinite(image).all())})
+    petct_fusion.register()
+    with tempfile.TemporaryDirectory() as folder:
+        blend = os.path.join(folder, "ibsi.blend")
+        commands.import_study(os.path.join(IBSI, "CT", "image"), os.path.join(IBSI, "PET", "image"), blend,
+                              log=lambda m: None)
+        scene = commands.open_blend(blend)
+        obj = study.find_study(scene)
+        for size in SIZES:
+            rendering.view_camera(scene, "anterior", None, (size, size))
+            commands.render_image(scene, "preview", (size, size))                 # textures and programs built
+            t_ref_composite, _ = median_seconds(lambda: commands.render_image(scene, "reference", (size, size)),
+                                                repeats=1)
+            t_gpu_composite, _ = median_seconds(lambda: commands.render_image(scene, "preview", (size, size)),
+                                                repeats=3)
+            for name, ratio, projection in CASES:
+                obj.petct.fusion_ratio = ratio
+                t_ref, (ref, _) = median_seconds(
+                    lambda: commands.render_image(scene, "reference", (size, size), projection=projection), repeats=1)
+                record = {"bench": "projections", "case": f"IBSI STS-001 {name}, anterior, {size}x{size}",
+                          "size": size, "projection": projection, "fusion_ratio": ratio,
+                          "reference_seconds": round(t_ref, 3),
+                          "reference_composite_seconds": round(t_ref_composite, 3),
+                          "reference_ratio_to_composite": round(t_ref / t_ref_composite, 3)}
+                for quality in ("full", "interactive"):
+                    t_gpu, (gpu, _) = median_seconds(lambda: commands.render_image(
+                        scene, "preview", (size, size), quality=quality, projection=projection), repeats=3)
+                    stats = compare(gpu, ref)
+                    record.update({f"preview_{quality}_seconds": round(t_gpu, 4),
+                                   f"preview_{quality}_fps": round(1.0 / t_gpu, 2),
+                                   f"preview_{quality}_rmse": round(stats["rmse"], 6),
+                                   f"preview_{quality}_max_abs_error": round(stats["max_abs_error"], 4)})
+                record.update({"preview_composite_seconds": round(t_gpu_composite, 4),
+                               "preview_full_ratio_to_composite": round(record["preview_full_seconds"] /
+                                                                        t_gpu_composite, 3)})
+                emit(record)
+            obj.petct.fusion_ratio = 0.7
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
