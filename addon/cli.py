@@ -27,6 +27,34 @@ def _size(parser):
     parser.add_argument("--size", nargs=2, type=int, metavar=("W", "H"), help="image size in pixels")
 
 
+def _look(parser, keys, projections, what: str):
+    """The study's look as flags (commands/look.py): `what` says whether they last one run."""
+    parser.add_argument("--preset", nargs=2, action="append", default=[], metavar=("MOD", "NAME"),
+                        help=f"a shipped TF preset for modality MOD ({', '.join(keys)}), {what} (repeatable)")
+    parser.add_argument("--lut", nargs=2, action="append", default=[], metavar=("MOD", "NAME"),
+                        help=f"the lookup table of MOD, {what} (repeatable)")
+    parser.add_argument("--window", nargs=3, action="append", default=[], metavar=("MOD", "LOW", "HIGH"),
+                        help=f"the LUT window of MOD in its units (HU, SUVbw), {what} (repeatable)")
+    parser.add_argument("--fusion-ratio", type=float, metavar="R", help=f"PET's weight 0-1, {what}")
+    parser.add_argument("--mr-weight", type=float, metavar="W", help=f"the MR's share 0-1, {what}")
+    parser.add_argument("--projection", choices=projections,
+                        help="how a ray becomes a pixel: composite (emission-absorption), mip, minip or mean of "
+                             "each modality's values along the ray (engines preview and reference; auto picks the "
+                             f"preview), {what}")
+
+
+def _look_of(args):
+    from .commands.look import Look
+    windows = []
+    for key, low, high in args.window:
+        try:
+            windows.append((key, float(low), float(high)))
+        except ValueError:
+            raise _UsageError(f"{PROG}: --window {key}: LOW and HIGH must be numbers") from None
+    return Look([tuple(p) for p in args.preset], [tuple(x) for x in args.lut], windows, args.fusion_ratio,
+                args.mr_weight, args.projection, getattr(args, "view", None) if args.command == "look" else None)
+
+
 def build_parser() -> argparse.ArgumentParser:
     # Here, not at the top: registration imports this module when Blender starts.
     from .core.lh import METHODS as LH_METHODS
@@ -98,10 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="preview quality (engine preview only; default full)")
     _size(r)
     r.add_argument("--samples", type=int, help="Cycles/EEVEE samples")
-    r.add_argument("--projection", choices=tuple(PROJECTIONS),
-                   help="how a ray becomes a pixel: composite (emission-absorption), mip, minip or mean of "
-                        "each modality's values along the ray (engines preview and reference; auto picks the "
-                        "preview); default: the study's own setting")
+    _look(r, MODALITY_KEYS, tuple(PROJECTIONS), "for this render (the study keeps its own)")
     r.add_argument("--view", choices=("camera", *VIEWS), default="camera",
                    help="camera: the scene's (default); or an orthographic view framing the study, radiological: "
                         "in the anterior view the patient's right is on the image's left and superior at the top "
@@ -144,10 +169,14 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--to", dest="end", type=float, help="tf-sweep: last spike centre (default: window high)")
     a.add_argument("--modality", choices=MODALITY_KEYS, default="ct", help="tf-sweep: whose spike moves")
     a.add_argument("--axis", choices=("x", "y", "z"), default="y", help="clip: the axis flown along")
-    a.add_argument("--projection", choices=tuple(PROJECTIONS),
-                   help="turntable: a projection instead of the study's own (engines preview and reference)")
+    _look(a, MODALITY_KEYS, tuple(PROJECTIONS), "for this animation (the study keeps its own)")
     a.add_argument("--fps", type=int, default=24)
     a.add_argument("--no-mp4", action="store_true", help="PNG frames only")
+    lk = sub.add_parser("look", help="write a look into a study: presets, LUTs, windows, fusion, projection, view")
+    lk.add_argument("blend", help="the study .blend")
+    _look(lk, MODALITY_KEYS, tuple(PROJECTIONS), "written into the study")
+    lk.add_argument("--view", choices=("camera", *VIEWS), help="set the scene camera to a named orthographic view")
+    lk.add_argument("--out", help="the .blend to write (default: the input; another name gets its own VDB copy)")
     b = sub.add_parser("batch", help="a cohort on Dask: import, stills, animations per manifest row (resumable)")
     b.add_argument("manifest", help="CSV or JSON: id, ct, pet[, mr, preset, outputs, size] per study")
     b.add_argument("--out", required=True, help="folder for <id>/... outputs and summary.csv/json")
@@ -226,15 +255,18 @@ def run(args) -> dict:
         from .commands import animate
         return animate.animate_file(args.blend, args.kind, args.frames, args.out, args.engine, args.size,
                                     args.samples, args.start, args.end, args.modality, args.axis, args.fps,
-                                    not args.no_mp4, progress=_stderr_progress("animate"), projection=args.projection)
+                                    not args.no_mp4, progress=_stderr_progress("animate"), look=_look_of(args))
     if args.command == "batch":
         from . import batch
         return batch.run_batch(args.manifest, args.out, args.scheduler, args.workers, args.retries,
                                progress=_stderr_line)
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
-                                    args.quality, args.pixels, log=_stderr_line, projection=args.projection,
-                                    view=args.view, fit=args.fit)
+                                    args.quality, args.pixels, log=_stderr_line, view=args.view, fit=args.fit,
+                                    look=_look_of(args))
+    if args.command == "look":
+        from .commands import look
+        return look.look_file(args.blend, _look_of(args), args.out)
     raise _UsageError(f"{PROG}: unknown command {args.command}")
 
 

@@ -12,7 +12,7 @@ import bpy  # noqa: F401 - the preview needs Blender's GPU module
 
 import petct_fusion
 from petct_fusion.addon import commands
-from petct_fusion.addon.commands import rendering
+from petct_fusion.addon.commands import look
 from petct_fusion.addon.core.imageio import compare
 from petct_fusion.addon.core.records import emit, median_seconds
 from petct_fusion.addon.scene import study
@@ -32,7 +32,7 @@ def main():
         scene = commands.open_blend(blend)
         obj = study.find_study(scene)
         for size in SIZES:
-            rendering.view_camera(scene, "anterior", None, (size, size))
+            look.view_camera(scene, "anterior", None, (size, size))
             commands.render_image(scene, "preview", (size, size))                 # textures and programs built
             t_ref_composite, _ = median_seconds(lambda: commands.render_image(scene, "reference", (size, size)),
                                                 repeats=1)

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..host import bundled, engines
 from .. import commands
+from . import look as look_module
 from ..scene import render_settings, study
 from ..core import animation, imageio
 from ..core import engines as engine_table
@@ -27,8 +28,11 @@ from ..core import safe_write
 
 def animate_file(blend: str, kind: str, frames: int, out_dir: str, engine: str = "preview", size=None,
                  samples=None, start=None, end=None, modality: str = "ct", axis: str = "y", fps: int = 24,
-                 mp4: bool = True, progress=None, projection: str | None = None) -> dict:
+                 mp4: bool = True, progress=None, projection: str | None = None, look=None) -> dict:
+    """animate_scene on the study in `blend`, with a look (commands/look.Look) for this run."""
     scene = commands.open_blend(blend)
+    if look is not None:
+        look_module.apply(look, scene, study.find_study(scene))
     return animate_scene(scene, kind, frames, out_dir, engine, size, samples, start, end, modality, axis,
                          fps, mp4, progress, projection)
 

@@ -11,10 +11,11 @@ import numpy as np
 
 from ..host import engines
 from ..scene import render_settings, study
-from ..core import PROG, imageio, slicing
+from ..core import PROG, imageio
 from ..core import engines as engine_table
 from ..core.errors import InputError
 from ..core.modality import BY_KEY
+from . import look as look_module
 from .importing import import_study, open_blend, write_phantom_dicom
 from .outputs import IMAGE_SUFFIXES, study_inputs, write_image
 from ...nodes.material import sync_clip
@@ -75,27 +76,6 @@ def render_frame(scene, engine: str, size=None, samples=None, quality: str = "fu
     return image, time.perf_counter() - t
 
 
-def view_camera(scene, view: str | None, fit: str | None, size):
-    """Set the scene camera (this run only: the .blend is not saved) to a named orthographic
-    view (core/slicing.VIEWS) framing the study, or with `fit` one pixel per voxel of that
-    modality's grid; returns the size to render at."""
-    if fit is not None and size is not None:
-        raise InputError("--size is refused with --fit: the size is the grid's, one pixel per voxel")
-    if view in (None, "camera"):
-        if fit is not None:
-            raise InputError("--fit frames a named view: give --view anterior, posterior, left, right, superior "
-                             "or inferior")
-        return size
-    obj = study.find_study(scene)
-    if fit is not None:
-        cam = slicing.fit_camera(study.require_grid(study.study_grids(obj), fit), view)
-    else:
-        lo, hi = study.world_box([obj])
-        cam = slicing.orthogonal_camera(lo, hi, view, *(size or render_settings.render_size(scene)))
-    study.set_camera_model(scene, cam)
-    return (cam.width, cam.height)
-
-
 def check_not_empty(scene, obj, engine: str, image: np.ndarray):
     """An engine's image that is background everywhere while a coarse reference of the same
     view shows the study is an engine failure, not a picture: refuse it."""
@@ -110,11 +90,14 @@ def check_not_empty(scene, obj, engine: str, image: np.ndarray):
 
 def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None, samples=None,
                 quality: str = "full", pixels: str = "point", log=print, projection: str | None = None,
-                view: str | None = None, fit: str | None = None) -> dict:
+                view: str | None = None, fit: str | None = None, look=None) -> dict:
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
-    safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(study.find_study(scene)))
-    size = view_camera(scene, view, fit, size)
+    obj = study.find_study(scene)
+    safe_write.check_output(out, IMAGE_SUFFIXES, study_inputs(obj))
+    if look is not None:
+        look_module.apply(look, scene, obj)      # this run only: the .blend is not written
+    size = look_module.view_camera(scene, view, fit, size)
     projection = projection or study.find_study(scene).petct.projection
     engine, note = engines.resolve(engine, projection)
     if note:

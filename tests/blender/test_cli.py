@@ -6,7 +6,7 @@ import pytest
 
 from conftest import run_python
 
-COMMANDS = ["demo", "import", "render", "batch"]
+COMMANDS = ["demo", "import", "render", "look", "batch"]
 
 
 @pytest.mark.parametrize("command", [None, *COMMANDS])
