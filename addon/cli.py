@@ -135,6 +135,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fit", choices=MODALITY_KEYS, metavar="MOD",
                    help="with --view: frame that modality's voxel centres exactly, one pixel per voxel, each "
                         "pixel's ray through a voxel-centre column (the size is the grid's: no --size)")
+    r.add_argument("--slab", type=float, metavar="MM",
+                   help="keep only a slab MM thick across the view (a thin MIP slab, a fused thin slice), for this "
+                        "render; the view must look along the study's axes (a named --view)")
+    r.add_argument("--slab-centre", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="the slab's middle in patient mm (DICOM LPS); default the study's centre")
     r.add_argument("--pixels", choices=PIXELS, default="point",
                    help="point: the ray through each pixel's centre (default); area: the mean over "
                         "the pixel (anti-aliased edges; Cycles' one-pixel box, the others 4x4 rays)")
@@ -263,7 +268,7 @@ def run(args) -> dict:
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
                                     args.quality, args.pixels, log=_stderr_line, view=args.view, fit=args.fit,
-                                    look=_look_of(args))
+                                    look=_look_of(args), slab_mm=args.slab, slab_centre_mm=args.slab_centre)
     if args.command == "look":
         from .commands import look
         return look.look_file(args.blend, _look_of(args), args.out)

@@ -97,3 +97,23 @@ def thin_spike_case(n=32, size=96):
     from conftest import front_ortho_camera
     return ct, p, front_ortho_camera(size, size, 0.08, 0.3)
 
+
+class ColumnView:
+    """slicing.fit_camera's view of a grid (one pixel per voxel column) and the arrangement of
+    a per-column statistic as the image shows it."""
+
+    def __init__(self, grid: Grid, view: str):
+        from petct_fusion.addon.core import slicing
+        self.camera = slicing.fit_camera(grid, view)
+        forward, up = slicing.view_axes(view)
+        right = np.cross(forward, up)
+        unit = grid.affine[:3, :3] / np.linalg.norm(grid.affine[:3, :3], axis=0)
+        along = lambda d: int(np.argmax(np.abs(unit.T @ d)))      # noqa: E731
+        self.u, self.v, self.axis = along(right), along(up), along(forward)
+        self.u_flip = float(unit[:, self.u] @ right) < 0           # image columns run against u
+        self.v_up = float(unit[:, self.v] @ up) > 0                # image rows (top first) run against v
+
+    def image_of(self, values: np.ndarray, reduce) -> np.ndarray:
+        stat = reduce(np.moveaxis(values, (self.u, self.v, self.axis), (0, 1, 2)), axis=2).T   # [v, u]
+        stat = stat[::-1] if self.v_up else stat
+        return stat[:, ::-1] if self.u_flip else stat

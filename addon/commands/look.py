@@ -152,6 +152,43 @@ def view_camera(scene, view: str | None, fit: str | None, size):
     return (cam.width, cam.height)
 
 
+def set_slab(scene, obj, thickness_mm: float, centre_mm=None):
+    """Keep only a slab `thickness_mm` thick across the view, its middle at `centre_mm` (patient
+    mm, LPS; default the study's centre), for this run: the box clip along the study's axis that
+    the camera looks along, intersected with the cut already set. The camera (after --view) must
+    look along one of the study's axes."""
+    import numpy as np
+    from ..core.clipping import object_box
+    if not (math.isfinite(thickness_mm) and thickness_mm > 0):
+        raise InputError(f"--slab must be a positive thickness in mm, got {thickness_mm:g}")
+    box = object_box(obj.petct.index_maps())
+    if box is None:
+        raise InputError("the study has no image grid to cut a slab from")
+    lo, hi = box
+    to_object = np.linalg.inv(np.array(obj.matrix_world))
+    forward = to_object[:3, :3] @ -np.array(scene.camera.matrix_world)[:3, 2]
+    forward = forward / np.linalg.norm(forward)
+    axis = int(np.argmax(np.abs(forward)))
+    if abs(forward[axis]) < 1.0 - 1e-6:
+        raise InputError("--slab needs a view along the study's axes: give --view anterior, posterior, left, "
+                         "right, superior or inferior")
+    centre = (lo + hi) / 2 if centre_mm is None else np.asarray(centre_mm, float)
+    if centre.shape != (3,) or not np.isfinite(centre).all():
+        raise InputError("--slab-centre takes three finite coordinates in mm")
+    size = hi[axis] - lo[axis]
+    if size <= 0:
+        raise InputError("the study is one voxel thick along the view: there is no slab to cut")
+    a = (centre[axis] - thickness_mm / 2 - lo[axis]) / size
+    b = (centre[axis] + thickness_mm / 2 - lo[axis]) / size
+    if b < 0.0 or a > 1.0:
+        raise InputError(f"the slab at {centre[axis]:g} mm lies outside the study along the view "
+                         f"({lo[axis]:g} to {hi[axis]:g} mm)")
+    p = obj.petct
+    clip_min, clip_max = list(p.clip_min), list(p.clip_max)
+    clip_min[axis], clip_max[axis] = max(clip_min[axis], max(a, 0.0)), min(clip_max[axis], min(b, 1.0))
+    p.clip_min, p.clip_max = clip_min, clip_max
+
+
 def _check_vdb(path: str):
     if not vdb.is_project_vdb(path):
         raise ValueError("the copied VDB is not the study's")

@@ -90,7 +90,8 @@ def check_not_empty(scene, obj, engine: str, image: np.ndarray):
 
 def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None, samples=None,
                 quality: str = "full", pixels: str = "point", log=print, projection: str | None = None,
-                view: str | None = None, fit: str | None = None, look=None) -> dict:
+                view: str | None = None, fit: str | None = None, look=None, slab_mm: float | None = None,
+                slab_centre_mm=None) -> dict:
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
     obj = study.find_study(scene)
@@ -98,6 +99,10 @@ def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None
     if look is not None:
         look_module.apply(look, scene, obj)      # this run only: the .blend is not written
     size = look_module.view_camera(scene, view, fit, size)
+    if slab_mm is not None:
+        look_module.set_slab(scene, obj, slab_mm, slab_centre_mm)
+    elif slab_centre_mm is not None:
+        raise InputError("--slab-centre places a slab: give --slab MM too")
     projection = projection or study.find_study(scene).petct.projection
     engine, note = engines.resolve(engine, projection)
     if note:

@@ -72,12 +72,12 @@ class GridSampler:
                     out += wx * wy * wz * p[i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz]
         return out
 
-    def ray_interval(self, origins, dirs):
-        """Per-ray [t0, t1] where the ray is within the grid's extent."""
+    def ray_interval(self, origins, dirs, pad_voxels: float = EXTENT_PAD_VOXELS):
+        """Per-ray [t0, t1] where the ray is within the grid's extent (grown by pad_voxels)."""
         o = self.index_of(origins)
         d = dirs @ self.inv[:3, :3].T
-        lo = np.full(3, -EXTENT_PAD_VOXELS)
-        hi = np.array(self.grid.shape, float) - 1.0 + EXTENT_PAD_VOXELS
+        lo = np.full(3, -pad_voxels)
+        hi = np.array(self.grid.shape, float) - 1.0 + pad_voxels
         with np.errstate(divide="ignore", invalid="ignore"):
             ta = (lo - o) / d
             tb = (hi - o) / d
@@ -168,10 +168,12 @@ def render(grids: dict, params: FusionParams, camera: CameraModel, step_m: float
     return radiance.reshape(camera.height, camera.width, 3)
 
 
-# Tolerances of the projections' sample rule, far below any voxel: float round-off must not
-# drop the samples that lie exactly on a grid's first or last voxel centre.
-ON_EDGE_VOXELS = 1e-9
-ON_EXIT_STEPS = 1e-6
+# Tolerances of the projections' sample rule: float round-off must not drop the samples that
+# lie on a grid's first or last voxel centre, nor a ray that runs along a face (a camera whose
+# matrix went through Blender's float32 is off by ~1e-6 of its distance: 1e-5 of a 10 mm voxel).
+# A sample that far outside blends in the background by that weight (<= 1e-3 of a value).
+ON_EDGE_VOXELS = 1e-3
+ON_EXIT_STEPS = 1e-3
 PROJECTED = {"mip": (np.maximum, -np.inf), "minip": (np.minimum, np.inf), "mean": (np.add, 0.0)}
 
 
@@ -200,7 +202,11 @@ def render_projection(grids: dict, params: FusionParams, camera: CameraModel, st
     t0, t1 = np.full(len(origins), np.inf), np.full(len(origins), -np.inf)
     for sampler in samplers:
         a, b = sampler.ray_interval(origins, dirs)
-        t0, t1 = np.minimum(t0, a), np.maximum(t1, b)
+        grazing = a > b    # missed by round-off along a face? then the face's tolerance decides
+        pa, pb = sampler.ray_interval(origins[grazing], dirs[grazing], ON_EDGE_VOXELS)
+        a[grazing], b[grazing] = pa, pb
+        hit = a <= b
+        t0, t1 = np.where(hit, np.minimum(t0, a), t0), np.where(hit, np.maximum(t1, b), t1)
     t0, t1 = np.maximum(t0, near), np.minimum(t1, far)
     if clip is not None:
         c0, c1 = clip.ray_interval(origins, dirs)

@@ -34,7 +34,7 @@ def test_bad_input_gives_one_line_and_nonzero_exit(args, fragment, tmp_path):
     assert fragment in lines[0] and "Traceback" not in proc.stderr
 
 
-def test_import_then_render_reference_and_cycles(tmp_path):
+def test_import_then_render_reference_and_cycles(blender, tmp_path):
     from petct_fusion.addon.core import dicom_write, phantom
     ph = phantom.make_phantom(ct_spacing_mm=(5, 5, 5), pet_spacing_mm=(10, 10, 10), noise=False)
     info = dicom_write.StudyInfo.new()
@@ -76,6 +76,22 @@ def test_import_then_render_reference_and_cycles(tmp_path):
     assert proc.returncode == 0, proc.stderr
     nx, _ny, nz = ph.pet.shape
     assert np.load(out).shape == (nz, nx, 3) and json.loads(proc.stdout.strip().splitlines()[-1])["size"] == [nx, nz]
+    # A thin MIP slab: three voxel planes of the PET, from the front; numpy's max over those planes.
+    from petct_fusion.addon import commands
+    from petct_fusion.addon.scene import study
+    from helpers import ColumnView
+    pet = study.study_grids(study.find_study(commands.open_blend(blend)))["pet"]
+    middle = pet.shape[1] // 2
+    centre_mm = pet.index_to_world([0, middle, 0]) * 1e3
+    spacing_mm = float(pet.spacing_mm[1])
+    proc = run_python(["-m", "petct_fusion", "render", blend, "--out", out, "--view", "anterior", "--fit", "pet",
+                       "--projection", "mip", "--engine", "reference", "--window", "pet", "0", "20",
+                       "--fusion-ratio", "1", "--lut", "pet", "grayscale",
+                       "--slab", str(2 * spacing_mm), "--slab-centre", *map(str, centre_mm)])
+    assert proc.returncode == 0, proc.stderr
+    expect = ColumnView(pet, "anterior").image_of(pet.values[:, middle - 1:middle + 2], np.max)
+    # Within 1e-4: the scene camera holds float32 (its rays ~1e-8 m off the columns).
+    np.testing.assert_allclose(np.load(out)[..., 0], np.clip(expect / 20.0, 0, 1), atol=1e-4)
     proc = run_python(["-m", "petct_fusion", "render", blend, "--out", str(tmp_path / "x.png"), "--view", "anterior",
                        "--fit", "pet", "--size", "8", "8"])
     assert proc.returncode != 0 and "--size is refused with --fit" in proc.stderr and "Traceback" not in proc.stderr
