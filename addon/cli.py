@@ -119,7 +119,12 @@ def build_parser() -> argparse.ArgumentParser:
     _size(o)
     r = sub.add_parser("render", help="render a study .blend from its scene camera")
     r.add_argument("blend", help="the study .blend")
-    r.add_argument("--out", required=True, help="image to write (.png, or .npy for linear floats)")
+    r.add_argument("--out", required=True, help="image to write: .png, .npy (linear floats) or .dcm (a DICOM "
+                                                "Secondary Capture, without patient data unless --keep-patient)")
+    r.add_argument("--keep-patient", metavar="DIR",
+                   help="a .dcm output carries the patient and study attributes of the study's source series "
+                        "in DIR (checked: a folder of another study is refused), so that a PACS files it with "
+                        "the study; the file then holds patient data")
     r.add_argument("--engine", choices=engines.choices(), default=engines.AUTO,
                    help="default auto: Cycles where this Blender renders volume grids, else EEVEE")
     r.add_argument("--quality", choices=("interactive", "full"), default="full",
@@ -268,7 +273,8 @@ def run(args) -> dict:
     if args.command == "render":
         return commands.render_file(args.blend, args.out, args.engine, args.size, args.samples,
                                     args.quality, args.pixels, log=_stderr_line, view=args.view, fit=args.fit,
-                                    look=_look_of(args), slab_mm=args.slab, slab_centre_mm=args.slab_centre)
+                                    look=_look_of(args), slab_mm=args.slab, slab_centre_mm=args.slab_centre,
+                                    keep_patient=args.keep_patient)
     if args.command == "look":
         from .commands import look
         return look.look_file(args.blend, _look_of(args), args.out)

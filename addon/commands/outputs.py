@@ -11,13 +11,17 @@ from ..core import imageio
 from ..core import safe_write
 from ..core import vdb
 
-IMAGE_SUFFIXES = (".png", ".npy")
+IMAGE_SUFFIXES = (".png", ".npy", ".dcm")
 
 
-def write_image(image: np.ndarray, path: str):
-    """PNG (8-bit sRGB) or NPY (linear floats) by the name's suffix, verified and renamed
-    into place (core/safe_write.py)."""
-    if path.lower().endswith(".npy"):
+def write_image(image: np.ndarray, path: str, description: str = "PET/CT Fusion render", patient=None):
+    """PNG (8-bit sRGB), NPY (linear floats) or a DICOM Secondary Capture (8-bit sRGB; the
+    patient module only where `patient` carries it) by the name's suffix, verified and
+    renamed into place (core/safe_write.py)."""
+    if path.lower().endswith(".dcm"):
+        from ..core.dicom_capture import write_secondary_capture
+        write_secondary_capture(image, path, description, patient)
+    elif path.lower().endswith(".npy"):
         with safe_write.replacing(path, safe_write.check_npy, "image") as tmp:
             with open(tmp, "wb") as f:
                 np.save(f, np.asarray(image, np.float32))

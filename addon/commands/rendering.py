@@ -15,6 +15,7 @@ from ..core import PROG, imageio
 from ..core import engines as engine_table
 from ..core.errors import InputError
 from ..core.modality import BY_KEY
+from ..core.transfer import PROJECTIONS
 from . import look as look_module
 from .importing import import_study, open_blend, write_phantom_dicom
 from .outputs import IMAGE_SUFFIXES, study_inputs, write_image
@@ -76,6 +77,21 @@ def render_frame(scene, engine: str, size=None, samples=None, quality: str = "fu
     return image, time.perf_counter() - t
 
 
+def _patient_of(obj, folder: str | None, out: str, log) -> dict | None:
+    """The source series' patient and study attributes for a DICOM output, only when asked
+    (`--keep-patient DIR`, checked against the study's series), said to the user."""
+    if folder is None:
+        return None
+    if not out.lower().endswith(".dcm"):
+        raise InputError("--keep-patient is for a DICOM output (--out NAME.dcm)")
+    from ..core.dicom_capture import patient_module
+    hashes = {g.metadata.get("series_uid_hash") for g in study.study_grids(obj).values()} - {None, ""}
+    patient = patient_module(folder, hashes)
+    log("the DICOM image carries the source's patient and study attributes (--keep-patient): "
+        "keep it where patient data belongs")
+    return patient
+
+
 def check_not_empty(scene, obj, engine: str, image: np.ndarray):
     """An engine's image that is background everywhere while a coarse reference of the same
     view shows the study is an engine failure, not a picture: refuse it."""
@@ -91,7 +107,7 @@ def check_not_empty(scene, obj, engine: str, image: np.ndarray):
 def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None, samples=None,
                 quality: str = "full", pixels: str = "point", log=print, projection: str | None = None,
                 view: str | None = None, fit: str | None = None, look=None, slab_mm: float | None = None,
-                slab_centre_mm=None) -> dict:
+                slab_centre_mm=None, keep_patient: str | None = None) -> dict:
     safe_write.check_output(out, IMAGE_SUFFIXES, [blend])
     scene = open_blend(blend)
     obj = study.find_study(scene)
@@ -107,8 +123,10 @@ def render_file(blend: str, out: str, engine: str = engine_table.AUTO, size=None
     engine, note = engines.resolve(engine, projection)
     if note:
         log(note)
+    patient = _patient_of(obj, keep_patient, out, log)
     image, seconds = render_image(scene, engine, size, samples, quality, pixels, projection)
-    write_image(image, out)
+    label = PROJECTIONS[projection][0] if projection in PROJECTIONS else projection
+    write_image(image, out, f"PET/CT Fusion {label}, {view or 'camera'} view, {engine}", patient)
     record = {"image": os.path.abspath(out), "engine": engine, "seconds": round(seconds, 3),
               "size": [image.shape[1], image.shape[0]], "pixels": pixels, "projection": projection}
     if engine == "preview":

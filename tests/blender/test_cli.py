@@ -92,6 +92,22 @@ def test_import_then_render_reference_and_cycles(blender, tmp_path):
     expect = ColumnView(pet, "anterior").image_of(pet.values[:, middle - 1:middle + 2], np.max)
     # Within 1e-4: the scene camera holds float32 (its rays ~1e-8 m off the columns).
     np.testing.assert_allclose(np.load(out)[..., 0], np.clip(expect / 20.0, 0, 1), atol=1e-4)
+    # A DICOM Secondary Capture: no patient data unless --keep-patient names the source series.
+    import pydicom
+    for name, extra in (("plain.dcm", []), ("filed.dcm", ["--keep-patient", str(tmp_path / "ct")])):
+        proc = run_python(["-m", "petct_fusion", "render", blend, "--out", str(tmp_path / name), "--engine", "preview",
+                           "--size", "16", "12", *extra])
+        assert proc.returncode == 0, proc.stderr
+        assert dicom_write.PATIENT_NAME.split("^")[0] not in proc.stderr + proc.stdout
+    plain, filed = (pydicom.dcmread(tmp_path / n) for n in ("plain.dcm", "filed.dcm"))
+    assert plain.SOPClassUID == "1.2.840.10008.5.1.4.1.1.7" and plain.pixel_array.shape == (12, 16, 3)
+    assert str(plain.PatientName) == "" and plain.PatientID == "" and b"DOE" not in (tmp_path / "plain.dcm").read_bytes()
+    assert str(filed.PatientName) == dicom_write.PATIENT_NAME and filed.StudyInstanceUID == info.study_uid
+    os.makedirs(tmp_path / "other")
+    proc = run_python(["-m", "petct_fusion", "render", blend, "--out", str(tmp_path / "no.dcm"), "--engine", "preview",
+                       "--size", "16", "12", "--keep-patient", str(tmp_path / "other")])
+    assert proc.returncode != 0 and "holds none of this study's series" in proc.stderr
+    assert not os.path.exists(tmp_path / "no.dcm")
     proc = run_python(["-m", "petct_fusion", "render", blend, "--out", str(tmp_path / "x.png"), "--view", "anterior",
                        "--fit", "pet", "--size", "8", "8"])
     assert proc.returncode != 0 and "--size is refused with --fit" in proc.stderr and "Traceback" not in proc.stderr
