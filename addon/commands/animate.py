@@ -103,8 +103,10 @@ def frame_steps(scene, settings: dict, out_dir: str, indices):
         saved = _save_state(scene, obj, modality)
         if kind in animation.ORBITS and projection != "composite":
             saved["camera"] = _projected_orbit_camera(scene, obj, settings["size"])
+        background = (0.0, 0.0, 0.0)
         if kind == "mip-cine":    # the reader's look: the PET alone, inverse grey, its window kept
             obj.petct.fusion_ratio, obj.petct.pet.lut = 1.0, "inverse_grayscale"
+            background = (1.0, 1.0, 1.0)    # outside the PET as below its window: white
         # Cycles keeps its scene, volume images and majorant octree from frame to frame, so a
         # frame that moves only the camera (a turntable) skips that preparation; a frame that
         # changes the transfer function or the fusion builds the octree again (its density changed).
@@ -113,7 +115,7 @@ def frame_steps(scene, settings: dict, out_dir: str, indices):
             for n, index in enumerate(indices):
                 _apply(scene, obj, kind, float(values[index - 1]), modality, axis, saved)
                 image, _ = commands.render_frame(scene, settings["engine"], tuple(settings["size"]),
-                                                 settings["samples"], projection=projection)
+                                                 settings["samples"], projection=projection, background=background)
                 _write_frame(image, out_dir, index)
                 yield (n + 1) / len(indices)
         finally:

@@ -42,7 +42,7 @@ def render_image(scene, engine: str, size=None, samples=None, quality: str = "fu
 
 
 def render_frame(scene, engine: str, size=None, samples=None, quality: str = "full", pixels: str = "point",
-                 projection: str | None = None) -> tuple[np.ndarray, float]:
+                 projection: str | None = None, background=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, float]:
     """render_image without putting the scene's settings back: the frames of an animation
     render inside one render_settings.kept, so that Cycles keeps its prepared scene from frame to
     frame (an assignment of a setting, even unchanged, makes it prepare the volumes again)."""
@@ -63,10 +63,10 @@ def render_frame(scene, engine: str, size=None, samples=None, quality: str = "fu
     n = AREA_SUPERSAMPLE if pixels == "area" and not record.pixels_by_filter else 1
     fine = (full_size[0] * n, full_size[1] * n)
     if engine == "reference":
-        image = study.render_reference(scene, obj, size=fine, projection=projection)
+        image = study.render_reference(scene, obj, size=fine, projection=projection, background=background)
     elif engine == "preview":
         from ..render import preview
-        image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits, projection)
+        image, _ = preview.render_object(scene, obj, fine, quality, obj.petct.preview_bits, projection, background)
     else:
         study.ensure_vdb_convention(obj)
         sync_clip(obj)   # a cut set where no update reached the material (fcurves written by a script)

@@ -364,13 +364,15 @@ def lh_grids(grids: dict) -> dict:
             if f"{k}_fl" in grids and f"{k}_fh" in grids}
 
 
-def render_reference(scene, obj, size=None, step_m=None, coarse=False, projection: str | None = None) -> np.ndarray:
+def render_reference(scene, obj, size=None, step_m=None, coarse=False, projection: str | None = None,
+                     background=(0.0, 0.0, 0.0)) -> np.ndarray:
     """The reference ray marcher from the scene camera; `coarse` marches at a voxel per
     step (a quick look, not SPEC 7's quarter voxel)."""
-    return reference_job(scene, obj, size, step_m, coarse, projection)()
+    return reference_job(scene, obj, size, step_m, coarse, projection, background)()
 
 
-def reference_job(scene, obj, size=None, step_m=None, coarse=False, projection: str | None = None):
+def reference_job(scene, obj, size=None, step_m=None, coarse=False, projection: str | None = None,
+                  background=(0.0, 0.0, 0.0)):
     """The reference render of the study from the scene camera as work(progress=None): what
     it needs of Blender is read here (on the main thread), the work touches no bpy (a worker
     thread may run it; progress(fraction) may raise to cancel it)."""
@@ -385,7 +387,7 @@ def reference_job(scene, obj, size=None, step_m=None, coarse=False, projection: 
     params.projection = projection or params.projection    # None: the study's own
 
     def work(progress=None):
-        return reference.render(images, params, cam, step_m, lh=lh, clip=clip, progress=progress)
+        return reference.render(images, params, cam, step_m, background, lh=lh, clip=clip, progress=progress)
     return work
 
 

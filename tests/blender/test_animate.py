@@ -176,7 +176,7 @@ def test_the_panel_s_animation_takes_the_scene_s_size_and_shows_each_kind_s_fiel
 
 
 def test_the_mip_cine_turns_about_the_long_axis_from_the_anterior_view(study_blend, tmp_path):
-    """The rotating MIP: the PET alone in inverse grey, orthographic, frame 1 the anterior
+    """The rotating MIP: the PET alone in inverse grey on white, orthographic, frame 1 the anterior
     view (the reference's MIP from animation.projection_orbit's camera), frame 3 the posterior
     view, its mirror image (parallel rays through the same columns, a maximum either way), as
     the two lateral views are each other's; the scene's camera and the study's look are as
@@ -210,7 +210,7 @@ def test_the_mip_cine_turns_about_the_long_axis_from_the_anterior_view(study_ble
     cam.data.clip_start, cam.data.clip_end = start["clip_start"], start["clip_end"]
     cam.matrix_world = Matrix(start["matrix_world"].tolist())
     obj.petct.fusion_ratio, obj.petct.pet.lut = 1.0, "inverse_grayscale"
-    image, _ = commands.render_image(scene, "reference", size, projection="mip")
+    image, _ = commands.render_frame(scene, "reference", size, projection="mip", background=(1.0, 1.0, 1.0))
     commands.write_image(image, str(tmp_path / "anterior.png"))
     assert np.abs(iio.imread(tmp_path / "anterior.png")[..., :3].astype(int) - frames[0]).max() <= 1
     hot = image.mean(axis=-1)

@@ -293,13 +293,14 @@ def render_array(textures: StudyTextures, params, camera: CameraModel, q="full",
     return rgb.astype(np.float64), plan
 
 
-def render_object(scene, obj, size=None, q="full", bits="16", projection: str | None = None):
+def render_object(scene, obj, size=None, q="full", bits="16", projection: str | None = None,
+                  background=(0.0, 0.0, 0.0)):
     """The preview of a study object from the scene camera, as a reference-like array."""
     bpy.context.view_layer.update()
     cam = camera_model(scene, size=size)
     params = obj.petct.to_params()
     params.projection = projection or params.projection    # None: the study's own
-    return render_array(study_textures(obj, bits), params, cam, q, **_draw_options(obj))
+    return render_array(study_textures(obj, bits), params, cam, q, background, **_draw_options(obj))
 
 
 def _draw_options(obj) -> dict:
