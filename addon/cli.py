@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import sys
 
@@ -316,7 +315,8 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     code, result = _main(argv)
     if result is not None:
-        print(json.dumps(result), flush=True)
+        from .core.safe_write import json_text
+        print(json_text(result), flush=True)
     return code
 
 

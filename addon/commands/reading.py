@@ -12,6 +12,7 @@ from .importing import open_blend
 from .outputs import check_study_outputs, study_inputs
 from ..scene import segmentation
 from ..core import safe_write
+from ..core import segments as core_segments
 
 
 def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_outside_data: bool = False,
@@ -27,7 +28,11 @@ def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_out
     inputs = [os.path.abspath(blend), *study_inputs(obj), *map(os.path.abspath, add_paths)]
     out_blend, vdb_out = check_study_outputs(out_blend or blend, inputs, in_place)
     segs, notes = segmentation.read_segments(obj, "ct", allow_outside_data, add_paths)
-    segs += [segmentation.placed_voi(obj, kind, values, f"{kind} {n + 1}") for n, (kind, values) in enumerate(shapes)]
+    taken = {item.name for item in obj.petct.segments} | {s.name for s in segs}
+    for kind, values in shapes:        # "sphere 1", "sphere 2", ...: never a name in use
+        name = core_segments.placed_name(kind, taken)
+        taken.add(name)
+        segs.append(segmentation.placed_voi(obj, kind, values, name))
     for line in notes:
         log(line)
     names = segmentation.add_segments(obj, segs, vdb_out)
@@ -73,7 +78,7 @@ def write_stats(records: list[dict], path: str):
     writer = csv.DictWriter(buffer, columns, lineterminator="\n")
     writer.writeheader()
     for r in records:
-        writer.writerow({k: (" ".join(map(str, v)) if isinstance(v, list) else v) for k, v in r.items()})
+        writer.writerow({k: safe_write.csv_cell(" ".join(map(str, v)) if isinstance(v, list) else v) for k, v in r.items()})
     safe_write.write_bytes(path, buffer.getvalue().encode("utf-8"), "CSV")
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import json
+import math
 import os
 import secrets
 import struct
@@ -122,8 +123,36 @@ def write_bytes(final: str, data: bytes, what: str = "file", verify=None):
             raise OSError(errno.EIO, "short write")
 
 
+def json_safe(obj):
+    """`obj` with every non-finite float as None: JSON has no NaN or infinity (a bare `NaN`
+    makes the file unreadable to strict parsers), so a value that is not a number is null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
+
+def json_text(obj, **kw) -> str:
+    """Strict JSON of `obj` (json_safe first; allow_nan off, so nothing non-finite slips by)."""
+    return json.dumps(json_safe(obj), allow_nan=False, **kw)
+
+
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_cell(value):
+    """A CSV cell a spreadsheet shows as text: a string (a segment's name) beginning like a
+    formula gets a leading apostrophe (OWASP's rule against CSV injection); numbers stay."""
+    if isinstance(value, str) and value.startswith(FORMULA_STARTS):
+        return "'" + value
+    return value
+
+
 def write_json(final: str, obj, what: str = "record"):
-    text = json.dumps(obj, indent=1, sort_keys=True)
+    text = json_text(obj, indent=1, sort_keys=True)
     write_bytes(final, text.encode(), what, verify=lambda p: json.loads(open(p, "rb").read()))
 
 

@@ -67,6 +67,30 @@ def mask_grid(fraction: np.ndarray, affine: np.ndarray, name: str, colour, sourc
                  "seg_source": source, "seg_label": int(label)})
 
 
+def unique_names(taken, segments: list) -> list:
+    """Each segment's name made unique among `taken` (the study's segments) and those before it
+    in the list: a name in use gets " (2)", " (3)", ...; an added segment never replaces one,
+    and `stats --segment NAME` names one segment."""
+    used = set(taken)
+    for s in segments:
+        name, n = s.name, 2
+        while name in used:
+            name, n = f"{s.name} ({n})", n + 1
+        if name != s.name:
+            s.name = name
+            s.mask.metadata["seg_name"] = name
+        used.add(name)
+    return segments
+
+
+def placed_name(kind: str, taken) -> str:
+    """The first free name of a placed VOI: "sphere 1", "sphere 2", ..."""
+    n = 1
+    while f"{kind} {n}" in taken:
+        n += 1
+    return f"{kind} {n}"
+
+
 def segment_from_grid(grid: Grid) -> Segment:
     """A stored mask grid (read back from the study's VDB) as a Segment."""
     meta = grid.metadata

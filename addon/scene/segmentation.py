@@ -61,9 +61,10 @@ def placed_voi(obj, kind: str, values, name: str):
 
 
 def add_segments(obj, segs: list, vdb_out: str) -> list[str]:
-    """The segments as mask grids in vdb_out (with every grid the study has; a segment of
-    the same name as one the study has replaces it) and as items and meshes of the study.
-    Returns the grid names given."""
+    """The segments as mask grids in vdb_out (with every grid the study has; each added one
+    under a new grid and, where its name is taken, a unique name: core/segments.unique_names)
+    and as items and meshes of the study. Returns the grid names given."""
+    core_segments.unique_names({item.name for item in obj.petct.segments}, segs)
     names = grid_names(obj.petct, segs)
     add_grids(obj, {n: s.mask for s, n in zip(segs, names)}, vdb_out)
     attach_segments(obj, segs, names)
@@ -71,19 +72,15 @@ def add_segments(obj, segs: list, vdb_out: str) -> list[str]:
 
 
 def grid_names(props, segs: list) -> list[str]:
-    """The VDB grid name of each segment: that of a study segment of the same name (it is
-    replaced), else the next free seg_N."""
-    by_name = {item.name: item.grid for item in props.segments}
+    """The VDB grid name of each added segment: the next free seg_N (none is replaced)."""
     taken = {item.grid for item in props.segments}
     names = []
     next_index = 1
-    for s in segs:
-        name = by_name.get(s.name)
-        if name is None:
-            while core_segments.grid_name(next_index) in taken:
-                next_index += 1
-            name = core_segments.grid_name(next_index)
-            taken.add(name)
+    for _s in segs:
+        while core_segments.grid_name(next_index) in taken:
+            next_index += 1
+        name = core_segments.grid_name(next_index)
+        taken.add(name)
         names.append(name)
     return names
 

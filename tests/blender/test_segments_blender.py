@@ -292,6 +292,11 @@ def test_a_sphere_voi_from_the_command_and_at_the_cursor(segmented, blender, tmp
                                     shapes=[("sphere", (*centre, 15.0))])
     (added,) = record["segments"]
     assert added["volume_ml"] == pytest.approx(4 / 3 * np.pi * 15 ** 3 / 1e3, rel=0.1)    # 4.7 mm PET voxels
+    # A second sphere keeps the first: it is "sphere 2", in a grid of its own.
+    again = commands.segment_study(record["blend"], [], log=lambda m: None, shapes=[("sphere", (*centre, 10.0))])
+    assert [s["name"] for s in again["segments"]] == ["sphere 2"] and again["segments"][0]["grid"] != added["grid"]
+    names = [s["segment"] for s in commands.stats_file(record["blend"])["segments"]]
+    assert names.count("sphere 1") == 1 and names.count("sphere 2") == 1
     stats = commands.stats_file(record["blend"], names=[added["name"]])["segments"][0]
     assert stats["pet_voxels"] > 100 and stats["suv_max"] > 2.0
     work = tmp_path / "cursor"

@@ -1,0 +1,36 @@
+"""What the commands write is read back as written: strict JSON (a value that is not a number is
+null, never a bare NaN), CSV cells that a spreadsheet shows as text, and segment names unique so
+that an added segment never replaces one."""
+import json
+import math
+
+import numpy as np
+
+from petct_fusion.addon.core import safe_write, segments
+from petct_fusion.addon.core.grid import Grid, scaled_affine
+
+
+def test_json_has_no_nan_or_infinity():
+    text = safe_write.json_text({"suv_mean": math.nan, "ratio": [1.0, math.inf, -math.inf], "n": 3, "ok": 0.5})
+    assert json.loads(text) == {"suv_mean": None, "ratio": [1.0, None, None], "n": 3, "ok": 0.5}
+    assert "NaN" not in text and "Infinity" not in text
+
+
+def test_a_name_that_looks_like_a_formula_is_text_in_csv():
+    for name in ("=HYPERLINK(\"http://x\")", "+1", "-2+3", "@SUM(A1)", "\tx", "\rx"):
+        assert safe_write.csv_cell(name) == "'" + name
+    assert safe_write.csv_cell("GTV") == "GTV" and safe_write.csv_cell(-2.5) == -2.5   # numbers stay numbers
+
+
+def _segment(name):
+    grid = Grid(np.ones((2, 2, 2), np.float32), scaled_affine((1, 1, 1)), "seg", "fraction", 0.0, 1e-6,
+                {"seg_name": name})
+    return segments.Segment(name, grid, (1.0, 0.0, 0.0), "RTSTRUCT", 1)
+
+
+def test_segment_names_are_made_unique_and_placed_vois_numbered():
+    added = segments.unique_names({"GTV", "sphere 1"}, [_segment("GTV"), _segment("GTV"), _segment("Liver")])
+    assert [s.name for s in added] == ["GTV (2)", "GTV (3)", "Liver"]
+    assert added[0].mask.metadata["seg_name"] == "GTV (2)"
+    assert segments.placed_name("sphere", {"sphere 1", "GTV"}) == "sphere 2"
+    assert segments.placed_name("box", set()) == "box 1"
