@@ -10,6 +10,7 @@ import numpy as np
 
 from ..scene import study
 from ..core import imageio
+from ..core import locks
 from ..core.errors import InputError
 from .importing import open_blend
 from .outputs import check_study_outputs, study_inputs
@@ -23,6 +24,13 @@ from ..core import denoise
 
 
 def classify_study(blend: str, out_blend: str | None = None, method: str = "region",
+                   modality: str = "ct", groups: int = 1, progress=None, device: str = "auto") -> dict:
+    """_classify_study under the study's lock: one writer per study (core/locks)."""
+    with locks.study_lock(out_blend or blend):
+        return _classify_study(blend=blend, out_blend=out_blend, method=method, modality=modality, groups=groups, progress=progress, device=device)
+
+
+def _classify_study(blend: str, out_blend: str | None = None, method: str = "region",
                    modality: str = "ct", groups: int = 1, progress=None, device: str = "auto") -> dict:
     """LH-classify one modality of the study in `blend` and save it as `out_blend` (default:
     in place); see classify_object. The input's own VDB is never changed when out differs."""
@@ -119,6 +127,13 @@ DENOISED_SUFFIX = "_denoised"
 
 
 def denoise_study(blend: str, out_blend: str | None = None, method: str = "mlp", modality: str = "ct",
+                  noise_sd: float | None = None, progress=None) -> dict:
+    """_denoise_study under the study's lock: one writer per study (core/locks)."""
+    with locks.study_lock(out_blend or blend):
+        return _denoise_study(blend=blend, out_blend=out_blend, method=method, modality=modality, noise_sd=noise_sd, progress=progress)
+
+
+def _denoise_study(blend: str, out_blend: str | None = None, method: str = "mlp", modality: str = "ct",
                   noise_sd: float | None = None, progress=None) -> dict:
     """Add `<modality>_denoised` to the study in `blend`, saved as `out_blend` (default: in
     place); the original grid stays. See denoise_object."""

@@ -12,6 +12,7 @@ from ..scene import render_settings, study
 from ..core import dicom_write, loaders, phantom, volume_files
 from ..core import engines as engine_table
 from ..core.dicom_read import PATIENT_KEY
+from ..core import locks
 from ..core.errors import InputError
 from ..core.modality import BY_KEY, IMAGES, KEYS, key_of_code
 from ..core.segments import grid_name as segments_grid_name
@@ -162,6 +163,13 @@ def import_folder(folder: str, out_blend: str, log=print, allow_outside_data: bo
 
 
 def import_sources(sources: dict, out_blend: str, log=print, allow_outside_data: bool = False,
+                   seg_paths=(), fuse_anyway: bool = False) -> dict:
+    """_import_sources under the study's lock: one writer per study (core/locks)."""
+    with locks.study_lock(out_blend):
+        return _import_sources(sources=sources, out_blend=out_blend, log=log, allow_outside_data=allow_outside_data, seg_paths=seg_paths, fuse_anyway=fuse_anyway)
+
+
+def _import_sources(sources: dict, out_blend: str, log=print, allow_outside_data: bool = False,
                    seg_paths=(), fuse_anyway: bool = False) -> dict:
     """Read the sources through import_steps and the segmentations (placed on the CT), write
     the VDB beside out_blend, build the study's own scene and save it. A bad file of any of

@@ -14,6 +14,7 @@ import bpy
 
 from ..core import presets, safe_write
 from ..host import bundled
+from ..core import locks
 from ..core.errors import InputError
 from ..core.limits import printable
 from ..core.modality import BY_KEY, KEYS
@@ -106,6 +107,12 @@ def apply(look: Look, scene, obj):
 
 
 def look_file(blend: str, look: Look, out_blend: str | None = None) -> dict:
+    """_look_file under the study's lock: one writer per study (core/locks)."""
+    with locks.study_lock(out_blend or blend):
+        return _look_file(blend=blend, look=look, out_blend=out_blend)
+
+
+def _look_file(blend: str, look: Look, out_blend: str | None = None) -> dict:
     """Write the look into the study: in place, or as a new .blend with its own copy of the
     study's VDB beside it (a study never points into another study's folder)."""
     if look.is_empty():

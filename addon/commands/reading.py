@@ -7,6 +7,7 @@ import bpy
 
 from ..host import bundled
 from ..scene import study
+from ..core import locks
 from ..core.errors import InputError
 from .importing import open_blend
 from .outputs import check_study_outputs, study_inputs
@@ -16,6 +17,13 @@ from ..core import segments as core_segments
 
 
 def segment_study(blend: str, add_paths, out_blend: str | None = None, allow_outside_data: bool = False,
+                  log=print, shapes=()) -> dict:
+    """_segment_study under the study's lock: one writer per study (core/locks)."""
+    with locks.study_lock(out_blend or blend):
+        return _segment_study(blend=blend, add_paths=add_paths, out_blend=out_blend, allow_outside_data=allow_outside_data, log=log, shapes=shapes)
+
+
+def _segment_study(blend: str, add_paths, out_blend: str | None = None, allow_outside_data: bool = False,
                   log=print, shapes=()) -> dict:
     """Add the segmentations at add_paths (RTSTRUCT, SEG, NIfTI/NRRD label maps) and the
     placed VOIs in `shapes` (("sphere", (x, y, z, r)) or ("box", (x0, y0, z0, x1, y1, z1)),
