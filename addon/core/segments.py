@@ -37,6 +37,9 @@ class Segment:
     source: str      # "RTSTRUCT", "SEG", "label map"
     label: int = 0   # the value in a label map, the segment number in a SEG, the ROI number
 
+    def __post_init__(self):
+        self.colour = clean_colour(self.colour)
+
     @property
     def voxels(self) -> int:
         return int((self.mask.values >= INSIDE_FRACTION).sum())
@@ -51,8 +54,34 @@ def voxel_volume_ml(grid: Grid) -> float:
     return abs(float(np.linalg.det(grid.affine[:3, :3]))) * 1e6
 
 
+FALLBACK_COLOUR = (1.0, 1.0, 1.0)
+# Segments one file may add: each becomes a grid, a mesh and an item (TotalSegmentator's whole
+# body is 117); far more is a broken or hostile file, refused before any mask is built.
+MAX_SEGMENTS = 1024
+EXACT_LABELS = 1 << 24       # float32 holds every integer label below this exactly
+
+
+def check_segment_count(count: int, path: str):
+    if count > MAX_SEGMENTS:
+        raise InputError(f"{limits.printable(path)} holds {count} segments; at most {MAX_SEGMENTS} are read "
+                         "from one file")
+
+
+def clean_colour(colour) -> tuple:
+    """Three real numbers clamped to 0..1, whatever a file gave (negative, above 1, NaN, two or
+    four values, text): a colour Blender gets is always one it can draw."""
+    try:
+        values = tuple(float(c) for c in colour)
+    except (TypeError, ValueError):
+        return FALLBACK_COLOUR
+    if len(values) != 3 or not all(np.isfinite(values)):
+        return FALLBACK_COLOUR
+    return tuple(min(max(c, 0.0), 1.0) for c in values)
+
+
 def mask_grid(fraction: np.ndarray, affine: np.ndarray, name: str, colour, source: str, label: int) -> Grid:
     """A segment's mask grid, cropped to its bounding box plus one voxel of background."""
+    colour = clean_colour(colour)
     fraction = np.asarray(fraction, np.float32)
     inside = np.argwhere(fraction >= MASK_EMPTY_BELOW)
     if not len(inside):
@@ -159,7 +188,11 @@ def load_label_map(path: str, allow_outside_data: bool = False) -> tuple[list[Se
     if np.any(values < 0) or np.any(values != np.round(values)):
         raise InputError(f"label map {limits.printable(path)} holds negative or non-integer values: "
                          "a label map holds whole labels (0 = background)")
+    if values.size and float(values.max()) >= EXACT_LABELS:
+        raise InputError(f"label map {limits.printable(path)} holds labels of {EXACT_LABELS:,} or more, which "
+                         "cannot be kept apart here (renumber them below that)")
     labels = [int(v) for v in np.unique(values) if v > 0]
+    check_segment_count(len(labels), path)
     if not labels:
         raise InputError(f"label map {limits.printable(path)} has no labelled voxel")
     names = label_names(path, header)
@@ -261,6 +294,7 @@ def load_rtstruct(path: str, image: Grid) -> tuple[list[Segment], list[str]]:
     names = {int(r.ROINumber): str(getattr(r, "ROIName", f"ROI {r.ROINumber}"))
              for r in getattr(ds, "StructureSetROISequence", [])}
     segments, notes = [], []
+    check_segment_count(len(getattr(ds, "ROIContourSequence", [])), path)
     for n, roi in enumerate(getattr(ds, "ROIContourSequence", [])):
         number = int(getattr(roi, "ReferencedROINumber", n + 1))
         name = names.get(number, f"ROI {number}")
@@ -295,7 +329,10 @@ def load_rtstruct(path: str, image: Grid) -> tuple[list[Segment], list[str]]:
 def _display_colour(roi, n: int):
     colour = getattr(roi, "ROIDisplayColor", None)
     if colour is not None and len(colour) == 3:
-        return tuple((float(c) / 255.0) ** 2.2 for c in colour)   # sRGB 8-bit -> linear
+        try:   # sRGB 8-bit -> linear; a value outside 0..255 is clamped (a negative one has no power)
+            return tuple((min(max(float(c), 0.0), 255.0) / 255.0) ** 2.2 for c in colour)
+        except (TypeError, ValueError):
+            return _named_colour(n)
     return _named_colour(n)
 
 
@@ -374,6 +411,7 @@ def load_seg(path: str, image: Grid | None = None) -> tuple[list[Segment], list[
         raise InputError(f"SEG {limits.printable(path)}: its frames are not stacked on one lattice")
     affine = affine_from_axes(first, iop[:3], iop[3:], normal * step, spacing)
     labels = {int(s.SegmentNumber): s for s in ds.SegmentSequence}
+    check_segment_count(len(labels), path)
     segments = []
     for n, (number, desc) in enumerate(sorted(labels.items())):
         chosen = numbers == number

@@ -34,3 +34,39 @@ def test_segment_names_are_made_unique_and_placed_vois_numbered():
     assert added[0].mask.metadata["seg_name"] == "GTV (2)"
     assert segments.placed_name("sphere", {"sphere 1", "GTV"}) == "sphere 2"
     assert segments.placed_name("box", set()) == "box 1"
+
+
+def test_a_segment_colour_is_always_one_blender_can_draw():
+    assert segments.clean_colour((-5 / 255, 300 / 255, 0.0)) == (0.0, 1.0, 0.0)
+    for bad in ((1.0, 0.5), (float("nan"), 0, 0), ("red", 0, 0), (1, 2, 3, 4), None, complex(1, 1)):
+        assert segments.clean_colour(bad) == segments.FALLBACK_COLOUR
+    seg = _segment("GTV")
+    seg.colour = (2.0, -1.0, 0.5)
+    assert segments.Segment(seg.name, seg.mask, (2.0, -1.0, 0.5), "RTSTRUCT").colour == (1.0, 0.0, 0.5)
+
+
+def test_a_negative_roi_display_colour_becomes_a_clamped_colour():
+    class Roi:
+        ROIDisplayColor = [-5, 300, 0]
+    assert segments._display_colour(Roi(), 0) == (0.0, 1.0, 0.0)
+
+
+def test_label_maps_keep_their_labels_apart_or_refuse(tmp_path):
+    import nibabel as nib
+    import pytest
+    from petct_fusion.addon.core.errors import InputError
+    values = np.zeros((4, 4, 4), np.uint32)
+    values[0, 0, 0], values[1, 1, 1] = 16777216, 16777217          # one apart, the same in float32
+    path = str(tmp_path / "big.nii.gz")
+    nib.save(nib.Nifti1Image(values, np.eye(4)), path)
+    with pytest.raises(InputError, match="cannot be kept apart"):
+        segments.load_label_map(path)
+    many = np.arange(64, dtype=np.uint16).reshape(4, 4, 4) + 1
+    monkey = segments.MAX_SEGMENTS
+    segments.MAX_SEGMENTS = 10
+    try:
+        nib.save(nib.Nifti1Image(many, np.eye(4)), str(tmp_path / "many.nii.gz"))
+        with pytest.raises(InputError, match="holds 64 segments; at most 10"):
+            segments.load_label_map(str(tmp_path / "many.nii.gz"))
+    finally:
+        segments.MAX_SEGMENTS = monkey
