@@ -19,6 +19,8 @@ from .scene.segmentation import sync_surface_cuts
 from .scene.study import migrate_id_properties, note_session_vdbs, sync_viewport_display
 from .scene.study import relocate_vdbs
 from .scene.study import prune_vdb_versions
+from .core.errors import InputError
+from .core.transfer import check_params
 
 CLASSES = (*properties.CLASSES, *reports.CLASSES, *OPERATOR_CLASSES, *PRESET_CLASSES, *HISTOGRAM_CLASSES,
            *PANEL_CLASSES, *GIZMO_CLASSES)
@@ -119,6 +121,10 @@ def _on_load(_filepath=None):
                   file=sys.stderr)
         sync_viewport_display(obj)
         sync_surface_cuts(obj)
+        try:   # a .blend's contents are input too: say where a value is not a number
+            check_params(obj.petct.to_params(), f"the study {obj.name!r}")
+        except InputError as e:
+            reports.post("ERROR", str(e))
     _subscribe_engine()
     scene = bpy.context.scene
     if scene is not None:

@@ -12,7 +12,8 @@ from ..scene import render_settings, study
 from ..core import dicom_write, loaders, phantom, volume_files
 from ..core import engines as engine_table
 from ..core.dicom_read import PATIENT_KEY
-from ..core import locks
+from ..core import locks, safe_write
+from ..core.transfer import check_params
 from ..core.errors import InputError
 from ..core.modality import BY_KEY, IMAGES, KEYS, key_of_code
 from ..core.segments import grid_name as segments_grid_name
@@ -235,11 +236,25 @@ def add_study(scene, grids, vdb_path: str, segs=(), warnings=()):
 
 
 def open_blend(path: str):
+    """Open a study's .blend (checked first: a truncated or foreign file is one line, not
+    Blender's error) and check every study's values (transfer.check_params)."""
     if not os.path.isfile(path):
         raise InputError(f"no such .blend file: {path}")
+    try:
+        safe_write.check_blend(path)
+    except (OSError, ValueError) as e:
+        raise InputError(f"{limits.printable(path)} is not a readable .blend ({e})") from None
     with bundled.quiet_stdout():
-        bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
-    return bpy.context.scene
+        try:
+            bpy.ops.wm.open_mainfile(filepath=os.path.abspath(path))
+        except RuntimeError as e:
+            raise InputError(f"Blender cannot open {limits.printable(path)}: "
+                             f"{limits.printable(str(e).strip().splitlines()[-1], limit=200)}") from None
+    scene = bpy.context.scene
+    for obj in scene.objects:
+        if study.is_study(obj):
+            check_params(obj.petct.to_params(), f"the study {limits.printable(obj.name)}")
+    return scene
 
 
 def write_phantom_dicom(folder: str, **phantom_kw) -> tuple[str, str, phantom.Phantom]:

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, asdict
 
+import math
+
 import numpy as np
 
 ALPHA_CLAMP = 1.0 - 1e-6  # SPEC 4: opaque TFs give a large, finite extinction
@@ -90,6 +92,33 @@ class FusionParams:
         styles = {key: style(s) for key, s in d["styles"].items()}
         return cls(styles, d["ratio"], d["unit_distance_mm"], d.get("mr_weight", 0.0),
                    d.get("projection", "composite"))
+
+
+def check_params(params: "FusionParams", where: str = "the study"):
+    """InputError naming the first value that would make a picture of non-numbers: a
+    non-finite or out-of-range share, unit distance, spike or window, an unknown LUT (a .blend's
+    contents are input too)."""
+    from .errors import InputError
+
+    def finite(value, name):
+        if not math.isfinite(float(value)):
+            raise InputError(f"{where}'s {name} is {value}: set it to a number (in the panel or with `look`)")
+    for name, value, lo in (("fusion ratio", params.ratio, 0.0), ("MR weight", params.mr_weight, 0.0)):
+        finite(value, name)
+        if not lo <= value <= 1.0:
+            raise InputError(f"{where}'s {name} is {value:g}: it must be between 0 and 1")
+    finite(params.unit_distance_mm, "unit distance")
+    if params.unit_distance_mm <= 0:
+        raise InputError(f"{where}'s unit distance is {params.unit_distance_mm:g} mm: it must be above 0")
+    for key, style in params.styles.items():
+        s = style.spike
+        for name, value in (("spike centre", s.centre), ("left width", s.left_width), ("right width", s.right_width),
+                            ("minimum opacity", s.alpha_min), ("maximum opacity", s.alpha_max),
+                            ("window low", style.window_lo), ("window high", style.window_hi)):
+            finite(value, f"{key.upper()} {name}")
+        if style.lut not in LUTS:
+            raise InputError(f"{where}'s {key.upper()} lookup table {style.lut!r} is unknown; choose one of "
+                             f"{', '.join(LUTS)}")
 
 
 def _srgb_to_linear(c: float) -> float:
