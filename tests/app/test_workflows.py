@@ -37,7 +37,7 @@ def test_file_import_takes_the_folder_s_ct_pet_mr_and_segmentations(workflows):
     assert workflows["startup"]["file"] == "" and "Cube" in workflows["startup"]["objects"]
     assert workflows["file_browser_opened"]
     menus = workflows["series_menus"]
-    assert "PT #1, 59 slices, 41x43" in menus["pet"] and "CT #2, 59 slices, 198x202" in menus["ct"]
+    assert "PET #1, 59 slices, 41x43" in menus["pet"] and "CT #2, 59 slices, 198x202" in menus["ct"]
     assert any(label.startswith("MR #") for label in menus["mr"]) and "None" in menus["pet"]
     assert len(workflows["browser_listing"]["segmentations"]) == 3
     done = workflows["imported"]

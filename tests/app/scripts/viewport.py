@@ -187,7 +187,7 @@ def controls_change_image():
 def reduced_textures():
     """A study beyond the GPU's limits (the 3D texture limit made small here): the viewport
     shows it block-averaged, like its offscreen render, and the panel's line says so."""
-    grid_module = sys.modules[mod.__name__.rsplit(".", 1)[0] + ".core.grid"]
+    grid_module = d.extension_module("addon.core.grid")
     d.RESULT["texture_summary"] = mod.texture_summary(d.study())
     obj = d.study()
     d.RESULT["full_ct_size"] = list(mod.study_textures(obj, obj.petct.preview_bits).modalities["ct"].size)
