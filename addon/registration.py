@@ -121,10 +121,11 @@ def _on_load(_filepath=None):
                   file=sys.stderr)
         sync_viewport_display(obj)
         sync_surface_cuts(obj)
-        try:   # a .blend's contents are input too: say where a value is not a number
-            check_params(obj.petct.to_params(), f"the study {obj.name!r}")
-        except InputError as e:
-            reports.post("ERROR", str(e))
+        if not bpy.app.background:   # a .blend's contents are input too (a command refuses it itself)
+            try:
+                check_params(obj.petct.to_params(), f"the study {obj.name!r}")
+            except InputError as e:
+                reports.post("ERROR", str(e))
     _subscribe_engine()
     scene = bpy.context.scene
     if scene is not None:
