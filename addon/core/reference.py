@@ -103,6 +103,23 @@ def default_step_m(grids: list[Grid]) -> float:
     return 0.25 * min(float(g.spacing_mm.min()) for g in grids) * 1e-3
 
 
+def _checked_step(step_m, grids) -> float:
+    """The step along the rays: the caller's, else SPEC 7's for these grids."""
+    step = step_m or default_step_m(grids)
+    if not step > 0:
+        raise ValueError("ray-marching step must be > 0")
+    return step
+
+
+def _cut(t0, t1, near, far, clip, origins, dirs):
+    """Each ray's interval cut to the camera's near and far and to what the clip keeps."""
+    t0, t1 = np.maximum(t0, near), np.minimum(t1, far)
+    if clip is not None:
+        c0, c1 = clip.ray_interval(origins, dirs)
+        t0, t1 = np.maximum(t0, c0), np.minimum(t1, c1)
+    return t0, t1
+
+
 def render(grids: dict, params: FusionParams, camera: CameraModel, step_m: float | None = None,
            background=(0.0, 0.0, 0.0), lh: dict | None = None, clip=None, progress=None) -> np.ndarray:
     """Render the fused study; returns linear RGB, shape (height, width, 3), row 0 on top.
@@ -118,9 +135,7 @@ def render(grids: dict, params: FusionParams, camera: CameraModel, step_m: float
     keyed = [(key, g, styles[key]) for key, g in grids.items() if g is not None and key in styles]
     if not keyed:
         raise ValueError("nothing to render: no image grid")
-    step = step_m or default_step_m([g for _key, g, _style in keyed])
-    if not step > 0:
-        raise ValueError("ray-marching step must be > 0")
+    step = _checked_step(step_m, [g for _key, g, _style in keyed])
     origins, dirs, near, far = camera.rays()
     samplers = [GridSampler(g) for _key, g, _style in keyed]
     lh_samplers = {key: tuple(GridSampler(x) for x in (lh or {})[key])
@@ -130,11 +145,7 @@ def render(grids: dict, params: FusionParams, camera: CameraModel, step_m: float
     for s in samplers:
         a, b = s.ray_interval(origins, dirs)
         t0, t1 = np.minimum(t0, a), np.maximum(t1, b)
-    t0 = np.maximum(t0, near)
-    t1 = np.minimum(t1, far)
-    if clip is not None:
-        c0, c1 = clip.ray_interval(origins, dirs)
-        t0, t1 = np.maximum(t0, c0), np.minimum(t1, c1)
+    t0, t1 = _cut(t0, t1, near, far, clip, origins, dirs)
 
     radiance = np.zeros((len(origins), 3))
     transmittance = np.ones(len(origins))
@@ -194,9 +205,7 @@ def render_projection(grids: dict, params: FusionParams, camera: CameraModel, st
              if g is not None and key in params.styles and shares.get(key, 0.0) > 0.0]
     if not keyed:
         raise ValueError("nothing to project: no image grid with a share of the fusion above 0")
-    step = step_m or default_step_m([g for _key, g, _style in keyed])
-    if not step > 0:
-        raise ValueError("ray-marching step must be > 0")
+    step = _checked_step(step_m, [g for _key, g, _style in keyed])
     origins, dirs, near, far = camera.rays()
     samplers = [GridSampler(g) for _key, g, _style in keyed]
     t0, t1 = np.full(len(origins), np.inf), np.full(len(origins), -np.inf)
@@ -207,10 +216,7 @@ def render_projection(grids: dict, params: FusionParams, camera: CameraModel, st
         a[grazing], b[grazing] = pa, pb
         hit = a <= b
         t0, t1 = np.where(hit, np.minimum(t0, a), t0), np.where(hit, np.maximum(t1, b), t1)
-    t0, t1 = np.maximum(t0, near), np.minimum(t1, far)
-    if clip is not None:
-        c0, c1 = clip.ray_interval(origins, dirs)
-        t0, t1 = np.maximum(t0, c0), np.minimum(t1, c1)
+    t0, t1 = _cut(t0, t1, near, far, clip, origins, dirs)
     projected = [np.full(len(origins), start) for _ in keyed]
     counts = [np.zeros(len(origins), np.int64) for _ in keyed]
     live = np.nonzero(t1 >= t0)[0]

@@ -138,3 +138,26 @@ def display_decoder(result: dict):
     def decode(values):
         return np.interp(values, shown[keep], linear[keep])
     return decode, shown
+
+
+def viewport_linear(result: dict, margin: int = 0):
+    """name -> that screenshot's viewport rectangle decoded to linear RGB (display_decoder),
+    `margin` pixels on each side left out (the region's corner widgets)."""
+    decode, _ = display_decoder(result)
+
+    def linear(name):
+        shot = result["screenshots"][name]
+        image = decode(crop(read_png(shot["path"]), shot["viewport"]))
+        return image[margin:-margin, margin:-margin] if margin else image
+    return linear
+
+
+def offscreen_over_background(result: dict, name: str, margin: int = 0):
+    """driver.preview_case's offscreen preview of `name` composited over that case's background
+    screenshot: what the viewport should show, in linear RGB."""
+    import numpy as np
+    rgba = np.load(result["offscreen"][name])
+    if margin:
+        rgba = rgba[margin:-margin, margin:-margin]
+    background = result["linear"](f"{name}_background")
+    return np.clip(rgba[..., :3] + (1.0 - rgba[..., 3:4]) * background, 0.0, 1.0)

@@ -427,3 +427,24 @@ def close_render_window():
     # top bar's empty stretch gives it back to the main window, as a user's click would.
     xdotool("mousemove", 1250, 13)
     xdotool("click", "1")
+
+
+# The sidebar opened on the PET/CT tab and shot as "sidebar": steps for run().
+def sidebar():
+    _win, _area, _region, space = view3d()
+    space.show_region_ui = True
+    return 0.8
+
+
+def sidebar_tab():
+    _win, _area, ui = region_of("VIEW_3D", "UI")
+    ui.active_panel_category = "PET/CT"
+    return 1.0
+
+
+def sidebar_shot():
+    screenshot("sidebar", redraws=2)
+    return 0.2
+
+
+SIDEBAR_STEPS = (sidebar, sidebar_tab, sidebar_shot)

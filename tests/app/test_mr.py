@@ -5,7 +5,7 @@ import os
 import numpy as np
 import pytest
 
-from appkit import OUT, crop, display_decoder, read_png, shared
+from appkit import OUT, offscreen_over_background, shared, viewport_linear
 
 MARGIN = 24   # the region's corner widgets are not the study's pixels
 
@@ -20,19 +20,12 @@ def mr(app):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     result = app.script("mr", blend=blend, timeout=600)
     assert result["ok"], result.get("error", "") + result["stderr"][-3000:]
-    decode, _ = display_decoder(result)
-
-    def linear(name):
-        shot = result["screenshots"][name]
-        return decode(crop(read_png(shot["path"]), shot["viewport"]))[MARGIN:-MARGIN, MARGIN:-MARGIN]
-    result["linear"] = linear
+    result["linear"] = viewport_linear(result, MARGIN)
     return result
 
 
 def _expected(mr, name):
-    rgba = np.load(mr["offscreen"][name])[MARGIN:-MARGIN, MARGIN:-MARGIN]
-    background = mr["linear"](f"{name}_background")
-    return np.clip(rgba[..., :3] + (1.0 - rgba[..., 3:4]) * background, 0.0, 1.0)
+    return offscreen_over_background(mr, name, MARGIN)
 
 
 @pytest.mark.parametrize("name", ["three", "no_mr"])

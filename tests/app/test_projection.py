@@ -4,7 +4,7 @@ an error in Blender's report log (see scripts/projection.py)."""
 import numpy as np
 import pytest
 
-from appkit import crop, display_decoder, read_png
+from appkit import offscreen_over_background, viewport_linear
 
 MARGIN = 24   # the region's corner widgets are not the study's pixels
 
@@ -13,19 +13,12 @@ MARGIN = 24   # the region's corner widgets are not the study's pixels
 def projection(app, app_study):
     result = app.script("projection", blend=app_study, timeout=600)
     assert result["ok"], result.get("error", "") + result["stderr"][-3000:]
-    decode, _ = display_decoder(result)
-
-    def linear(name):
-        shot = result["screenshots"][name]
-        return decode(crop(read_png(shot["path"]), shot["viewport"]))[MARGIN:-MARGIN, MARGIN:-MARGIN]
-    result["linear"] = linear
+    result["linear"] = viewport_linear(result, MARGIN)
     return result
 
 
-def _expected(result, name):
-    rgba = np.load(result["offscreen"][name])[MARGIN:-MARGIN, MARGIN:-MARGIN]
-    background = result["linear"](f"{name}_background")
-    return np.clip(rgba[..., :3] + (1.0 - rgba[..., 3:4]) * background, 0.0, 1.0)
+def _expected(projection, name):
+    return offscreen_over_background(projection, name, MARGIN)
 
 
 @pytest.mark.parametrize("name", ["composite", "mip"])

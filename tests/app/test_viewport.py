@@ -7,7 +7,7 @@ matrices composited over the same viewport's background (SPEC 7: linear RGB)."""
 import numpy as np
 import pytest
 
-from appkit import crop, display_decoder, read_png
+from appkit import viewport_linear
 
 MARGIN = 24   # the region's corner widgets (overlap arrows) are not the study's pixels
 
@@ -16,12 +16,7 @@ MARGIN = 24   # the region's corner widgets (overlap arrows) are not the study's
 def viewport(app, app_study):
     result = app.script("viewport", blend=app_study, timeout=900)
     assert result["ok"], result.get("error", "") + result["stderr"][-3000:]
-    decode, _ = display_decoder(result)
-
-    def linear(name):
-        shot = result["screenshots"][name]
-        return decode(crop(read_png(shot["path"]), shot["viewport"]))
-    result["linear"] = linear
+    result["linear"] = viewport_linear(result)
     return result
 
 

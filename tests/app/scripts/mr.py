@@ -44,21 +44,4 @@ def without_mr():
     return 0.3
 
 
-def sidebar():
-    _win, _area, _region, space = d.view3d()
-    space.show_region_ui = True
-    return 0.8
-
-
-def sidebar_tab():
-    _win, _area, ui = d.region_of("VIEW_3D", "UI")
-    ui.active_panel_category = "PET/CT"
-    return 1.0
-
-
-def sidebar_shot():
-    d.screenshot("sidebar", redraws=2)
-    return 0.2
-
-
-d.run([setup, calibrate, fused, without_mr, sidebar, sidebar_tab, sidebar_shot])
+d.run([setup, calibrate, fused, without_mr, *d.SIDEBAR_STEPS])

@@ -48,23 +48,6 @@ def mip():
     return 0.3
 
 
-def sidebar():
-    _win, _area, _region, space = d.view3d()
-    space.show_region_ui = True
-    return 0.8
-
-
-def sidebar_tab():
-    _win, _area, ui = d.region_of("VIEW_3D", "UI")
-    ui.active_panel_category = "PET/CT"
-    return 1.0
-
-
-def sidebar_shot():
-    d.screenshot("sidebar", redraws=2)
-    return 0.2
-
-
 def f12():
     scene = bpy.context.scene
     scene.render.resolution_x, scene.render.resolution_y = 64, 48
@@ -93,4 +76,4 @@ def reports():
     return 0.3
 
 
-d.run([setup, calibrate, composite, mip, sidebar, sidebar_tab, sidebar_shot, f12, press_f12, after_f12, reports])
+d.run([setup, calibrate, composite, mip, *d.SIDEBAR_STEPS, f12, press_f12, after_f12, reports])
