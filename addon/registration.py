@@ -108,7 +108,7 @@ def _on_load(_filepath=None):
     """Files across Blender lines: a study saved by another Blender may open without parts
     of its material or drivers; rebuild them from the study's own properties (the single
     source of truth) and say so once. Then make the viewport show the preview."""
-    caches.clear_all()   # derived data of the file before: nothing of it may show in this one
+    caches.clear_file_data()   # derived data of the file before: nothing of it may show in this one
     note_session_vdbs()
     for obj in bpy.data.objects:
         if obj.type != "VOLUME" or not obj.petct.is_study:

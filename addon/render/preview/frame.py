@@ -17,7 +17,8 @@ from ...core.camera import CameraModel
 from ...core.modality import KEYS
 from ...core.transfer import MAX_LH_REGIONS
 from .occluders import _draw_occluder_depth
-from .programs import LH_SLOTS, UBO_ARRAYS, UBO_MATRICES, UBO_VECTORS, _matrix, projection_shader, slice_shader
+from .programs import (FULL_SCREEN, LH_SLOTS, UBO_ARRAYS, UBO_MATRICES, UBO_VECTORS, _matrix, projection_shader,
+                       slice_shader)
 from .textures import StudyTextures, ensure_gpu, study_textures
 from ...scene.study import camera_model
 from ...state import clip_of
@@ -206,7 +207,8 @@ class ProjectionFrame(SliceFrame):
     def draw(self, first: int, stop: int):
         if first > 0 or stop < 1 or not self.plan.planes:
             return
-        shader, batch = projection_shader(self.projection)
+        shader = projection_shader(self.projection)
+        batch = batch_for_shader(shader, "TRIS", {"pos": FULL_SCREEN})
         shader.bind()
         shader.uniform_float("WorldFromClip", _matrix(np.linalg.inv(self.view_projection)))
         for name, texture in self.samplers:

@@ -14,7 +14,7 @@ from ...core.transfer import ALPHA_CLAMP, MAX_LH_REGIONS, WIDTH_EPS
 
 LUT_TEXELS = 1024          # piecewise-linear tables resampled finely enough (error < 1e-3)
 LH_SLOTS = {k: n + 1 for n, k in enumerate(KEYS)}   # a modality's LH slot: its place from 1
-_programs = caches.cache("preview programs")
+_programs = caches.cache("preview programs", session=True)   # see host/caches.py
 
 
 def _matrix(m):
@@ -34,16 +34,21 @@ _UBO_SOURCE = "struct PetctSliceParams {\n%s};\n" % "".join(
 
 
 
-def _slice_fragment() -> str:
-    """slice.frag.glsl with one block of slice_modality.glsl per image modality, in KEYS
-    order, at its FUSE_MODALITIES line (its share: the same channel of P.shares); a #line
-    after the blocks keeps the file's own line numbers for the rest."""
-    lines = shaders.source("slice.frag.glsl").split("\n")
-    at = next(n for n, line in enumerate(lines) if line.strip() == "FUSE_MODALITIES")
-    block = "".join(shaders.source("slice_modality.glsl").format(k=k, slot=n + 1, channel="xyzw"[n])
-                    for n, k in enumerate(KEYS))
-    lines[at] = block + f"\n#line {at + 2}"
+def _with_modality_blocks(name: str, markers: dict) -> str:
+    """shaders/NAME with, at each marker line, one block of its template per image modality
+    (KEYS order: {k} its key, {slot} its LH slot, {channel} its share's channel of P.shares);
+    a #line after each block keeps the file's own line numbers for the rest."""
+    lines = shaders.source(name).split("\n")
+    for marker, template in markers.items():
+        at = next(n for n, line in enumerate(lines) if line.strip() == marker)
+        lines[at] = "".join(shaders.source(template).format(k=k, slot=n + 1, channel="xyzw"[n])
+                            for n, k in enumerate(KEYS)) + f"\n#line {at + 2}"
     return "\n".join(lines)
+
+
+def _slice_fragment() -> str:
+    """slice.frag.glsl with one block of slice_modality.glsl per modality at FUSE_MODALITIES."""
+    return _with_modality_blocks("slice.frag.glsl", {"FUSE_MODALITIES": "slice_modality.glsl"})
 
 
 def slice_shader(preintegrate: bool = False, lh_slot: int = 0):
@@ -97,16 +102,10 @@ PROJECT_ON_EXIT_STEPS = 1e-3
 
 
 def _project_fragment() -> str:
-    """project.frag.glsl with, at its PROJECT_* lines, one block per image modality (KEYS
-    order, its share in the same channel of P.shares) of the interval, sample and colour
-    templates; a #line after each keeps the file's own numbering."""
-    lines = shaders.source("project.frag.glsl").split("\n")
-    for marker, template in (("PROJECT_INTERVALS", "project_interval.glsl"), ("PROJECT_SAMPLES", "project_sample.glsl"),
-                             ("PROJECT_COLOURS", "project_colour.glsl")):
-        at = next(n for n, line in enumerate(lines) if line.strip() == marker)
-        block = "".join(shaders.source(template).format(k=k, channel="xyzw"[n]) for n, k in enumerate(KEYS))
-        lines[at] = block + f"\n#line {at + 2}"
-    return "\n".join(lines)
+    """project.frag.glsl with each modality's interval, sample and colour blocks."""
+    return _with_modality_blocks("project.frag.glsl", {"PROJECT_INTERVALS": "project_interval.glsl",
+                                                      "PROJECT_SAMPLES": "project_sample.glsl",
+                                                      "PROJECT_COLOURS": "project_colour.glsl"})
 
 
 def projection_shader(projection: str):
@@ -135,9 +134,13 @@ def projection_shader(projection: str):
     info.fragment_out(0, "VEC4", "fragColor")
     shader = shaders.create(info, {"vertex": "project.vert.glsl",
                                    "fragment": ["volume_common.glsl", ("project.frag.glsl", _project_fragment())]})
-    quad = np.array([[-1, -1], [1, -1], [1, 1], [-1, -1], [1, 1], [-1, 1]], np.float32)
-    _programs[key] = (shader, batch_for_shader(shader, "TRIS", {"pos": quad}))
-    return _programs[key]
+    _programs[key] = shader
+    return shader
+
+
+# The projection pass's full-screen triangles (clip space). Its batch is made at each draw, as
+# the slices' are: a batch kept from one GPU context draws nothing in another.
+FULL_SCREEN = np.array([[-1, -1], [1, -1], [1, 1], [-1, -1], [1, 1], [-1, 1]], np.float32)
 
 
 def depth_shader():
